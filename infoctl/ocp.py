@@ -1,0 +1,316 @@
+"""One symbolic optimal-control problem, shared by every transcription.
+
+Notation (fixed for the whole package, as in ``MATH.md``):
+
+- ``x`` state (nx,), ``u`` input (nu,), ``p`` parameters (np,) that are constant over one plan
+  (for the info-energy cost: the belief-only matrices and rho(n)).
+- ``T`` horizon; a trajectory is ``xs`` (T+1, nx), ``us`` (T, nu).
+- ``f(x, u, p)`` dynamics ``x[t+1] = f(x[t], u[t])``; ``l(x, u, p)`` running cost;
+  ``h(x, p)`` terminal cost; ``J = h(x_T) + sum_{t<T} l(x_t, u_t)``.
+- Bounds ``u_min <= u_t <= u_max`` and ``x_min <= x_t <= x_max`` (t = 1..T; x_0 is given).
+
+The problem is a set of CasADi Functions built once; solvers (``infoctl.ilqr``,
+``infoctl.shooting``) only ever call these Functions and never see the physics. Derivatives
+over a whole trajectory are evaluated by ``Function.map`` over the time steps, not by Python
+loops over symbolic expressions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["OCP", "Solution", "Derivatives", "STATUSES"]
+
+#: Statuses a solver may report. ``converged`` is the only one that certifies optimality.
+STATUSES = ("converged", "max_iterations", "diverged", "infeasible", "failed")
+
+
+def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
+    if value is None:
+        return np.full(n, default)
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.size == 1 and n > 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), got {np.shape(value)}")
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name}: contains NaN")
+    return arr
+
+
+def _is_symbol_vector(s) -> bool:
+    return isinstance(s, ca.SX | ca.MX) and s.is_column() and s.is_valid_input()
+
+
+@dataclass
+class Derivatives:
+    """First- and second-order derivatives of an OCP along a trajectory.
+
+    Shapes: ``fx`` (T, nx, nx), ``fu`` (T, nx, nu), ``l`` (T,), ``lx`` (T, nx), ``lu`` (T, nu),
+    ``lxx`` (T, nx, nx), ``luu`` (T, nu, nu), ``lux`` (T, nu, nx), ``h`` float, ``hx`` (nx,),
+    ``hxx`` (nx, nx).
+    """
+
+    fx: np.ndarray
+    fu: np.ndarray
+    l: np.ndarray
+    lx: np.ndarray
+    lu: np.ndarray
+    lxx: np.ndarray
+    luu: np.ndarray
+    lux: np.ndarray
+    h: float
+    hx: np.ndarray
+    hxx: np.ndarray
+
+
+@dataclass
+class Solution:
+    """A plan and its local feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``.
+
+    Attributes:
+        x: (T+1, nx) planned states.  u: (T, nu) planned inputs.  K: (T, nu, nx) feedback gains.
+        cost: J of the returned iterate.  cost_history: J after every accepted iteration (first
+        entry: the initial guess).  iterations: solver iterations.  status: one of ``STATUSES``.
+        solver: ``"ilqr"`` or ``"ipopt"``.  message: solver's own words (IPOPT's return status).
+        wall_time_s: total time.  timings: seconds spent per phase (``derivatives``,
+        ``backward``, ``forward``, ...).  constraint_violation: max violation of the input and
+        state bounds (and, for shooting, of the dynamics gaps).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    K: np.ndarray
+    cost: float
+    cost_history: list[float]
+    iterations: int
+    status: str
+    solver: str
+    message: str = ""
+    wall_time_s: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    constraint_violation: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
+
+    def policy(self, t: int, x: np.ndarray) -> np.ndarray:
+        """pi(t, x) = u[t] + K[t] (x - x[t]) (not clipped; the caller applies its limits)."""
+        return self.u[t] + self.K[t] @ (np.asarray(x, float) - self.x[t])
+
+
+class OCP:
+    """Discrete-time optimal-control problem ``min h(x_T) + sum_t l(x_t, u_t)``.
+
+    Args:
+        x, u: CasADi column symbols (SX or MX) of the state (nx) and input (nu).
+        dynamics: expression of ``x[t+1]`` in (x, u[, p]), shape (nx, 1).
+        running_cost: scalar expression in (x, u[, p]).
+        terminal_cost: scalar expression in (x[, p]) (must not depend on u).
+        x0: (nx,) initial state.
+        horizon: T >= 1.
+        u_min, u_max: (nu,) input bounds (None: unbounded).
+        x_min, x_max: (nx,) state bounds for x_1..x_T (None: unbounded).
+        p: optional CasADi column symbol of parameters that stay fixed during one solve.
+        p_value: (np,) value of ``p``; change it with :meth:`with_parameters`, which keeps the
+            compiled Functions (and the solvers' caches) of this problem.
+
+    Example (a pendulum, solved by both solvers)::
+
+        x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+        f = ca.vertcat(x[0] + 0.05 * x[1], x[1] + 0.05 * (-9.81 * ca.sin(x[0]) + u))
+        ocp = OCP(x, u, f, 0.01 * u**2, 100 * ((x[0] - ca.pi) ** 2 + x[1] ** 2),
+                  x0=[0, 0], horizon=60, u_min=[-5], u_max=[5])
+    """
+
+    def __init__(
+        self,
+        x,
+        u,
+        dynamics,
+        running_cost,
+        terminal_cost,
+        x0,
+        horizon: int,
+        u_min=None,
+        u_max=None,
+        x_min=None,
+        x_max=None,
+        p=None,
+        p_value=None,
+        name: str = "ocp",
+    ) -> None:
+        for arg, s in (("x", x), ("u", u)):
+            if not _is_symbol_vector(s):
+                raise TypeError(f"{arg}: expected a CasADi SX or MX column symbol, got {type(s).__name__}")
+        if p is None:
+            p = type(x).sym("p", 0)
+        elif not _is_symbol_vector(p):
+            raise TypeError(f"p: expected a CasADi SX or MX column symbol, got {type(p).__name__}")
+        self.nx, self.nu, self.np = int(x.numel()), int(u.numel()), int(p.numel())
+        if not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
+        self.horizon = int(horizon)
+        dynamics = type(x)(dynamics) if not isinstance(dynamics, ca.SX | ca.MX) else dynamics
+        if dynamics.shape != (self.nx, 1):
+            raise ValueError(f"dynamics: expected shape ({self.nx}, 1), got {dynamics.shape}")
+        for nm, e in (("running_cost", running_cost), ("terminal_cost", terminal_cost)):
+            if isinstance(e, ca.SX | ca.MX) and e.numel() != 1:
+                raise ValueError(f"{nm}: expected a scalar expression, got shape {e.shape}")
+        if isinstance(terminal_cost, ca.SX | ca.MX) and ca.depends_on(terminal_cost, u):
+            raise ValueError("terminal_cost: must depend on x (and p) only, not on u")
+        self.x0 = _as_bound(x0, self.nx, "x0", 0.0)
+        if not np.all(np.isfinite(self.x0)):
+            raise ValueError(f"x0: must be finite, got {self.x0}")
+        self.u_min = _as_bound(u_min, self.nu, "u_min", -np.inf)
+        self.u_max = _as_bound(u_max, self.nu, "u_max", np.inf)
+        self.x_min = _as_bound(x_min, self.nx, "x_min", -np.inf)
+        self.x_max = _as_bound(x_max, self.nx, "x_max", np.inf)
+        for lo, hi, nm in ((self.u_min, self.u_max, "u"), (self.x_min, self.x_max, "x")):
+            bad = np.nonzero(lo > hi)[0]
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(f"{nm}_min[{i}] = {lo[i]} > {nm}_max[{i}] = {hi[i]}")
+        self.p_value = _as_bound(p_value, self.np, "p_value", 0.0) if self.np else np.zeros(0)
+        self.name = name
+        self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
+        self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
+        self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
+        self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
+        self._cache: dict = {}
+
+    # ------------------------------------------------------------------ parameters
+    def with_parameters(self, p_value) -> OCP:
+        """A copy with new ``p`` values that shares this problem's Functions and solver caches."""
+        new = object.__new__(OCP)
+        new.__dict__.update(self.__dict__)
+        new.p_value = _as_bound(p_value, self.np, "p_value", 0.0)
+        if not np.all(np.isfinite(new.p_value)):
+            raise ValueError("p_value: must be finite")
+        return new
+
+    def with_x0(self, x0) -> OCP:
+        """A copy with another initial state, sharing Functions and caches."""
+        new = object.__new__(OCP)
+        new.__dict__.update(self.__dict__)
+        new.x0 = _as_bound(x0, self.nx, "x0", 0.0)
+        return new
+
+    @property
+    def symbols(self):
+        """(x, u, p, dynamics, running_cost, terminal_cost) as given (for transcriptions)."""
+        return self._sym
+
+    # ------------------------------------------------------------------ numerics
+    def check_inputs(self, us, name: str = "u_init") -> np.ndarray:
+        """Validate an input trajectory: returns (T, nu) float array or raises ValueError."""
+        arr = np.asarray(us, dtype=float)
+        if arr.ndim == 1 and self.nu == 1 and arr.shape[0] == self.horizon:
+            arr = arr[:, None]
+        if arr.ndim == 1 and arr.shape == (self.nu,):
+            arr = np.tile(arr, (self.horizon, 1))
+        if arr.shape != (self.horizon, self.nu):
+            raise ValueError(f"{name}: expected shape ({self.horizon}, {self.nu}), got {np.shape(us)}")
+        return arr
+
+    def rollout(self, us, x0=None) -> np.ndarray:
+        """Open-loop simulation of the model: (T, nu) inputs -> (T+1, nx) states."""
+        us = self.check_inputs(us, "us")
+        xs = np.empty((self.horizon + 1, self.nx))
+        xs[0] = self.x0 if x0 is None else x0
+        f = self._fnum()
+        for t in range(self.horizon):
+            xs[t + 1] = f(xs[t], us[t])
+        return xs
+
+    def _fnum(self):
+        p = self.p_value
+
+        def step(x, u):
+            return np.asarray(self.f(x, u, p)).reshape(-1)
+
+        return step
+
+    def costs(self, xs, us) -> np.ndarray:
+        """Per-stage costs (T+1,): l(x_t, u_t) for t < T, then h(x_T)."""
+        T = self.horizon
+        L = self._mapped("lmap", lambda: self.l.map(T))
+        lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_value)).reshape(-1)
+        return np.append(lt, float(np.asarray(self.h(xs[T], self.p_value)).reshape(-1)[0]))
+
+    def cost(self, xs, us) -> float:
+        """J = h(x_T) + sum_t l(x_t, u_t)."""
+        return float(np.sum(self.costs(xs, us)))
+
+    def violation(self, xs, us) -> float:
+        """Max violation of the input bounds and of the state bounds on x_1..x_T (>= 0)."""
+        xs, us = np.asarray(xs), np.asarray(us)
+        v = [0.0]
+        with np.errstate(invalid="ignore"):
+            v.append(np.max(np.maximum(self.u_min - us, us - self.u_max)))
+            v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
+        return float(max(0.0, np.nanmax(v)))
+
+    def _mapped(self, key, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    def derivative_functions(self):
+        """CasADi Functions over the whole trajectory (built once per problem).
+
+        ``dyn_jac(X, U, p) -> (fx, fu)`` with X (nx, T), U (nu, T): fx (nx, nx*T), fu (nx, nu*T);
+        ``cost_hess(X, U, p) -> (l, lx, lu, lxx, luu, lux)`` stacked the same way;
+        ``term_hess(x, p) -> (h, hx, hxx)``.
+        """
+
+        def make():
+            x, u, p, dyn, lc, tc = self._sym
+            fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
+            z = ca.vertcat(x, u)
+            H, g = ca.hessian(lc, z)
+            nx = self.nx
+            fj = ca.Function("fjac", [x, u, p], [fx, fu])
+            lh = ca.Function(
+                "lhess",
+                [x, u, p],
+                [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
+            )
+            Hh, gh = ca.hessian(tc, x)
+            th = ca.Function("thess", [x, p], [tc, gh, Hh])
+            T = self.horizon
+            return fj.map(T), lh.map(T), th
+
+        return self._mapped("derivative_functions", make)
+
+    def derivatives(self, xs, us) -> Derivatives:
+        """All derivatives along (xs (T+1, nx), us (T, nu)), by the mapped Functions."""
+        fj, lh, th = self.derivative_functions()
+        T, nx, nu = self.horizon, self.nx, self.nu
+        X, U, p = np.asarray(xs[:T]).T, np.asarray(us).T, self.p_value
+        fx, fu = (np.asarray(a) for a in fj(X, U, p))
+        out = [np.asarray(a) for a in lh(X, U, p)]
+        h, hx, hxx = (np.asarray(a) for a in th(xs[T], p))
+
+        def stack(a, r, c):  # (r, c*T) -> (T, r, c)
+            return a.reshape(r, T, c).transpose(1, 0, 2)
+
+        return Derivatives(
+            fx=stack(fx, nx, nx),
+            fu=stack(fu, nx, nu),
+            l=out[0].reshape(-1),
+            lx=out[1].T.reshape(T, nx),
+            lu=out[2].T.reshape(T, nu),
+            lxx=stack(out[3], nx, nx),
+            luu=stack(out[4], nu, nu),
+            lux=stack(out[5], nu, nx),
+            h=float(h.reshape(-1)[0]),
+            hx=hx.reshape(nx),
+            hxx=hxx.reshape(nx, nx),
+        )
