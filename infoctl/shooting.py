@@ -1,0 +1,466 @@
+"""Direct multiple shooting of an :class:`~infoctl.ocp.OCP`, solved by IPOPT through CasADi.
+
+Notation (as in :mod:`infoctl.ocp`): state ``x`` (nx,), input ``u`` (nu,), parameters ``p``
+(np,), horizon ``T``; a trajectory is ``xs`` (T+1, nx), ``us`` (T, nu).
+
+Transcription. The decision vector is ``w = [vec(X); vec(U)]`` with ``X = [x_0 .. x_T]``
+(nx, T+1) and ``U = [u_0 .. u_{T-1}]`` (nu, T), column-major, so ``w[t*nx:(t+1)*nx] = x_t``.
+The NLP is::
+
+    min_w   h(x_T, p) + sum_{t<T} l(x_t, u_t, p)
+    s.t.    x_{t+1} - f(x_t, u_t, p) = 0            t = 0..T-1   (the "gaps", g (nx*T,))
+            x_0 = ocp.x0                            (equal variable bounds)
+            x_min <= x_t <= x_max                   t = 1..T     (variable bounds)
+            u_min <= u_t <= u_max                   t = 0..T-1   (variable bounds)
+
+All time steps are evaluated by ``Function.map`` (no Python loop over symbolic calls). ``p`` is
+the NLP parameter of ``casadi.nlpsol``, and ``x0`` and the bounds enter only through the variable
+bounds, so one solver object serves every :meth:`OCP.with_parameters` / :meth:`OCP.with_x0` copy
+of a problem: it is built once per set of options and cached in ``ocp._cache["shooting"]``.
+
+Feedback gains ``K`` (T, nu, nx) are those of the LQR of the linearisation about the returned
+optimum, from :func:`infoctl.ilqr.backward_pass` (the same box-clamped backward pass iLQR uses:
+rows of inputs that sit on a bound are zero), so both solvers' policies mean the same thing.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from infoctl.ocp import OCP, Solution
+
+__all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status"]
+
+#: IPOPT return status (``solver.stats()["return_status"]``) -> our status (``infoctl.ocp.STATUSES``).
+#: Any string not listed here (including CasADi errors) maps to ``"failed"``.
+IPOPT_STATUS: dict[str, str] = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "converged",
+    "Maximum_Iterations_Exceeded": "max_iterations",
+    "Maximum_CpuTime_Exceeded": "max_iterations",
+    "Maximum_WallTime_Exceeded": "max_iterations",
+    "Infeasible_Problem_Detected": "infeasible",
+    "Diverging_Iterates": "diverged",
+    # Restoration_Failed is not a certificate of infeasibility (IPOPT reaches it just as often on
+    # badly scaled or numerically stuck feasible problems), so it is a failure, not "infeasible".
+    "Restoration_Failed": "failed",
+    "Search_Direction_Becomes_Too_Small": "failed",
+    "User_Requested_Stop": "failed",
+    "Feasible_Point_Found": "failed",
+    "Error_In_Step_Computation": "failed",
+    "Not_Enough_Degrees_Of_Freedom": "failed",
+    "Invalid_Problem_Definition": "failed",
+    "Invalid_Option": "failed",
+    "Invalid_Number_Detected": "failed",
+    "Unrecoverable_Exception": "failed",
+    "NonIpopt_Exception_Thrown": "failed",
+    "Insufficient_Memory": "failed",
+    "Internal_Error": "failed",
+}
+
+_HESSIANS = {"exact": "exact", "limited-memory": "limited-memory"}
+
+
+def map_status(return_status: str) -> str:
+    """Our status for an IPOPT ``return_status`` string (unknown strings -> ``"failed"``)."""
+    return IPOPT_STATUS.get(return_status, "failed")
+
+
+class _LastIterate(ca.Callback):
+    """IPOPT iteration callback that remembers the last iterate ``w`` and objective.
+
+    ``nlpsol`` returns the last iterate for every IPOPT return status, but not when CasADi raises;
+    this copy is what :func:`solve_ipopt` returns then ("never raise, return the last iterate").
+    """
+
+    def __init__(self, nw: int, ng: int, npar: int) -> None:
+        ca.Callback.__init__(self)
+        self.nw, self.ng, self.npar = nw, ng, npar
+        self.reset()
+        self.construct("last_iterate", {})
+
+    def reset(self) -> None:
+        self.w: np.ndarray | None = None
+        self.objs: list[float] = []
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = ca.nlpsol_out(i)
+        size = {"f": 1, "x": self.nw, "lam_x": self.nw, "g": self.ng, "lam_g": self.ng, "lam_p": self.npar}
+        return ca.Sparsity.dense(size.get(n, 0), 1)
+
+    def eval(self, arg):
+        self.w = np.array(arg[0], dtype=float).reshape(-1)
+        self.objs.append(float(arg[1]))
+        return [0]
+
+
+def _options_key(**opts) -> tuple:
+    """A hashable key of the options that are baked into the nlpsol object."""
+    extra = opts.pop("ipopt_options") or {}
+    return tuple(sorted(opts.items())) + (("ipopt_options", tuple(sorted(extra.items()))),)
+
+
+def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
+    """Build the transcription and its nlpsol object (once per problem and option set).
+
+    Returns a dict with ``solver``, ``callback``, ``gaps`` (numeric Function of the gaps, for the
+    reported constraint violation), ``expanded`` (whether the SX expansion succeeded) and
+    ``expand_error`` (why not, if it was requested and failed).
+    """
+    T, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.np
+    X = ca.MX.sym("X", nx, T + 1)
+    U = ca.MX.sym("U", nu, T)
+    P = ca.MX.sym("p", npar)
+    # Input 2 (p) is shared by all time steps (reduce_in) rather than repeated T times, which
+    # matters when p holds big matrices; the running cost is summed inside the map (reduce_out).
+    F = ocp.f.map("f_map", "serial", T, [2], [])
+    L = ocp.l.map("l_sum", "serial", T, [2], [0])
+    gaps = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
+    J = L(X[:, :T], U, P) + ocp.h(X[:, T], P)
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    nlp = {"x": w, "p": P, "f": J, "g": gaps}
+
+    callback = _LastIterate(w.numel(), gaps.numel(), npar)
+    verbose = opts["verbose"]
+    base: dict[str, Any] = {
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+        "print_time": bool(verbose),
+        # NaN warnings of the function evaluations go to stderr; the status reports them instead.
+        "show_eval_warnings": bool(verbose),
+        "ipopt.max_iter": int(opts["max_iter"]),
+        "ipopt.tol": float(opts["tol"]),
+        "ipopt.hessian_approximation": _HESSIANS[opts["hessian"]],
+        # IPOPT relaxes the bounds by bound_relax_factor * max(1, |bound|) (default 1e-8); a
+        # smaller relaxation keeps the returned inputs within 1e-8 of their bounds (they are
+        # clipped as well). It is not 0 because x_0 may sit on a state bound with the dynamics
+        # then forcing x_1 onto it too: an exactly empty interior would stall the barrier method.
+        "ipopt.bound_relax_factor": float(opts["bound_relax_factor"]),
+        "ipopt.honor_original_bounds": "yes",
+        "iteration_callback": callback,
+    }
+    if opts["warm"]:
+        # Multipliers are used only when IPOPT is told to; small pushes keep the warm start from
+        # being pushed away from the bounds it came from.
+        base.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.warm_start_bound_push": 1e-9,
+                "ipopt.warm_start_slack_bound_push": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9,
+                "ipopt.mu_init": 1e-6,
+            }
+        )
+    for k, v in (opts["ipopt_options"] or {}).items():
+        base[k if "." in k else f"ipopt.{k}"] = v
+
+    expanded, expand_error = False, ""
+    solver = None
+    if opts["expand"]:
+        try:
+            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp, {**base, "expand": True})
+            expanded = True
+        except RuntimeError as e:  # MX nodes without an SX form (e.g. linear solves) do not expand
+            expand_error = str(e).strip().splitlines()[-1]
+    if solver is None:
+        solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp, {**base, "expand": False})
+
+    Xn, Un, Pn = ca.MX.sym("X", nx, T + 1), ca.MX.sym("U", nu, T), ca.MX.sym("p", npar)
+    gap_fun = ca.Function("gaps", [Xn, Un, Pn], [Xn[:, 1:] - F(Xn[:, :T], Un, Pn)])
+    return {
+        "key": key,
+        "solver": solver,
+        "callback": callback,
+        "gaps": gap_fun,
+        "expanded": expanded,
+        "expand_error": expand_error,
+    }
+
+
+def _initial_guess(ocp: OCP, u_init, x_init) -> tuple[np.ndarray, np.ndarray]:
+    """(xs (T+1, nx), us (T, nu)) from whichever of u_init / x_init is given (validated).
+
+    Missing inputs are zeros clipped to the bounds; missing states are the model's rollout of the
+    (clipped) inputs. ``xs[0]`` is always ``ocp.x0`` (it is fixed in the NLP).
+    """
+    T, nx = ocp.horizon, ocp.nx
+    if u_init is None:
+        us = np.clip(np.zeros((T, ocp.nu)), ocp.u_min, ocp.u_max)
+    else:
+        us = ocp.check_inputs(u_init, "u_init").copy()
+    if x_init is None:
+        # IPOPT moves the guess into the bounds anyway; rolling out the clipped inputs keeps the
+        # state guess consistent with what it will start from (a gap-free initial trajectory).
+        with np.errstate(invalid="ignore"):
+            xs = ocp.rollout(np.clip(us, ocp.u_min, ocp.u_max))
+    else:
+        xs = np.array(x_init, dtype=float)
+        if xs.shape != (T + 1, nx):
+            raise ValueError(f"x_init: expected shape ({T + 1}, {nx}), got {np.shape(x_init)}")
+        xs[0] = ocp.x0
+    return xs, us
+
+
+def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
+    """'' if f, l, h and their derivatives are finite at the guess, else what is not (and where)."""
+    T = ocp.horizon
+    for name, arr in (("u_init", us), ("x_init", xs)):
+        bad = np.argwhere(~np.isfinite(arr))
+        if bad.size:
+            return f"initial guess: {name} is not finite at t={int(bad[0, 0])} (NaN or Inf)"
+    F = ocp._mapped("fmap", lambda: ocp.f.map(T))
+    with np.errstate(all="ignore"):
+        fx = np.asarray(F(xs[:T].T, us.T, ocp.p_value)).T
+        costs = ocp.costs(xs, us)
+    bad = np.argwhere(~np.isfinite(fx))
+    if bad.size:
+        return f"initial guess: dynamics f(x_t, u_t) is not finite at t={int(bad[0, 0])}"
+    bad = np.nonzero(~np.isfinite(costs[:T]))[0]
+    if bad.size:
+        return f"initial guess: running cost l(x_t, u_t) is not finite at t={int(bad[0])}"
+    if not np.isfinite(costs[T]):
+        return "initial guess: terminal cost h(x_T) is not finite"
+    # sqrt or norm at 0 give finite values but NaN derivatives: IPOPT would stop at once with
+    # Invalid_Number_Detected, so name the culprit here instead.
+    d = ocp.derivatives(xs, us)
+    for name in ("fx", "fu", "lx", "lu", "lxx", "luu", "lux", "hx", "hxx"):
+        arr = np.asarray(getattr(d, name))
+        if not np.all(np.isfinite(arr)):
+            where = "" if name[0] == "h" else f" at t={int(np.argwhere(~np.isfinite(arr))[0, 0])}"
+            return f"initial guess: derivative {name} is not finite{where}"
+    return ""
+
+
+def _gains(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """K (T, nu, nx) of the box-clamped LQR about (xs, us), by iLQR's own backward pass.
+
+    At a strict local optimum ``Quu`` is positive definite on the free inputs and ``reg = 0``
+    works; otherwise (a saddle or a poorly converged iterate) the smallest of a few
+    regularisations that succeeds is used and reported, and if none does, K is zero.
+    """
+    from infoctl.ilqr import backward_pass  # imported here: ilqr may import this module
+
+    d = ocp.derivatives(xs, us)
+    for reg in (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
+        out = backward_pass(d, us, ocp.u_min, ocp.u_max, reg=reg)
+        if out is not None:
+            return np.asarray(out[1], dtype=float).reshape(ocp.horizon, ocp.nu, ocp.nx), {"gain_reg": reg}
+    return np.zeros((ocp.horizon, ocp.nu, ocp.nx)), {"gain_reg": None, "gain_error": "backward pass failed"}
+
+
+def solve_ipopt(
+    ocp: OCP,
+    u_init=None,
+    x_init=None,
+    *,
+    hessian: str = "exact",
+    expand: bool = True,
+    max_iter: int = 1000,
+    tol: float = 1e-8,
+    verbose: bool = False,
+    bound_relax_factor: float = 1e-10,
+    warm_start: Solution | None = None,
+    ipopt_options: dict[str, Any] | None = None,
+) -> Solution:
+    """Solve ``ocp`` by direct multiple shooting with IPOPT (see the module docstring).
+
+    Args:
+        ocp: the problem; its ``p_value``, ``x0`` and bounds are read at every call, everything
+            else is compiled once into a cached solver (``ocp._cache["shooting"]``).
+        u_init: (T, nu) initial inputs (also (nu,), or (T,) when nu = 1). None: zeros clipped to
+            the bounds.
+        x_init: (T+1, nx) initial states; ``x_init[0]`` is replaced by ``ocp.x0``. None: the
+            model's rollout of the (clipped) ``u_init``.
+        hessian: ``"exact"`` (default) or ``"limited-memory"`` (IPOPT's L-BFGS; cheaper per
+            iteration when the exact Hessian of the model is expensive, e.g. a big GP).
+        expand: expand the MX graph into SX (``nlpsol``'s ``expand``). Default True: much
+            faster evaluation for SX models and for MX models made of expandable operations
+            (mtimes, elementwise maths, reshapes). MX nodes without an SX form (linear solves,
+            ``inv``, external functions) make it fail; the solver is then built without
+            expansion (``info["expanded"]`` is False, ``info["expand_error"]`` says why). Set
+            False for very large matrix parameters, where the expanded graph (one SX node per
+            scalar operation of every matrix product) would cost more memory than it saves.
+        max_iter, tol: IPOPT's ``max_iter`` and ``tol``.
+        verbose: IPOPT's iteration log (print_level 5) and CasADi's timings/warnings.
+        bound_relax_factor: IPOPT's bound relaxation (default 1e-10, so inputs end within 1e-8
+            of their bounds before the final clip).
+        warm_start: a previous :class:`Solution` of this problem (same T, nx, nu) whose IPOPT
+            multipliers ``info["lam_x"]``, ``info["lam_g"]`` start this solve (IPOPT's
+            ``warm_start_init_point``). Give its trajectory as ``u_init``/``x_init`` as well.
+        ipopt_options: further IPOPT options (``{"mu_strategy": "adaptive"}``; keys without a
+            dot get the ``ipopt.`` prefix).
+
+    Returns:
+        :class:`Solution` with ``solver="ipopt"``, ``x`` (T+1, nx), ``u`` (T, nu) clipped to the
+        input bounds, ``K`` (T, nu, nx), ``cost = ocp.cost(x, u)``, ``cost_history`` (IPOPT's
+        objective at every iterate, iterate 0 first), ``iterations``, ``status``, ``message``
+        (IPOPT's ``return_status``, or the error), ``constraint_violation`` (max of the bound
+        violation and the largest dynamics gap |x_{t+1} - f(x_t, u_t)|), ``timings``
+        (``build``: 0 when the cached solver is reused, ``solve``, ``gains``) and ``info``
+        (``return_status``, ``lam_x`` (nw,), ``lam_g`` (nx*T,), ``w`` (nw,), ``expanded``,
+        ``expand_error``, ``built``, ``dynamics_gap``, ``u_violation_before_clip``,
+        ``gain_reg``).
+
+    Status mapping (``IPOPT_STATUS``; ``return_status`` -> ``status``):
+
+        =====================================  ================
+        Solve_Succeeded                        converged
+        Solved_To_Acceptable_Level             converged
+        Maximum_Iterations_Exceeded            max_iterations
+        Maximum_CpuTime_Exceeded               max_iterations
+        Maximum_WallTime_Exceeded              max_iterations
+        Infeasible_Problem_Detected            infeasible
+        Diverging_Iterates                     diverged
+        Restoration_Failed                     failed (not a proof of infeasibility)
+        Search_Direction_Becomes_Too_Small     failed
+        User_Requested_Stop                    failed
+        Feasible_Point_Found                   failed
+        Error_In_Step_Computation              failed
+        Not_Enough_Degrees_Of_Freedom          failed
+        Invalid_Problem_Definition             failed
+        Invalid_Option                         failed
+        Invalid_Number_Detected                failed
+        Unrecoverable_Exception                failed
+        NonIpopt_Exception_Thrown              failed
+        Insufficient_Memory                    failed
+        Internal_Error                         failed
+        anything else, a CasADi RuntimeError,  failed
+        a non-finite initial guess
+        =====================================  ================
+
+    Never raises from inside CasADi: on an error the last iterate (or the initial guess) is
+    returned with status ``"failed"``. Raises ValueError for malformed ``u_init``, ``x_init``,
+    ``hessian`` or ``warm_start``.
+    """
+    t_start = time.perf_counter()
+    if hessian not in _HESSIANS:
+        raise ValueError(f"hessian: expected one of {sorted(_HESSIANS)}, got {hessian!r}")
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    nw, ng = nx * (T + 1) + nu * T, nx * T
+    xs0, us0 = _initial_guess(ocp, u_init, x_init)
+
+    lam_x0 = lam_g0 = None
+    if warm_start is not None:
+        lam_x0 = np.asarray(warm_start.info.get("lam_x", np.zeros(0)), dtype=float).reshape(-1)
+        lam_g0 = np.asarray(warm_start.info.get("lam_g", np.zeros(0)), dtype=float).reshape(-1)
+        if lam_x0.shape != (nw,) or lam_g0.shape != (ng,):
+            raise ValueError(
+                f"warm_start: expected multipliers lam_x ({nw},) and lam_g ({ng},) of this problem, "
+                f"got {lam_x0.shape} and {lam_g0.shape}"
+            )
+
+    opts = {
+        "hessian": hessian,
+        "expand": bool(expand),
+        "max_iter": int(max_iter),
+        "tol": float(tol),
+        "verbose": bool(verbose),
+        "bound_relax_factor": float(bound_relax_factor),
+        "warm": warm_start is not None,
+        "ipopt_options": dict(ipopt_options or {}),
+    }
+    key = _options_key(horizon=T, **opts)
+    cache = ocp._cache.setdefault("shooting", {})
+    built = key not in cache
+    t0 = time.perf_counter()
+    if built:
+        cache[key] = _build(ocp, key, opts)
+    entry = cache[key]
+    t_build = time.perf_counter() - t0 if built else 0.0
+    info: dict[str, Any] = {
+        "expanded": entry["expanded"],
+        "expand_error": entry["expand_error"],
+        "built": built,
+    }
+
+    def result(xs, us, status, message, iterations, history, timings, extra) -> Solution:
+        return Solution(
+            x=xs,
+            u=us,
+            K=extra.pop("K", np.zeros((T, nu, nx))),
+            cost=extra.pop("cost", float("nan")),
+            cost_history=history,
+            iterations=iterations,
+            status=status,
+            solver="ipopt",
+            message=message,
+            wall_time_s=time.perf_counter() - t_start,
+            timings=timings,
+            constraint_violation=extra.pop("violation", float("nan")),
+            info={**info, **extra},
+        )
+
+    problem = _check_guess(ocp, xs0, us0)
+    if problem:
+        return result(xs0, us0, "failed", problem, 0, [], {"build": t_build, "solve": 0.0, "gains": 0.0}, {})
+
+    # Variable bounds: x_0 fixed (IPOPT treats lbx == ubx as a parameter), x_1..x_T and u boxed.
+    lbx_X = np.column_stack([ocp.x0, np.tile(ocp.x_min[:, None], T)])
+    ubx_X = np.column_stack([ocp.x0, np.tile(ocp.x_max[:, None], T)])
+    lbx = np.concatenate([lbx_X.ravel(order="F"), np.tile(ocp.u_min, T)])
+    ubx = np.concatenate([ubx_X.ravel(order="F"), np.tile(ocp.u_max, T)])
+    w0 = np.concatenate([xs0.ravel(), us0.ravel()])  # row-major (T+1, nx) == vec of (nx, T+1)
+    args: dict[str, Any] = {"x0": w0, "p": ocp.p_value, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+    if lam_x0 is not None:
+        args.update(lam_x0=lam_x0, lam_g0=lam_g0)
+
+    solver, callback = entry["solver"], entry["callback"]
+    callback.reset()
+    t0 = time.perf_counter()
+    error = ""
+    try:
+        out = solver(**args)
+        stats = solver.stats()
+        w = np.asarray(out["x"], dtype=float).reshape(-1)
+        info["lam_x"] = np.asarray(out["lam_x"], dtype=float).reshape(-1)
+        info["lam_g"] = np.asarray(out["lam_g"], dtype=float).reshape(-1)
+        return_status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", len(callback.objs)))
+        history = [float(v) for v in stats.get("iterations", {}).get("obj", callback.objs)]
+    except RuntimeError as e:  # CasADi errors (e.g. an exception in an evaluation) -> "failed"
+        error = f"CasADi error: {str(e).strip().splitlines()[-1]}"
+        w = callback.w if callback.w is not None else w0
+        return_status, iterations, history = "error", max(len(callback.objs) - 1, 0), list(callback.objs)
+    t_solve = time.perf_counter() - t0
+    info["return_status"] = return_status
+    info["w"] = w
+
+    xs = w[: nx * (T + 1)].reshape(T + 1, nx).copy()
+    u_raw = w[nx * (T + 1) :].reshape(T, nu)
+    info["u_violation_before_clip"] = ocp.violation(np.tile(ocp.x0, (T + 1, 1)), u_raw)
+    us = np.clip(u_raw, ocp.u_min, ocp.u_max)
+    status = map_status(return_status) if not error else "failed"
+    message = error or return_status
+
+    timings = {"build": t_build, "solve": t_solve, "gains": 0.0}
+    extra: dict[str, Any] = {}
+    if np.all(np.isfinite(xs)) and np.all(np.isfinite(us)):
+        gap = np.asarray(entry["gaps"](xs.T, us.T, ocp.p_value), dtype=float)
+        info["dynamics_gap"] = float(np.max(np.abs(gap))) if gap.size else 0.0
+        extra["violation"] = max(ocp.violation(xs, us), info["dynamics_gap"])
+        extra["cost"] = ocp.cost(xs, us)
+        t0 = time.perf_counter()
+        with np.errstate(all="ignore"):
+            K, gain_info = _gains(ocp, xs, us)
+        timings["gains"] = time.perf_counter() - t0
+        extra["K"] = K
+        extra.update(gain_info)
+    else:
+        status = "failed" if status == "converged" else status
+    return result(xs, us, status, message, iterations, history, timings, extra)
