@@ -1,0 +1,99 @@
+"""Gaussian belief over the object parameter and its update from an executed trajectory.
+
+Notation (``MATH.md``, "Belief update"): belief ``theta ~ N(mu, Sigma)``; executed states
+``x_0..x_T`` (T+1, dx), observations ``y_0..y_T`` (T+1, dy), stacked time-major into
+``Y_n`` ((T+1) dy). With the stacked moments ``M_n``, ``C_n`` (dtheta, (T+1) dy) and ``S_n``
+((T+1) dy, (T+1) dy) of :func:`infoctl.information.trajectory_moments`:
+
+``mu+ = mu + C_n S_n^{-1} (Y_n - M_n)``,  ``Sigma+ = Sigma - C_n S_n^{-1} C_n^T``.
+
+Both come from one Cholesky factorisation of the joint covariance
+``[[S_n, C_n^T], [C_n, Sigma]] = L L^T``: with ``L = [[L11, 0], [L21, L22]]``,
+``C_n S_n^{-1} (Y_n - M_n) = L21 (L11^{-1} (Y_n - M_n))`` and ``Sigma+ = L22 L22^T``, which is
+symmetric positive semi-definite by construction (positive definite when the factorisation
+succeeds), so round-off cannot make the posterior indefinite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+
+from .gp import GaussianProcess
+from .information import check_belief, trajectory_moments
+
+__all__ = ["GaussianBelief", "update", "BeliefUpdateError"]
+
+
+class BeliefUpdateError(ValueError):
+    """The joint covariance of a trajectory was not positive definite."""
+
+
+@dataclass(frozen=True)
+class GaussianBelief:
+    """theta ~ N(mean, cov): mean (dtheta,), cov (dtheta, dtheta) symmetric positive definite."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        mu = np.asarray(self.mean, float).reshape(-1)
+        mu, S, _ = check_belief(mu, self.cov, mu.size)
+        object.__setattr__(self, "mean", mu)
+        object.__setattr__(self, "cov", S)
+
+    @property
+    def std(self) -> np.ndarray:
+        """Marginal standard deviations (dtheta,)."""
+        return np.sqrt(np.diag(self.cov))
+
+    @property
+    def frobenius2(self) -> float:
+        """||Sigma||_F^2, the stopping criterion of the recognition loop."""
+        return float(np.sum(self.cov**2))
+
+    def update(self, gp: GaussianProcess, xs, ys, form: str = "exact") -> GaussianBelief:
+        return GaussianBelief(*update(gp, xs, ys, self.mean, self.cov, form=form))
+
+
+def update(gp: GaussianProcess, xs, ys, mu, Sigma, form: str = "exact") -> tuple[np.ndarray, np.ndarray]:
+    """Trajectory belief update of ``MATH.md``.
+
+    Args:
+        gp: the observation model.  xs: (T+1, dx) executed states.  ys: (T+1, dy) observations.
+        mu: (dtheta,).  Sigma: (dtheta, dtheta) SPD.  form: ``"exact"`` or ``"paper"``
+        (cross-covariance between samples, see :mod:`infoctl.information`).
+    Returns:
+        mu_new (dtheta,), Sigma_new (dtheta, dtheta) symmetric positive definite.
+    """
+    mu, Sigma, _ = check_belief(mu, Sigma, gp.dtheta)
+    xs = np.asarray(xs, dtype=float)
+    ys = np.asarray(ys, dtype=float)
+    if xs.ndim != 2 or xs.shape[1] != gp.dx:
+        raise ValueError(f"xs: expected shape (T+1, {gp.dx}), got {xs.shape}")
+    if ys.shape != (xs.shape[0], gp.dy):
+        raise ValueError(
+            f"ys: expected shape ({xs.shape[0]}, {gp.dy}) to match xs {xs.shape}, got {ys.shape}"
+        )
+    if not np.all(np.isfinite(ys)):
+        raise ValueError("ys: contains NaN or Inf")
+    M, Cn, S = trajectory_moments(gp, xs, mu, Sigma, form=form)
+    n = S.shape[0]
+    J = np.zeros((n + gp.dtheta, n + gp.dtheta))
+    J[:n, :n] = S
+    J[n:, :n] = Cn
+    J[:n, n:] = Cn.T
+    J[n:, n:] = Sigma
+    try:
+        L = cholesky(0.5 * (J + J.T), lower=True)
+    except np.linalg.LinAlgError:
+        raise BeliefUpdateError(
+            "joint covariance of theta and the trajectory's observations is not positive definite"
+        ) from None
+    L11, L21, L22 = L[:n, :n], L[n:, :n], L[n:, n:]
+    r = solve_triangular(L11, ys.reshape(-1) - M, lower=True)
+    mu_new = mu + L21 @ r
+    Sigma_new = L22 @ L22.T
+    return mu_new, 0.5 * (Sigma_new + Sigma_new.T)

@@ -1,0 +1,297 @@
+"""Gaussian-process observation model ``y_a = g_a(x, theta) + eps_a``, one GP per output a.
+
+Notation (``MATH.md``):
+
+- Training inputs ``z_i = [x_i; theta_i]``: ``X`` (N, dx), ``Theta`` (N, dtheta), ``Z = [X, Theta]``
+  (N, dz), outputs ``Y`` (N, dy).
+- Kernel ``k_a(z, z') = alpha_a^2 exp(-1/2 (z - z')^T H_a^{-1} (z - z'))`` with
+  ``H_a = diag(ell_a^2)``: ``lengthscales`` ``ell`` (dy, dz) in the order [x..., theta...],
+  ``signal_std`` ``alpha`` (dy,), ``noise_std`` ``sigma`` (dy,) (standard deviations, as PILCO and
+  GPflow store them).
+- ``K_a = [k_a(z_i, z_j)]``, ``L_a = chol(K_a + sigma_a^2 I)``, ``beta_a = (K_a + sigma_a^2 I)^{-1} y_a``
+  by two triangular solves. Zero prior mean (far from the data the mean tends to 0).
+
+Duplicated training inputs are allowed: the noise term ``sigma_a^2 I`` keeps ``K_a + sigma_a^2 I``
+positive definite, and :meth:`GaussianProcess.fit` bounds ``sigma_a`` from below (see there), so
+duplicates act as repeated noisy measurements of the same point.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.optimize import minimize
+
+__all__ = ["GaussianProcess", "GP_FILE_VERSION"]
+
+#: Version of the ``.npz`` layout written by :meth:`GaussianProcess.save`.
+GP_FILE_VERSION = 1
+
+
+def _array(name: str, value, ndim: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{name}: expected a numeric array, got {type(value).__name__}") from e
+    if arr.ndim == 1 and ndim == 2:
+        arr = arr[:, None]
+    if arr.ndim != ndim:
+        raise ValueError(f"{name}: expected a {ndim}-d array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{name}: contains NaN or Inf (first at index {tuple(int(i) for i in bad)})")
+    return arr
+
+
+def sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Squared Euclidean distances between rows: A (n, d), B (m, d) -> (n, m), clipped at 0."""
+    d = np.sum(A**2, 1)[:, None] + np.sum(B**2, 1)[None, :] - 2.0 * A @ B.T
+    return np.maximum(d, 0.0)
+
+
+class GaussianProcess:
+    """Independent GPs, one per output, on inputs ``z = [x; theta]``.
+
+    Args:
+        X: (N, dx) states.  Theta: (N, dtheta) object parameters.  Y: (N, dy) observations.
+        lengthscales: (dy, dx + dtheta) ``ell``, order [x..., theta...].
+        signal_std: (dy,) ``alpha``.  noise_std: (dy,) ``sigma``.
+
+    Attributes:
+        X, Theta, Y, Z: the training data; lengthscales, signal_std, noise_std: hyper-parameters;
+        N, dx, dtheta, dy: sizes; L: (dy, N, N) Cholesky factors of ``K_a + sigma_a^2 I``;
+        beta: (dy, N).
+    """
+
+    def __init__(self, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
+        X = _array("X", X, 2)
+        Theta = _array("Theta", Theta, 2)
+        Y = _array("Y", Y, 2)
+        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
+            raise ValueError(
+                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
+            )
+        if X.shape[0] < 1:
+            raise ValueError("X: no training data")
+        self.X, self.Theta, self.Y = X, Theta, Y
+        self.N, self.dx = X.shape
+        self.dtheta, self.dy = Theta.shape[1], Y.shape[1]
+        self.Z = np.hstack([X, Theta])
+        dz = self.dx + self.dtheta
+        ell = _array("lengthscales", lengthscales, 2)
+        if ell.shape != (self.dy, dz):
+            raise ValueError(f"lengthscales: expected shape ({self.dy}, {dz}), got {ell.shape}")
+        sf = _array("signal_std", signal_std, 1).reshape(-1)
+        sn = _array("noise_std", noise_std, 1).reshape(-1)
+        for nm, a in (("signal_std", sf), ("noise_std", sn)):
+            if a.shape != (self.dy,):
+                raise ValueError(f"{nm}: expected shape ({self.dy},), got {a.shape}")
+        for nm, a in (("lengthscales", ell), ("signal_std", sf), ("noise_std", sn)):
+            if np.any(a <= 0):
+                raise ValueError(f"{nm}: must be > 0, got {a.min():g}")
+        self.lengthscales, self.signal_std, self.noise_std = ell, sf, sn
+        self.L = np.empty((self.dy, self.N, self.N))
+        self.beta = np.empty((self.dy, self.N))
+        for a in range(self.dy):
+            Ka = self.kernel(a, self.Z, self.Z) + sn[a] ** 2 * np.eye(self.N)
+            try:
+                self.L[a] = cholesky(Ka, lower=True)
+            except np.linalg.LinAlgError as e:
+                raise ValueError(
+                    f"K + noise_std^2 I of output {a} is not positive definite (noise_std {sn[a]:g})"
+                ) from e
+            self.beta[a] = cho_solve((self.L[a], True), Y[:, a])
+
+    # ------------------------------------------------------------------ kernel
+    def kernel(self, a: int, Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:
+        """k_a(Z1, Z2): (n, dz), (m, dz) -> (n, m)."""
+        ell = self.lengthscales[a]
+        return self.signal_std[a] ** 2 * np.exp(-0.5 * sqdist(Z1 / ell, Z2 / ell))
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, x, theta) -> tuple[np.ndarray, np.ndarray]:
+        """Latent predictive mean and variance at known (x, theta).
+
+        Args: x (dx,) or (n, dx); theta (dtheta,) or (n, dtheta).
+        Returns: mean, var: (dy,) each, or (n, dy) for a batch. ``var`` excludes the noise.
+        """
+        x = np.asarray(x, float)
+        theta = np.asarray(theta, float)
+        single = x.ndim == 1
+        x2, t2 = np.atleast_2d(x), np.atleast_2d(theta)
+        if x2.shape[1] != self.dx or t2.shape[1] != self.dtheta or x2.shape[0] != t2.shape[0]:
+            raise ValueError(
+                f"x, theta: expected (n, {self.dx}) and (n, {self.dtheta}), got {x.shape}, {theta.shape}"
+            )
+        z = np.hstack([x2, t2])
+        mean = np.empty((z.shape[0], self.dy))
+        var = np.empty((z.shape[0], self.dy))
+        for a in range(self.dy):
+            ks = self.kernel(a, z, self.Z)  # (n, N)
+            mean[:, a] = ks @ self.beta[a]
+            v = solve_triangular(self.L[a], ks.T, lower=True)
+            var[:, a] = np.maximum(self.signal_std[a] ** 2 - np.sum(v**2, 0), 0.0)
+        return (mean[0], var[0]) if single else (mean, var)
+
+    def log_marginal_likelihood(self) -> np.ndarray:
+        """log p(y_a | Z) per output: (dy,)."""
+        out = np.empty(self.dy)
+        for a in range(self.dy):
+            out[a] = (
+                -0.5 * self.Y[:, a] @ self.beta[a]
+                - np.sum(np.log(np.diag(self.L[a])))
+                - 0.5 * self.N * np.log(2 * np.pi)
+            )
+        return out
+
+    # ------------------------------------------------------------------ training
+    @classmethod
+    def fit(
+        cls,
+        X,
+        Theta,
+        Y,
+        restarts: int = 3,
+        seed: int = 0,
+        min_noise_ratio: float = 1e-3,
+        max_iter: int = 300,
+    ) -> GaussianProcess:
+        """Hyper-parameters per output by maximising the log marginal likelihood.
+
+        Optimiser: L-BFGS-B on ``log(ell), log(alpha), log(sigma)`` with analytic gradients; the
+        first start is a data-driven guess (ell = input std, alpha = output std, sigma = alpha/10),
+        the other ``restarts - 1`` are drawn around it from ``numpy.random.default_rng(seed)``.
+
+        Bounds (what keeps ``K + sigma^2 I`` well conditioned):
+        ``ell_d`` in [1e-2, 1e2] x (std of input d) (an input with zero spread, e.g. one object,
+        gets [1e-2, 1e2]); ``alpha`` in [1e-2, 1e2] x std(y_a);
+        ``sigma`` in [min_noise_ratio, 1] x std(y_a), so the signal-to-noise ratio
+        ``alpha/sigma`` is at most 1e2 / min_noise_ratio (1e5 by default) and the condition
+        number of ``K + sigma^2 I`` at most about ``1 + N alpha^2 / sigma^2``.
+        """
+        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
+            raise ValueError(
+                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
+            )
+        if not isinstance(restarts, int) or restarts < 1:
+            raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
+        Z = np.hstack([X, Theta])
+        N, dz = Z.shape
+        dy = Y.shape[1]
+        zstd = Z.std(0)
+        zscale = np.where(zstd > 0, zstd, 1.0)
+        rng = np.random.default_rng(seed)
+        ell = np.empty((dy, dz))
+        sf = np.empty(dy)
+        sn = np.empty(dy)
+        D2 = np.stack([(Z[:, d : d + 1] - Z[:, d : d + 1].T) ** 2 for d in range(dz)])  # (dz, N, N)
+        for a in range(dy):
+            y = Y[:, a]
+            ystd = float(y.std()) if y.std() > 0 else 1.0
+            lo = np.r_[np.log(1e-2 * zscale), np.log(1e-2 * ystd), np.log(min_noise_ratio * ystd)]
+            hi = np.r_[np.log(1e2 * zscale), np.log(1e2 * ystd), np.log(ystd)]
+            guess = np.r_[np.log(zscale), np.log(ystd), np.log(0.1 * ystd)]
+            best = None
+            for r in range(restarts):
+                start = guess if r == 0 else guess + rng.normal(0.0, 1.0, guess.size)
+                start = np.clip(start, lo, hi)
+                res = minimize(
+                    _neg_lml_and_grad,
+                    start,
+                    args=(D2, y),
+                    jac=True,
+                    method="L-BFGS-B",
+                    bounds=list(zip(lo, hi, strict=True)),
+                    options={"maxiter": max_iter},
+                )
+                if np.isfinite(res.fun) and (best is None or res.fun < best.fun):
+                    best = res
+            if best is None:
+                raise ValueError(f"Y[:, {a}]: hyper-parameter fit failed from every start")
+            ell[a] = np.exp(best.x[:dz])
+            sf[a] = np.exp(best.x[dz])
+            sn[a] = np.exp(best.x[dz + 1])
+        return cls(X, Theta, Y, ell, sf, sn)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path) -> None:
+        """Write a versioned ``.npz`` (data and hyper-parameters) atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        os.close(fd)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(
+                    fh,
+                    version=GP_FILE_VERSION,
+                    kind="infoctl.GaussianProcess",
+                    X=self.X,
+                    Theta=self.Theta,
+                    Y=self.Y,
+                    lengthscales=self.lengthscales,
+                    signal_std=self.signal_std,
+                    noise_std=self.noise_std,
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path) -> GaussianProcess:
+        """Read a file written by :meth:`save`; ValueError on another version or a corrupt file."""
+        keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std")
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                if "version" not in f or "kind" not in f or str(f["kind"]) != "infoctl.GaussianProcess":
+                    raise ValueError(f"{path}: not an infoctl GP file")
+                version = int(f["version"])
+                if version != GP_FILE_VERSION:
+                    raise ValueError(
+                        f"{path}: GP file version {version}, this infoctl reads version {GP_FILE_VERSION}"
+                    )
+                missing = [k for k in keys if k not in f]
+                if missing:
+                    raise ValueError(f"{path}: GP file lacks {', '.join(missing)}")
+                arrays = {k: f[k] for k in keys}
+        except ValueError:
+            raise
+        except (OSError, EOFError, KeyError) as e:
+            raise ValueError(f"{path}: cannot read GP file ({e})") from e
+        except Exception as e:  # zipfile.BadZipFile and friends from a corrupted file
+            raise ValueError(f"{path}: corrupted GP file ({type(e).__name__}: {e})") from e
+        return cls(**arrays)
+
+
+def _neg_lml_and_grad(params: np.ndarray, D2: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+    """Negative log marginal likelihood of one output and its gradient in log-parameters.
+
+    params = [log ell (dz), log alpha, log sigma]; D2 (dz, N, N) squared input differences.
+    """
+    dz = D2.shape[0]
+    N = y.size
+    ell2 = np.exp(2 * params[:dz])
+    sf2 = np.exp(2 * params[dz])
+    sn2 = np.exp(2 * params[dz + 1])
+    K = sf2 * np.exp(-0.5 * np.tensordot(1.0 / ell2, D2, axes=1))
+    try:
+        L = cholesky(K + sn2 * np.eye(N), lower=True)
+    except np.linalg.LinAlgError:
+        return np.inf, np.zeros_like(params)
+    alpha = cho_solve((L, True), y)
+    nlml = 0.5 * y @ alpha + np.sum(np.log(np.diag(L))) + 0.5 * N * np.log(2 * np.pi)
+    # dL/dtheta = 1/2 tr((alpha alpha^T - (K + sn2 I)^{-1}) dK/dtheta); the N x N inverse is formed
+    # by Cholesky solves against I because every trace needs all of its entries.
+    W = np.outer(alpha, alpha) - cho_solve((L, True), np.eye(N))
+    grad = np.empty_like(params)
+    for d in range(dz):
+        grad[d] = -0.5 * np.sum(W * K * D2[d]) / ell2[d]
+    grad[dz] = -np.sum(W * K)
+    grad[dz + 1] = -sn2 * np.trace(W)
+    return float(nlml), grad

@@ -1,0 +1,402 @@
+"""Exact predictive moments of y at a known x under a Gaussian belief, and mutual information.
+
+Notation (``MATH.md``, "Predictive moments"): belief ``theta ~ N(mu, Sigma)``; GP a has
+``alpha_a``, ``sigma_a``, ``Hx_a = diag(ell_x,a^2)``, ``Ht_a = diag(ell_t,a^2)``, ``beta_a``;
+``kx_a(x, x_i) = exp(-1/2 (x - x_i)^T Hx_a^{-1} (x - x_i))``.
+
+Every moment is bilinear in the vectors ``kx_a(x) = [kx_a(x, x_i)]_i``; everything else depends
+on the belief and the training set only. With ``P`` the (N, G) map of training points to their G
+distinct x rows and ``k_a(x)`` = kx_a over those G rows (the arm's 675 points have 225 distinct
+x), stacked as the block matrix ``Kx(x) = blockdiag(k_1(x), ..., k_dy(x))`` (dy G, dy):
+
+- ``m(x) = Kx^T v``                       with ``v_a = P^T (beta_a o c_a e_a)``,
+- ``C(x)^T = Kx^T V``                     with ``V_a = P^T (beta_a o c_a e_a (theta_i - mu)^T (Sigma + Ht_a)^{-1} Sigma)``,
+- ``Phi(x, x') = Kx(x)^T (Wm + We) Kx(x') + diag(alpha^2 [exact: kx_a(x, x')] + sigma^2 [s = t])``
+  with the mean part ``Wm_ab = P^T (diag(beta_a) Q_ab diag(beta_b) - (beta_a o c_a e_a)(beta_b o c_b e_b)^T) P``
+  and the epistemic part ``We_aa = -P^T ((K_a + sigma_a^2 I)^{-1} o Q_aa) P``,
+
+where ``c_a e_ai = alpha_a^2 det(Sigma Ht_a^{-1} + I)^{-1/2} exp(-1/2 (theta_i - mu)^T (Sigma + Ht_a)^{-1} (theta_i - mu))``
+(so ``q_ai = c_a e_ai kx_a(x, x_i)``) and ``Q_ab`` is the belief-only factor of
+``Lambda_ab(x, x')_ij = Q_ab,ij kx_a(x, x_i) kx_b(x', x_j)``. ``Q`` is computed once per belief on
+the L distinct training thetas (one per object) and expanded. These belief factors are the
+parameter vector ``p`` of the CasADi Functions, so one symbolic graph serves every belief.
+
+The trace term ``Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa)`` needs the entries of
+``(K_a + sigma_a^2 I)^{-1}``; they are formed once per GP by Cholesky solves against I.
+
+Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
+``I[theta, y | x] = 1/2 logdet Phi - 1/2 logdet(Phi - Ch^T Ch)``
+(``= -1/2 log(det Sigma_joint / (det Phi det Sigma))``: ``Phi - C^T Sigma^{-1} C`` is the Schur
+complement of Sigma in the joint covariance); both log-determinants from an LDL^T factorisation
+of the small (dy, dy) matrices.
+
+Decisions (``MATH.md``): the observation noise ``sigma_a^2`` is part of ``Phi``; the trajectory
+covariance between different samples uses the ``exact`` form (the GP's epistemic
+cross-covariance is kept) by default, the ``paper`` form (epistemic term only for the same sample,
+s = t) behind ``form="paper"``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import cho_solve, cholesky, solve_triangular
+
+from .gp import GaussianProcess
+
+__all__ = [
+    "InformationModel",
+    "BeliefFactors",
+    "information_model",
+    "moments",
+    "cross_covariance",
+    "mutual_information",
+    "trajectory_moments",
+    "check_belief",
+    "FORMS",
+]
+
+FORMS = ("exact", "paper")
+
+
+def check_belief(mu, Sigma, dtheta: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate a belief: returns (mu (dtheta,), Sigma (dtheta, dtheta), chol(Sigma) lower).
+
+    Raises ValueError naming ``mu`` or ``Sigma`` and the shapes when they do not fit, are not
+    finite, or when Sigma is not symmetric positive definite.
+    """
+    mu_a = np.asarray(mu, dtype=float).reshape(-1) if np.ndim(mu) <= 1 else np.asarray(mu, float)
+    if mu_a.shape != (dtheta,):
+        raise ValueError(f"mu: expected shape ({dtheta},), got {np.shape(mu)}")
+    S = np.asarray(Sigma, dtype=float)
+    if S.ndim == 0 and dtheta == 1:
+        S = S.reshape(1, 1)
+    if S.shape != (dtheta, dtheta):
+        raise ValueError(f"Sigma: expected shape ({dtheta}, {dtheta}), got {np.shape(Sigma)}")
+    if not (np.all(np.isfinite(mu_a)) and np.all(np.isfinite(S))):
+        raise ValueError("mu, Sigma: must be finite")
+    if not np.allclose(S, S.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(S).max())):
+        raise ValueError(f"Sigma: not symmetric (max |Sigma - Sigma^T| = {np.abs(S - S.T).max():g})")
+    S = 0.5 * (S + S.T)
+    try:
+        Ls = cholesky(S, lower=True)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"Sigma: not positive definite (eigenvalues {np.linalg.eigvalsh(S)})") from None
+    if np.any(np.diag(Ls) <= 0):
+        raise ValueError("Sigma: not positive definite")
+    return mu_a, S, Ls
+
+
+def _logdet_ldl(A) -> ca.MX:
+    """log det of a small symmetric positive definite CasADi matrix by LDL^T (lower triangle)."""
+    n = A.shape[0]
+    L = [[None] * n for _ in range(n)]
+    d = [None] * n
+    out = 0
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s = s - L[j][k] ** 2 * d[k]
+        d[j] = s
+        out = out + ca.log(s)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * d[k]
+            L[i][j] = s / d[j]
+    return out
+
+
+@dataclass
+class BeliefFactors:
+    """Belief-only factors of the moments (see the module docstring).
+
+    Shapes (n = dy G): ``Wm``, ``We`` (n, n); ``v`` (n,); ``V`` (n, dtheta) (C^T = Kx^T V);
+    ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta) Cholesky factor of Sigma.
+    """
+
+    mu: np.ndarray
+    Sigma: np.ndarray
+    Ls: np.ndarray
+    Wm: np.ndarray
+    We: np.ndarray
+    v: np.ndarray
+    V: np.ndarray
+    Vh: np.ndarray
+
+
+class InformationModel:
+    """Symbolic moments and MI of one GP, with belief factors as a parameter vector.
+
+    Args:
+        gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
+
+    Attributes:
+        G: distinct training x rows; L: distinct training thetas; n = dy G.
+        n_params: length of the parameter vector ``p`` (:meth:`pack`).
+        moments_fn: CasADi Function ``(x (dx,1), p) -> (m (dy,1), Phi (dy,dy), C (dtheta,dy), I)``.
+        mi_fn: CasADi Function ``(x, p) -> I``.
+    """
+
+    def __init__(self, gp: GaussianProcess) -> None:
+        self.gp = gp
+        self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
+        self.Xu, self.xi = np.unique(gp.X, axis=0, return_inverse=True)
+        self.Tu, self.ti = np.unique(gp.Theta, axis=0, return_inverse=True)
+        self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
+        self.G, self.L = self.Xu.shape[0], self.Tu.shape[0]
+        self.n = self.dy * self.G
+        N = gp.N
+        # (N, G) 0/1 map from training points to their distinct x rows.
+        self._P = np.zeros((N, self.G))
+        self._P[np.arange(N), self.xi] = 1.0
+        self.Kinv = np.stack([cho_solve((gp.L[a], True), np.eye(N)) for a in range(self.dy)])
+        self.ellx = gp.lengthscales[:, : self.dx]
+        self.ellt = gp.lengthscales[:, self.dx :]
+        self.diag_const = gp.signal_std**2 + gp.noise_std**2
+        n, dt = self.n, self.dtheta
+        self._sizes = [("Wm", n * n), ("We", n * n), ("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
+        self.n_params = sum(s for _, s in self._sizes)
+        x = ca.MX.sym("x", self.dx)
+        p = ca.MX.sym("p", self.n_params)
+        m, Phi, C, I = self.moments_expr(x, p)
+        self.moments_fn = ca.Function("moments", [x, p], [m, Phi, C, I], ["x", "p"], ["m", "Phi", "C", "I"])
+        self.mi_fn = ca.Function("mi", [x, p], [I], ["x", "p"], ["I"])
+        self._traj_fns: dict = {}
+
+    # ------------------------------------------------------------------ belief factors
+    def factors(self, mu, Sigma) -> BeliefFactors:
+        """Belief-only factors for ``theta ~ N(mu, Sigma)`` (computed once per belief)."""
+        gp = self.gp
+        mu, Sigma, Ls = check_belief(mu, Sigma, self.dtheta)
+        dy, G, dt = self.dy, self.G, self.dtheta
+        Tu, ti, P = self.Tu, self.ti, self._P
+        ce = np.empty((dy, self.L))  # c_a e_a on distinct thetas
+        S_pre = np.empty((dy, self.L, dt))  # rows (theta_l - mu)^T (Sigma + Ht_a)^{-1} Sigma
+        for a in range(dy):
+            Ht = self.ellt[a] ** 2
+            B = cholesky(Sigma + np.diag(Ht), lower=True)
+            dlt = (Tu - mu).T  # (dt, L)
+            sol = cho_solve((B, True), dlt)  # (Sigma + Ht)^{-1} (theta - mu)
+            quad = np.sum(dlt * sol, 0)
+            # det(Sigma Ht^{-1} + I) = det(I + Ls^T Ht^{-1} Ls), symmetric positive definite
+            M = np.eye(dt) + Ls.T @ (Ls / Ht[:, None])
+            logdet = 2 * np.sum(np.log(np.diag(cholesky(M, lower=True))))
+            ce[a] = gp.signal_std[a] ** 2 * np.exp(-0.5 * logdet - 0.5 * quad)
+            S_pre[a] = (Sigma @ sol).T
+        n = self.n
+        Wm = np.zeros((n, n))
+        We = np.zeros((n, n))
+        v = np.zeros(n)
+        V = np.zeros((n, dt))
+        bce = [gp.beta[a] * ce[a][ti] for a in range(dy)]  # beta_a o c_a e_a, (N,)
+        for a in range(dy):
+            sa = slice(a * G, (a + 1) * G)
+            v[sa] = P.T @ bce[a]
+            V[sa] = P.T @ (bce[a][:, None] * S_pre[a][ti])
+        for a in range(dy):
+            sa = slice(a * G, (a + 1) * G)
+            for b in range(a, dy):
+                sb = slice(b * G, (b + 1) * G)
+                Qs = self._Q(a, b, mu, Sigma, Ls)  # (L, L)
+                QN = Qs[np.ix_(ti, ti)]
+                blk = P.T @ ((gp.beta[a][:, None] * QN * gp.beta[b][None, :]) @ P)
+                blk -= np.outer(v[sa], v[sb])
+                Wm[sa, sb] = blk
+                Wm[sb, sa] = blk.T
+                if a == b:
+                    We[sa, sa] = -(P.T @ ((self.Kinv[a] * QN) @ P))
+        Wm = 0.5 * (Wm + Wm.T)
+        We = 0.5 * (We + We.T)
+        Vh = solve_triangular(Ls, V.T, lower=True).T  # V Ls^{-T}
+        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh)
+
+    def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
+        """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
+        gp = self.gp
+        Ha, Hb = self.ellt[a] ** 2, self.ellt[b] ** 2
+        Tu = self.Tu
+        Pab = 1.0 / Ha + 1.0 / Hb  # Ht_a^{-1} + Ht_b^{-1} (diagonal)
+        M = np.eye(self.dtheta) + Ls.T @ (Ls * Pab[None, :].T)
+        logdet = 2 * np.sum(np.log(np.diag(cholesky(M, lower=True))))
+        Hs = Ha + Hb
+        dth = Tu[:, None, :] - Tu[None, :, :]  # (L, L, dt)
+        e1 = np.sum(dth**2 / Hs, -1)
+        tbar = (Hb / Hs) * Tu[:, None, :] + (Ha / Hs) * Tu[None, :, :]  # (L, L, dt)
+        R = np.diag(1.0 / Pab) + Sigma
+        Rc = cholesky(R, lower=True)
+        dm = (tbar - mu).reshape(-1, self.dtheta).T
+        e2 = np.sum(dm * cho_solve((Rc, True), dm), 0).reshape(self.L, self.L)
+        return gp.signal_std[a] ** 2 * gp.signal_std[b] ** 2 * np.exp(-0.5 * logdet - 0.5 * e1 - 0.5 * e2)
+
+    def pack(self, fac: BeliefFactors) -> np.ndarray:
+        """The parameter vector p (n_params,) of the CasADi Functions (column-major blocks)."""
+        return np.concatenate(
+            [fac.Wm.ravel("F"), fac.We.ravel("F"), fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")]
+        )
+
+    def _unpack(self, p):
+        out, k = {}, 0
+        n, dt = self.n, self.dtheta
+        shapes = {"Wm": (n, n), "We": (n, n), "v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}
+        for name, size in self._sizes:
+            out[name] = ca.reshape(p[k : k + size], *shapes[name])
+            k += size
+        return out
+
+    # ------------------------------------------------------------------ symbolic graph
+    def _kx_sym(self, a: int, x):
+        """kx_a over the G distinct training x rows: (G, 1) for x (dx, 1)."""
+        Xs = ca.DM(self.Xu / self.ellx[a])
+        xs = x / ca.DM(self.ellx[a])
+        d2 = ca.sum2((Xs - ca.repmat(xs.T, self.G, 1)) ** 2)
+        return ca.exp(-0.5 * d2)
+
+    def moments_expr(self, x, p):
+        """Symbolic (m (dy,1), Phi (dy,dy), C (dtheta,dy), I) in x (dx,1) and p (n_params,1).
+
+        Build this inline into a cost so that derivatives are taken with respect to x only.
+        """
+        q = self._unpack(p)
+        Kx = ca.diagcat(*[self._kx_sym(a, x) for a in range(self.dy)])  # (n, dy)
+        W = q["Wm"] + q["We"]
+        Phi = ca.mtimes(Kx.T, ca.mtimes(W, Kx)) + ca.diag(ca.DM(self.diag_const))
+        Phi = 0.5 * (Phi + Phi.T)
+        m = ca.mtimes(Kx.T, q["v"])
+        ChT = ca.mtimes(Kx.T, q["Vh"])  # (dy, dtheta) = (Ls^{-1} C)^T
+        C = ca.mtimes(q["Ls"], ChT.T)
+        I = 0.5 * (_logdet_ldl(Phi) - _logdet_ldl(Phi - ca.mtimes(ChT, ChT.T)))
+        return m, Phi, C, I
+
+    def mi_expr(self, x, p):
+        """Symbolic I[theta, y | x] (nats) in x (dx,1) and p (n_params,1)."""
+        return self.moments_expr(x, p)[3]
+
+    def trajectory_fn(self, n_samples: int, form: str = "exact") -> ca.Function:
+        """CasADi Function ``(Xt (dx, n_samples), p) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
+
+        Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``S``
+        includes the observation noise on its diagonal.
+        """
+        if form not in FORMS:
+            raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
+        key = (n_samples, form)
+        if key in self._traj_fns:
+            return self._traj_fns[key]
+        dy, dx, nt = self.dy, self.dx, n_samples
+        Xt = ca.MX.sym("Xt", dx, nt)
+        p = ca.MX.sym("p", self.n_params)
+        q = self._unpack(p)
+        blocks, kxx = [], []
+        for a in range(dy):
+            Xs = ca.DM(self.Xu / self.ellx[a])
+            Ts = Xt / ca.repmat(ca.DM(self.ellx[a]), 1, nt)
+            d2 = (
+                ca.repmat(ca.DM(np.sum((self.Xu / self.ellx[a]) ** 2, 1)), 1, nt)
+                + ca.repmat(ca.sum1(Ts**2), self.G, 1)
+                - 2 * ca.mtimes(Xs, Ts)
+            )
+            blocks.append(ca.exp(-0.5 * ca.fmax(d2, 0)))  # (G, nt)
+            t2 = ca.sum1(Ts**2)
+            dd = ca.repmat(t2.T, 1, nt) + ca.repmat(t2, nt, 1) - 2 * ca.mtimes(Ts.T, Ts)
+            kxx.append(ca.exp(-0.5 * ca.fmax(dd, 0)))  # (nt, nt)
+        Kbig = ca.diagcat(*blocks)  # (n, dy nt), columns output-major: a nt + t
+        perm = [a * nt + t for t in range(nt) for a in range(dy)]  # to time-major: t dy + a
+        Kbig = Kbig[:, perm]
+        M = ca.mtimes(Kbig.T, q["v"])
+        Cn = ca.mtimes(q["Ls"], ca.mtimes(Kbig.T, q["Vh"]).T)
+        S = ca.mtimes(Kbig.T, ca.mtimes(q["Wm"], Kbig))
+        Se = ca.mtimes(Kbig.T, ca.mtimes(q["We"], Kbig))
+        noise = np.tile(self.gp.noise_std**2, nt)
+        sig2 = self.gp.signal_std**2
+        if form == "exact":
+            for a in range(dy):
+                E = np.zeros((dy, dy))
+                E[a, a] = sig2[a]
+                Se = Se + ca.kron(kxx[a], ca.DM(E))
+        else:
+            mask = np.kron(np.eye(nt), np.ones((dy, dy)))
+            Se = Se * ca.DM(mask) + ca.diag(ca.DM(np.tile(sig2, nt)))
+        S = S + Se + ca.diag(ca.DM(noise))
+        S = 0.5 * (S + S.T)
+        fn = ca.Function("trajectory_moments", [Xt, p], [M, Cn, S], ["Xt", "p"], ["M", "Cn", "S"])
+        self._traj_fns[key] = fn
+        return fn
+
+    # ------------------------------------------------------------------ numeric evaluation
+    def check_x(self, x, name: str = "x") -> np.ndarray:
+        arr = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else np.asarray(x, float)
+        if arr.shape != (self.dx,):
+            raise ValueError(f"{name}: expected shape ({self.dx},), got {np.shape(x)}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: must be finite")
+        return arr
+
+    def check_xs(self, xs, name: str = "xs") -> np.ndarray:
+        arr = np.asarray(xs, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != self.dx or arr.shape[0] < 1:
+            raise ValueError(f"{name}: expected shape (n, {self.dx}), got {np.shape(xs)}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name}: must be finite")
+        return arr
+
+
+def information_model(gp: GaussianProcess) -> InformationModel:
+    """The (cached) :class:`InformationModel` of a GP: built once per GP object."""
+    model = getattr(gp, "_information_model", None)
+    if model is None:
+        model = InformationModel(gp)
+        gp._information_model = model
+    return model
+
+
+def _params(gp, mu, Sigma) -> tuple[InformationModel, np.ndarray]:
+    model = information_model(gp)
+    return model, model.pack(model.factors(mu, Sigma))
+
+
+def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact moments of y at known x under theta ~ N(mu, Sigma).
+
+    Args: x (dx,), mu (dtheta,), Sigma (dtheta, dtheta) symmetric positive definite.
+    Returns: m (dy,), Phi (dy, dy) including the observation noise, C (dtheta, dy) = Cov[theta, y].
+    """
+    model, p = _params(gp, mu, Sigma)
+    x = model.check_x(x)
+    m, Phi, C, _ = model.moments_fn(x, p)
+    return np.asarray(m).reshape(-1), np.asarray(Phi), np.asarray(C).reshape(model.dtheta, model.dy)
+
+
+def mutual_information(gp: GaussianProcess, x, mu, Sigma) -> float:
+    """I[theta, y | x] in nats, for x (dx,), mu (dtheta,), Sigma (dtheta, dtheta)."""
+    model, p = _params(gp, mu, Sigma)
+    x = model.check_x(x)
+    return float(model.mi_fn(x, p))
+
+
+def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact") -> np.ndarray:
+    """Phi(x, x2) (dy, dy) between the observations at two samples, without observation noise.
+
+    ``form="exact"`` keeps the GP's epistemic cross-covariance; ``"paper"`` drops it (the paper's
+    delta_xx'). Both treat x and x2 as two different samples.
+    """
+    model, p = _params(gp, mu, Sigma)
+    xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
+    _, _, S = model.trajectory_fn(2, form)(xs.T, p)
+    dy = model.dy
+    return np.asarray(S)[:dy, dy:]
+
+
+def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
+    """Stacked moments of a trajectory's observations.
+
+    Args: xs (n, dx); mu (dtheta,); Sigma (dtheta, dtheta).
+    Returns: M (n dy,), Cn (dtheta, n dy), S (n dy, n dy), time-major ``[y_0; y_1; ...]``,
+    S with the observation noise.
+    """
+    model, p = _params(gp, mu, Sigma)
+    xs = model.check_xs(xs)
+    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p)
+    return np.asarray(M).reshape(-1), np.asarray(Cn), np.asarray(S)
