@@ -1,0 +1,305 @@
+"""Tests of infoctl.shooting.solve_ipopt against independent references (never wall time).
+
+Shapes: xs (T+1, nx), us (T, nu), K (T, nu, nx), as in infoctl.ocp.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from infoctl.ocp import OCP, STATUSES
+from infoctl.shooting import IPOPT_STATUS, map_status, solve_ipopt
+
+# ---------------------------------------------------------------------------- problems
+
+
+def double_integrator(T: int = 30, umax: float = 0.5, x_min=None, x_max=None, x0=(1.0, 0.0)) -> OCP:
+    """The conformance problem: dt = 0.1, |u| <= umax."""
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u[0])
+    l = 0.5 * (x[0] ** 2 + 0.1 * x[1] ** 2 + 0.01 * u[0] ** 2)
+    h = 5 * (x[0] ** 2 + x[1] ** 2)
+    return OCP(x, u, f, l, h, x0=list(x0), horizon=T, u_min=[-umax], u_max=[umax], x_min=x_min, x_max=x_max)
+
+
+def pendulum(T: int = 60, umax: float = 5.0) -> OCP:
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    f = ca.vertcat(x[0] + 0.05 * x[1], x[1] + 0.05 * (-9.81 * ca.sin(x[0]) + u))
+    h = 100 * ((x[0] - ca.pi) ** 2 + x[1] ** 2)
+    return OCP(x, u, f, 0.01 * u**2, h, x0=[0, 0], horizon=T, u_min=[-umax], u_max=[umax])
+
+
+def lqr_data(nx: int = 3, nu: int = 2, seed: int = 1):
+    """A random stabilisable LQR instance with a cross term: (A, B, Q, R, S, Qf, x0)."""
+    rng = np.random.default_rng(seed)
+    A = np.eye(nx) + 0.1 * rng.standard_normal((nx, nx))
+    B = 0.3 * rng.standard_normal((nx, nu))
+    M = rng.standard_normal((nx, nx))
+    Q = M @ M.T / nx + 0.1 * np.eye(nx)
+    R = np.diag(rng.uniform(0.5, 1.5, nu))
+    # Small enough that [[Q, S'], [S, R]] stays positive definite (a convex problem).
+    S = 0.05 * rng.standard_normal((nu, nx))
+    Qf = 5 * np.eye(nx)
+    x0 = rng.standard_normal(nx)
+    return A, B, Q, R, S, Qf, x0
+
+
+def lqr_ocp(A, B, Q, R, S, Qf, x0, T: int) -> OCP:
+    nx, nu = B.shape
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    l = 0.5 * ca.bilin(ca.DM(Q), x, x) + 0.5 * ca.bilin(ca.DM(R), u, u) + ca.bilin(ca.DM(S), u, x)
+    return OCP(
+        x, u, ca.mtimes(ca.DM(A), x) + ca.mtimes(ca.DM(B), u), l, 0.5 * ca.bilin(ca.DM(Qf), x, x), x0, T
+    )
+
+
+def riccati(A, B, Q, R, S, Qf, x0, T: int):
+    """Independent finite-horizon discrete Riccati recursion: (xs, us, K (T, nu, nx), J*)."""
+    nx, nu = B.shape
+    P = Qf.copy()
+    K = np.zeros((T, nu, nx))
+    for t in range(T - 1, -1, -1):
+        H = R + B.T @ P @ B
+        G = S + B.T @ P @ A
+        K[t] = -np.linalg.solve(H, G)
+        P = Q + A.T @ P @ A + G.T @ K[t]
+        P = 0.5 * (P + P.T)
+    xs = np.zeros((T + 1, nx))
+    us = np.zeros((T, nu))
+    xs[0] = x0
+    for t in range(T):
+        us[t] = K[t] @ xs[t]
+        xs[t + 1] = A @ xs[t] + B @ us[t]
+    return xs, us, K, 0.5 * x0 @ P @ x0
+
+
+# ---------------------------------------------------------------------------- accuracy
+
+
+def test_lqr_matches_riccati_including_gains():
+    T = 25
+    data = lqr_data()
+    ocp = lqr_ocp(*data, T)
+    xs_ref, us_ref, K_ref, J_ref = riccati(*data, T)
+    s = solve_ipopt(ocp)
+    assert s.status == "converged" and s.solver == "ipopt" and s.message == "Solve_Succeeded"
+    assert s.x.shape == (T + 1, 3) and s.u.shape == (T, 2) and s.K.shape == (T, 2, 3)
+    np.testing.assert_allclose(s.u, us_ref, atol=1e-6)
+    np.testing.assert_allclose(s.x, xs_ref, atol=1e-6)
+    np.testing.assert_allclose(s.K, K_ref, atol=1e-6)
+    assert abs(s.cost - J_ref) < 1e-6 * max(1.0, abs(J_ref))
+    assert s.cost == pytest.approx(ocp.cost(s.x, s.u), abs=1e-12)
+    assert s.constraint_violation < 1e-8
+    assert s.cost_history[-1] == pytest.approx(s.cost, abs=1e-6)
+    assert len(s.cost_history) == s.iterations + 1
+    assert set(s.timings) == {"build", "solve", "gains"}
+
+
+def test_box_double_integrator_bounds_active_and_respected():
+    ocp = double_integrator()
+    s = solve_ipopt(ocp, u_init=np.zeros((30, 1)))
+    assert s.status == "converged"
+    assert np.all(s.u <= 0.5 + 1e-8) and np.all(s.u >= -0.5 - 1e-8)
+    assert s.info["u_violation_before_clip"] <= 1e-8
+    # Active set from IPOPT's bound multipliers (an interior point leaves active inputs up to
+    # ~1e-6 inside their bound, so distance alone does not classify them).
+    lam_u = s.info["lam_x"][2 * 31 :]
+    active = np.abs(lam_u) > 1e-6
+    assert active.sum() >= 5, "the bound should be active on several steps"
+    assert np.all(np.abs(np.abs(s.u[active, 0]) - 0.5) < 1e-5)
+    # lam_x has the sign of the bound pushing back: negative at the lower, positive at the upper.
+    assert np.all(np.sign(lam_u[active]) == np.sign(s.u[active, 0]))
+    # Gains: clamped inputs have zero rows (as iLQR), free inputs feed back on the state.
+    assert np.all(s.K[active] == 0.0)
+    assert np.all(np.abs(s.K[~active]).sum(axis=(1, 2)) > 1e-3)
+    # Optimality, independently of IPOPT: no feasible perturbation lowers J.
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        du = 1e-3 * rng.standard_normal((30, 1))
+        u2 = np.clip(s.u + du, -0.5, 0.5)
+        assert ocp.cost(ocp.rollout(u2), u2) >= s.cost - 1e-9
+
+
+def test_limited_memory_hessian_reaches_the_same_cost():
+    ocp = double_integrator()
+    exact = solve_ipopt(ocp)
+    lbfgs = solve_ipopt(ocp, hessian="limited-memory")
+    assert lbfgs.status == "converged"
+    assert lbfgs.cost == pytest.approx(exact.cost, rel=1e-6)
+
+
+def test_pendulum_swing_up_with_input_limit_reaches_the_top():
+    ocp = pendulum()
+    s = solve_ipopt(ocp)
+    assert s.status == "converged"
+    assert abs(s.x[-1, 0] - np.pi) < 0.05 and abs(s.x[-1, 1]) < 0.1
+    assert np.abs(s.u).max() <= 5 + 1e-8
+    assert np.abs(s.u).max() > 5 - 1e-4, "the limit (below m g l) must be active to swing up"
+    # The plan is dynamically consistent: the model's own rollout of u gives the same states.
+    np.testing.assert_allclose(ocp.rollout(s.u), s.x, atol=1e-6)
+
+
+def test_state_bounds_are_respected_with_x0_on_the_bound():
+    # Velocity limited to [-0.3, 0.3] and position >= 0 with x0 = (0, 0) on the position bound:
+    # without the bounds the optimal plan overshoots below 0 and exceeds the velocity limit.
+    free = double_integrator(T=40, umax=5.0, x0=(1.0, 0.0))
+    s_free = solve_ipopt(free)
+    assert s_free.x[:, 1].min() < -0.35 and s_free.x[:, 0].min() < -1e-3
+    bounded = double_integrator(T=40, umax=5.0, x_min=[0.0, -0.3], x_max=[np.inf, 0.3], x0=(1.0, 0.0))
+    s = solve_ipopt(bounded)
+    assert s.status == "converged"
+    assert s.x[1:, 1].min() >= -0.3 - 1e-8 and s.x[1:, 0].min() >= -1e-8
+    assert s.x[1:, 1].min() < -0.3 + 1e-6, "the velocity bound should be active"
+    assert s.constraint_violation <= 1e-8
+    assert s.cost > s_free.cost
+    # x0 exactly on a bound (position 0, velocity 0): x_1 is forced onto it by the dynamics.
+    on_bound = double_integrator(T=20, umax=1.0, x_min=[0.0, -0.3], x_max=[2.0, 0.3], x0=(0.0, 0.0))
+    s0 = solve_ipopt(on_bound)
+    assert s0.status == "converged" and s0.constraint_violation <= 1e-8
+    np.testing.assert_array_equal(s0.x[0], [0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------- statuses
+
+
+def test_nan_initial_guess_fails_cleanly():
+    ocp = double_integrator()
+    u = np.zeros((30, 1))
+    u[7] = np.nan
+    s = solve_ipopt(ocp, u_init=u)
+    assert s.status == "failed" and "u_init" in s.message and "t=7" in s.message
+    assert s.iterations == 0 and s.x.shape == (31, 2) and s.K.shape == (30, 1, 2)
+
+
+def test_nan_in_the_model_at_the_initial_guess_fails_cleanly():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u)
+    # log of a negative position at the guess (x0 = -1): the running cost is NaN.
+    ocp = OCP(x, u, f, ca.log(x[0]) + u**2, ca.sumsqr(x), x0=[-1.0, 0.0], horizon=10, u_min=-1, u_max=1)
+    s = solve_ipopt(ocp)
+    assert s.status == "failed" and "running cost" in s.message and "t=0" in s.message
+    # A finite cost with NaN derivatives (norm at 0) is named too, before IPOPT sees it.
+    ocp2 = OCP(x, u, f, ca.norm_2(x) + u**2, ca.sumsqr(x), x0=[0.0, 0.0], horizon=10, u_min=-1, u_max=1)
+    s2 = solve_ipopt(ocp2)
+    assert s2.status == "failed" and "derivative" in s2.message
+
+
+def test_max_iter_reports_max_iterations():
+    s = solve_ipopt(pendulum(), max_iter=2)
+    assert s.status == "max_iterations" and s.message == "Maximum_Iterations_Exceeded"
+    assert s.iterations == 2 and np.all(np.isfinite(s.x)) and np.abs(s.u).max() <= 5 + 1e-8
+
+
+def test_casadi_error_returns_failed_with_the_last_iterate():
+    ocp = double_integrator()
+    solve_ipopt(ocp)  # builds the cached solver
+
+    class Boom:
+        def __call__(self, **kwargs):
+            raise RuntimeError("Error in Function::call\nsomething broke inside")
+
+    (entry,) = ocp._cache["shooting"].values()
+    entry["solver"] = Boom()
+    s = solve_ipopt(ocp, u_init=0.1 * np.ones((30, 1)))
+    assert s.status == "failed" and "something broke inside" in s.message
+    np.testing.assert_allclose(s.u, 0.1)  # no iterate recorded: the initial guess is returned
+
+
+def test_status_mapping_covers_ipopt_and_unknowns():
+    assert set(IPOPT_STATUS.values()) <= set(STATUSES)
+    assert map_status("Solve_Succeeded") == "converged"
+    assert map_status("Solved_To_Acceptable_Level") == "converged"
+    assert map_status("Maximum_CpuTime_Exceeded") == "max_iterations"
+    assert map_status("Infeasible_Problem_Detected") == "infeasible"
+    assert map_status("Diverging_Iterates") == "diverged"
+    assert map_status("Invalid_Number_Detected") == "failed"
+    assert map_status("something new") == "failed"
+
+
+def test_infeasible_state_bounds_are_not_converged():
+    # Position must stay in [0.9, 1.1] but the inputs cannot stop the initial velocity 2 in time.
+    ocp = double_integrator(T=10, umax=0.1, x_min=[0.9, -10], x_max=[1.1, 10], x0=(1.0, 2.0))
+    s = solve_ipopt(ocp, max_iter=200)
+    assert s.status in ("infeasible", "failed") and s.status != "converged"
+    assert s.constraint_violation > 1e-3
+
+
+# ---------------------------------------------------------------------------- interface
+
+
+def test_input_validation_names_the_argument():
+    ocp = double_integrator()
+    with pytest.raises(ValueError, match=r"u_init.*\(30, 1\)"):
+        solve_ipopt(ocp, u_init=np.zeros((29, 1)))
+    with pytest.raises(ValueError, match=r"x_init.*\(31, 2\).*\(30, 2\)"):
+        solve_ipopt(ocp, x_init=np.zeros((30, 2)))
+    with pytest.raises(ValueError, match="hessian"):
+        solve_ipopt(ocp, hessian="bfgs")
+
+
+def test_warm_start_from_a_solution():
+    ocp = double_integrator()
+    cold = solve_ipopt(ocp)
+    # x_init only: inputs default to zeros, states from the given trajectory.
+    from_x = solve_ipopt(ocp, x_init=cold.x)
+    assert from_x.status == "converged" and from_x.cost == pytest.approx(cold.cost, rel=1e-8)
+    warm = solve_ipopt(ocp.with_x0([1.0, 0.01]), u_init=cold.u, x_init=cold.x, warm_start=cold)
+    assert warm.status == "converged" and warm.iterations < cold.iterations
+    ref = solve_ipopt(ocp.with_x0([1.0, 0.01]))
+    assert warm.cost == pytest.approx(ref.cost, rel=1e-7)
+    with pytest.raises(ValueError, match="warm_start"):
+        solve_ipopt(double_integrator(T=10), warm_start=cold)
+
+
+def _tracking(target_symbol, xtype=ca.SX):
+    x, u = xtype.sym("x", 2), xtype.sym("u")
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u)
+    l = (x[0] - target_symbol) ** 2 + 0.1 * u**2
+    return x, u, f, l, 10 * (x[0] - target_symbol) ** 2 + x[1] ** 2
+
+
+def test_solver_built_once_and_reused_across_parameters():
+    p = ca.SX.sym("p")
+    x, u, f, l, h = _tracking(p)
+    base = OCP(x, u, f, l, h, x0=[0, 0], horizon=30, u_min=-1, u_max=1, p=p, p_value=[0.0])
+    a, b = base.with_parameters([1.0]), base.with_parameters([-0.5])
+    sa, sb = solve_ipopt(a), solve_ipopt(b)
+    assert sa.info["built"] and not sb.info["built"] and sb.timings["build"] == 0.0
+    assert len(base._cache["shooting"]) == 1 and a._cache is base._cache is b._cache
+    assert sa.status == sb.status == "converged"
+    # Right answers: each equals the solve of a separately built problem with p baked in.
+    for s, pv in ((sa, 1.0), (sb, -0.5)):
+        xs_, us_, fs_, ls_, hs_ = _tracking(pv)
+        ref = solve_ipopt(OCP(xs_, us_, fs_, ls_, hs_, x0=[0, 0], horizon=30, u_min=-1, u_max=1))
+        np.testing.assert_allclose(s.u, ref.u, atol=1e-6)
+        assert s.cost == pytest.approx(ref.cost, rel=1e-8)
+    assert abs(sa.x[-1, 0] - 1.0) < 0.1 and abs(sb.x[-1, 0] + 0.5) < 0.1
+
+
+def test_expand_falls_back_on_mx_models_that_do_not_expand():
+    # An MX model with a linear solve in a parameter matrix (no SX form) and its SX twin.
+    xm, um, pm = ca.MX.sym("x", 2), ca.MX.sym("u"), ca.MX.sym("p", 4)
+    fm = xm + 0.1 * ca.solve(ca.reshape(pm, 2, 2), ca.vertcat(xm[1], um))
+    lm, hm = 0.5 * ca.sumsqr(xm) + 0.05 * um**2, 5 * ca.sumsqr(xm)
+    A = np.array([[2.0, 0.3], [0.1, 1.5]])
+    mx = OCP(xm, um, fm, lm, hm, x0=[1, 0], horizon=20, u_min=-1, u_max=1, p=pm, p_value=A.ravel(order="F"))
+    s = solve_ipopt(mx)
+    assert s.status == "converged" and not s.info["expanded"] and s.info["expand_error"]
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    fs = x + 0.1 * ca.mtimes(ca.DM(np.linalg.inv(A)), ca.vertcat(x[1], u))
+    sx = OCP(
+        x, u, fs, 0.5 * ca.sumsqr(x) + 0.05 * u**2, 5 * ca.sumsqr(x), x0=[1, 0], horizon=20, u_min=-1, u_max=1
+    )
+    r = solve_ipopt(sx)
+    assert r.info["expanded"]
+    np.testing.assert_allclose(s.u, r.u, atol=1e-6)
+    np.testing.assert_allclose(s.K, r.K, atol=1e-6)
+    # Expandable MX (mtimes, elementwise) is expanded; expand=False is honoured.
+    assert solve_ipopt(mx, expand=False).info["expanded"] is False
+    xe, ue = ca.MX.sym("x", 2), ca.MX.sym("u")
+    fe = xe + 0.1 * ca.mtimes(ca.DM(np.linalg.inv(A)), ca.vertcat(xe[1], ue))
+    mxe = OCP(xe, ue, fe, 0.5 * ca.sumsqr(xe) + 0.05 * ue**2, 5 * ca.sumsqr(xe), [1, 0], 20, -1, 1)
+    se = solve_ipopt(mxe)
+    assert se.info["expanded"] and se.cost == pytest.approx(r.cost, rel=1e-8)
