@@ -194,19 +194,41 @@ def backward_pass(
     Vx = np.asarray(d.hx, dtype=float).copy()
     Vxx = np.asarray(d.hxx, dtype=float).copy()
     eye = reg * np.eye(nu)
+    # Per-stage numpy calls on tiny matrices are overhead-bound: transpose once, and carry
+    # [Qu | Qux] as one (nu, 1+nx) block so each stage does one solve.
+    fxT = d.fx.transpose(0, 2, 1)
+    fuT = d.fu.transpose(0, 2, 1)
+    lu_lux = np.concatenate([d.lu[:, :, None], d.lux], axis=2)
     with np.errstate(all="ignore"):
         for t in range(T - 1, -1, -1):
-            fx, fu = d.fx[t], d.fu[t]
-            Qx = d.lx[t] + fx.T @ Vx
-            Qu = d.lu[t] + fu.T @ Vx
-            VxxFx = Vxx @ fx
-            Qxx = d.lxx[t] + fx.T @ VxxFx
-            Qux = d.lux[t] + fu.T @ VxxFx
-            Quu = d.luu[t] + fu.T @ Vxx @ fu
-            if not (np.all(np.isfinite(Quu)) and np.all(np.isfinite(Qux)) and np.all(np.isfinite(Qu))):
-                return None
+            VxxFx = Vxx @ d.fx[t]
+            Qx = d.lx[t] + fxT[t] @ Vx
+            Qxx = d.lxx[t] + fxT[t] @ VxxFx
+            QuQux = lu_lux[t] + fuT[t] @ np.column_stack([Vx, VxxFx])
+            Qu, Qux = QuQux[:, 0], QuQux[:, 1:]
+            Quu = d.luu[t] + fuT[t] @ Vxx @ d.fu[t]
             QuuF = Quu + eye
-            if bounded:
+            try:
+                np.linalg.cholesky(QuuF)  # the positive-definiteness test
+                sol = -np.linalg.solve(QuuF, QuQux)
+            except np.linalg.LinAlgError:
+                sol = None
+            if sol is not None:
+                # Unconstrained Newton step first: when it stays inside the box it is the box-QP's
+                # solution with every input free, at a fraction of the projected-Newton cost.
+                kt = sol[:, 0]
+                unew = us[t] + kt
+                if not bounded or np.all((unew > u_min) & (unew < u_max)):
+                    K[t] = sol[:, 1:]
+                elif nu == 1:
+                    # One input with positive curvature: the box-QP solution is the clipped Newton
+                    # step, clamped (so no feedback) at the bound.
+                    kt = np.minimum(np.maximum(kt, u_min - us[t]), u_max - us[t])
+                else:
+                    sol = None
+            if sol is None:
+                if not bounded or not np.all(np.isfinite(QuQux)) or not np.all(np.isfinite(QuuF)):
+                    return None
                 warm = k_warm[t] if k_warm is not None else (k[t + 1] if t + 1 < T else np.zeros(nu))
                 res = boxqp(QuuF, Qu, u_min - us[t], u_max - us[t], warm)
                 if res.status < 1:
@@ -214,21 +236,487 @@ def backward_pass(
                 kt = res.x
                 if res.chol is not None:
                     K[t][res.free] = -_chol_solve(res.chol, Qux[res.free])
-            else:
-                try:
-                    L = np.linalg.cholesky(QuuF)
-                except np.linalg.LinAlgError:
-                    return None
-                sol = -_chol_solve(L, np.column_stack([Qu, Qux]))
-                kt = sol[:, 0]
-                K[t] = sol[:, 1:]
             k[t] = kt
             Kt = K[t]
+            Quuk = Quu @ kt
             dV[0] += kt @ Qu
-            dV[1] += 0.5 * kt @ Quu @ kt
-            Vx = Qx + Kt.T @ (Quu @ kt) + Kt.T @ Qu + Qux.T @ kt
-            Vxx = Qxx + Kt.T @ Quu @ Kt + Kt.T @ Qux + Qux.T @ Kt
+            dV[1] += 0.5 * kt @ Quuk
+            Vx = Qx + Kt.T @ (Quuk + Qu) + Qux.T @ kt
+            Vxx = Qxx + Kt.T @ (Quu @ Kt + Qux) + Qux.T @ Kt
             Vxx = 0.5 * (Vxx + Vxx.T)
     if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
         return None
     return k, K, dV
+
+
+# ---------------------------------------------------------------------------------------- solver
+_DEFAULTS: dict[str, object] = {
+    "max_iter": 500,
+    "tol_fun": 1e-7,
+    "tol_grad": 1e-4,
+    "lambda_init": 1.0,
+    "dlambda_init": 1.0,
+    "lambda_factor": 1.6,
+    "lambda_min": 1e-6,
+    "lambda_max": 1e10,
+    "lambda_grad": 1e-5,
+    "z_min": 0.0,
+    "alphas": tuple(10.0 ** np.linspace(0.0, -3.0, 11)),
+    "state_tol": 1e-4,
+    "mu_al_init": 1.0,
+    "mu_al_factor": 10.0,
+    "mu_al_max": 1e10,
+    "al_decrease": 0.25,
+    "al_max_outer": 20,
+    "final_gains": True,
+}
+
+#: Tassa's MATLAB option names, accepted as aliases.
+_ALIASES = {
+    "maxIter": "max_iter",
+    "tolFun": "tol_fun",
+    "tolGrad": "tol_grad",
+    "lambda": "lambda_init",
+    "dlambda": "dlambda_init",
+    "lambdaFactor": "lambda_factor",
+    "lambdaMin": "lambda_min",
+    "lambdaMax": "lambda_max",
+    "zMin": "z_min",
+    "Alpha": "alphas",
+}
+
+
+def _options(given: dict) -> dict:
+    opt = dict(_DEFAULTS)
+    for key, value in given.items():
+        name = _ALIASES.get(key, key)
+        if name not in _DEFAULTS:
+            valid = ", ".join(sorted(_DEFAULTS))
+            raise TypeError(f"solve_ilqr: unknown option {key!r} (valid: {valid})")
+        opt[name] = value
+    if int(opt["max_iter"]) < 1:
+        raise ValueError(f"max_iter: expected an integer >= 1, got {opt['max_iter']!r}")
+    opt["max_iter"] = int(opt["max_iter"])
+    opt["alphas"] = tuple(float(a) for a in np.atleast_1d(np.asarray(opt["alphas"], dtype=float)))
+    if not opt["alphas"] or min(opt["alphas"]) <= 0:
+        raise ValueError(f"alphas: expected positive step sizes, got {opt['alphas']!r}")
+    return opt
+
+
+def _forward_function(ocp: OCP) -> ca.Function:
+    """One CasADi Function for the whole closed-loop forward pass, built once per problem.
+
+    ``fw(x0 (nx,), U (nu, T), X (nx, T), k (nu, T), Kv (nu*nx, T), alpha, p, u_min, u_max)
+    -> (X_new[1..T] (nx, T), U_new (nu, T))`` with ``Kv[:, t]`` the column-major ``K[t]``.
+    """
+
+    def make() -> ca.Function:
+        nx, nu, npar = ocp.nx, ocp.nu, ocp.np
+        x, ur, xr = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("xref", nx)
+        k, Kv, alpha = ca.MX.sym("k", nu), ca.MX.sym("K", nu * nx), ca.MX.sym("alpha")
+        p, lo, hi = ca.MX.sym("p", npar), ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
+        un = ca.fmin(ca.fmax(ur + alpha * k + ca.reshape(Kv, nu, nx) @ (x - xr), lo), hi)
+        step = ca.Function("ilqr_step", [x, ur, xr, k, Kv, alpha, p, lo, hi], [ocp.f(x, un, p), un])
+        try:
+            # SX evaluation avoids MX's per-node overhead on the small models we roll out.
+            step = step.expand()
+        except RuntimeError:
+            pass
+        # One C-level loop over t per rollout instead of T Python calls into CasADi.
+        return step.mapaccum("ilqr_forward", ocp.horizon)
+
+    return ocp._mapped("ilqr_forward", make)
+
+
+class _AugmentedLagrangian:
+    """PHR augmented Lagrangian of the state box on x_1..x_T (x_0 is given and not constrained).
+
+    With ``g = x - x_max`` (upper) and ``g = x_min - x`` (lower), the term added to J is
+    ``sum 1/(2 mu) (max(0, lam + mu g)^2 - lam^2)``. Multipliers ``lam_up``, ``lam_lo`` are (T, nx).
+    """
+
+    def __init__(self, ocp: OCP, mu: float) -> None:
+        T, nx = ocp.horizon, ocp.nx
+        self.up = np.isfinite(ocp.x_max)
+        self.lo = np.isfinite(ocp.x_min)
+        # Infinite bounds become 0 under the masks, so no inf - inf appears.
+        self.x_max = np.where(self.up, ocp.x_max, 0.0)
+        self.x_min = np.where(self.lo, ocp.x_min, 0.0)
+        self.lam_up = np.zeros((T, nx))
+        self.lam_lo = np.zeros((T, nx))
+        self.mu = float(mu)
+
+    def _shifted(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = xs[1:]
+        cu = np.where(self.up, self.lam_up + self.mu * (x - self.x_max), 0.0)
+        cl = np.where(self.lo, self.lam_lo + self.mu * (self.x_min - x), 0.0)
+        return cu, cl
+
+    def cost(self, xs: np.ndarray) -> float:
+        cu, cl = self._shifted(xs)
+        s = np.maximum(cu, 0.0) ** 2 - self.lam_up**2 + np.maximum(cl, 0.0) ** 2 - self.lam_lo**2
+        return float(np.sum(s) / (2.0 * self.mu))
+
+    def augment(self, d: Derivatives, xs: np.ndarray) -> Derivatives:
+        """``d`` with the AL gradient and (generalised) Hessian added to lx, lxx (t >= 1), hx, hxx."""
+        cu, cl = self._shifted(xs)
+        grad = np.maximum(cu, 0.0) - np.maximum(cl, 0.0)  # (T, nx), rows for x_1..x_T
+        curv = self.mu * ((cu > 0).astype(float) + (cl > 0).astype(float))
+        T, nx = grad.shape
+        lx = d.lx.copy()
+        lxx = d.lxx.copy()
+        lx[1:] += grad[:-1]
+        idx = np.arange(nx)
+        lxx[1:, idx, idx] += curv[:-1]
+        hxx = d.hxx.copy()
+        hxx[idx, idx] += curv[-1]
+        return Derivatives(
+            fx=d.fx,
+            fu=d.fu,
+            l=d.l,
+            lx=lx,
+            lu=d.lu,
+            lxx=lxx,
+            luu=d.luu,
+            lux=d.lux,
+            h=d.h,
+            hx=d.hx + grad[-1],
+            hxx=hxx,
+        )
+
+    def update(self, xs: np.ndarray) -> None:
+        cu, cl = self._shifted(xs)
+        self.lam_up = np.maximum(cu, 0.0)
+        self.lam_lo = np.maximum(cl, 0.0)
+
+
+def _finite_derivatives(d: Derivatives) -> bool:
+    arrays = (d.fx, d.fu, d.lx, d.lu, d.lxx, d.luu, d.lux, d.hx, d.hxx)
+    return all(np.all(np.isfinite(a)) for a in arrays) and math.isfinite(d.h)
+
+
+class _ILQR:
+    """State of one solve: the current iterate, its derivatives, the regularisation and counters."""
+
+    def __init__(self, ocp: OCP, opt: dict, us: np.ndarray) -> None:
+        self.ocp, self.opt = ocp, opt
+        self.T, self.nx, self.nu = ocp.horizon, ocp.nx, ocp.nu
+        self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
+        self.counts = {"derivatives": 0, "backward": 0, "backward_failures": 0, "forward": 0, "rejected": 0}
+        self.fw = _forward_function(ocp)
+        self.lam = float(opt["lambda_init"])
+        self.dlam = float(opt["dlambda_init"])
+        self.iterations = 0
+        self.al: _AugmentedLagrangian | None = None
+        self.us = us
+        self.xs = np.empty((self.T + 1, self.nx))
+        self.J = math.nan  # true cost of the iterate
+        self.J_al = 0.0  # augmented-Lagrangian term of the iterate
+        self.d: Derivatives | None = None  # raw derivatives at the iterate (None: not evaluated)
+        self.prev: tuple | None = None  # last iterate, for when derivatives at a new one are not finite
+        self.k = np.zeros((self.T, self.nu))
+        self.K = np.zeros((self.T, self.nu, self.nx))
+        self.K_current = False  # K was computed at the current iterate
+        self.history: list[float] = []
+        self.message = ""
+
+    # -------------------------------------------------------------- numerics, never raising
+    def rollout(self, alpha: float, k: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        t0 = time.perf_counter()
+        try:
+            Kv = K.transpose(0, 2, 1).reshape(self.T, -1).T  # column-major K[t], stacked over t
+            X, U = self.fw(
+                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.ocp.p_value,
+                self.ocp.u_min, self.ocp.u_max,
+            )  # fmt: skip
+            xs = np.vstack([self.ocp.x0, np.asarray(X).T])
+            # fmin/fmax return the non-NaN argument, so a NaN input could hide behind a bound.
+            us = np.clip(np.asarray(U).T, self.ocp.u_min, self.ocp.u_max)
+        except RuntimeError:
+            return None
+        finally:
+            self.timings["forward"] += time.perf_counter() - t0
+        if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
+            return None
+        return xs, us
+
+    def true_cost(self, xs: np.ndarray, us: np.ndarray) -> float:
+        t0 = time.perf_counter()
+        try:
+            c = float(np.sum(self.ocp.costs(xs, us)))
+        except RuntimeError:
+            c = math.nan
+        self.timings["forward"] += time.perf_counter() - t0
+        return c if math.isfinite(c) else math.nan
+
+    def derivatives(self, xs: np.ndarray, us: np.ndarray) -> Derivatives | None:
+        t0 = time.perf_counter()
+        self.counts["derivatives"] += 1
+        try:
+            d = self.ocp.derivatives(xs, us)
+        except RuntimeError:
+            d = None
+        self.timings["derivatives"] += time.perf_counter() - t0
+        return d if d is not None and _finite_derivatives(d) else None
+
+    def augmented(self, d: Derivatives) -> Derivatives:
+        return d if self.al is None else self.al.augment(d, self.xs)
+
+    def backward(self, d: Derivatives, reg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        t0 = time.perf_counter()
+        self.counts["backward"] += 1
+        res = backward_pass(d, self.us, self.ocp.u_min, self.ocp.u_max, reg, self.k)
+        self.timings["backward"] += time.perf_counter() - t0
+        if res is None:
+            self.counts["backward_failures"] += 1
+        return res
+
+    # -------------------------------------------------------------- regularisation schedule
+    def increase(self) -> bool:
+        """Raise lambda; False when it passes lambda_max."""
+        f = self.opt["lambda_factor"]
+        self.dlam = max(self.dlam * f, f)
+        self.lam = max(self.lam * self.dlam, self.opt["lambda_min"])
+        return self.lam <= self.opt["lambda_max"]
+
+    def decrease(self) -> None:
+        f = self.opt["lambda_factor"]
+        self.dlam = min(self.dlam / f, 1.0 / f)
+        # Below lambda_min the regularisation is switched off, as in Tassa's code.
+        self.lam = self.lam * self.dlam if self.lam > self.opt["lambda_min"] else 0.0
+
+    # -------------------------------------------------------------- the algorithm
+    def start(self) -> bool:
+        """Roll out and cost the initial guess; False (with a message) when it is not finite."""
+        zeros_K = np.zeros((self.T, self.nu, self.nx))
+        self.xs[:] = 0.0
+        out = self.rollout(0.0, np.zeros((self.T, self.nu)), zeros_K)
+        if out is None:
+            # Still return the states of the initial guess (with their NaN) as the best iterate.
+            try:
+                with np.errstate(all="ignore"):
+                    self.xs = self.ocp.rollout(self.us)
+            except RuntimeError:
+                self.xs[:] = np.nan
+            self.message = "the rollout of u_init is not finite (NaN or Inf)"
+            return False
+        self.xs, self.us = out
+        self.J = self.true_cost(self.xs, self.us)
+        if not math.isfinite(self.J):
+            self.message = "the cost of u_init's rollout is not finite (NaN or Inf)"
+            return False
+        self.history.append(self.J)
+        return True
+
+    def inner(self) -> str:
+        """iLQR on J (+ the AL term) from the current iterate; returns a status."""
+        opt = self.opt
+        while self.iterations < opt["max_iter"]:
+            self.iterations += 1
+            if self.d is None:
+                d = self.derivatives(self.xs, self.us)
+                if d is None:
+                    if self.prev is None:
+                        self.message = "the derivatives at u_init's rollout are not finite (NaN or Inf)"
+                        return "failed"
+                    # The accepted step landed where the model has no derivatives: undo it.
+                    self.xs, self.us, self.d, self.J = self.prev
+                    self.J_al = self.al.cost(self.xs) if self.al is not None else 0.0
+                    self.prev = None
+                    self.history.pop()
+                    self.counts["rejected"] += 1
+                    if not self.increase():
+                        self.message = "lambda > lambda_max after non-finite derivatives"
+                        return "diverged"
+                    continue
+                self.d = d
+            da = self.augmented(self.d)
+            while True:
+                res = self.backward(da, self.lam)
+                if res is not None:
+                    break
+                if not self.increase():
+                    self.message = "lambda > lambda_max in the backward pass (Quu not positive definite)"
+                    return "diverged"
+            k, K, dV = res
+            self.k, self.K, self.K_current = k, K, True
+            gnorm = float(np.mean(np.max(np.abs(k) / (np.abs(self.us) + 1.0), axis=1)))
+            if gnorm < opt["tol_grad"] and self.lam < opt["lambda_grad"]:
+                self.decrease()
+                self.message = f"gradient criterion {gnorm:.3g} < tol_grad"
+                return "converged"
+            J_old = self.J + self.J_al
+            accepted = None
+            for alpha in opt["alphas"]:
+                self.counts["forward"] += 1
+                out = self.rollout(alpha, k, K)
+                if out is None:
+                    continue
+                J_new = self.true_cost(*out)
+                if not math.isfinite(J_new):
+                    continue
+                J_al_new = self.al.cost(out[0]) if self.al is not None else 0.0
+                dcost = J_old - (J_new + J_al_new)
+                expected = -alpha * (dV[0] + alpha * dV[1])
+                z = dcost / expected if expected > 0 else float(np.sign(dcost))
+                if z > opt["z_min"]:
+                    accepted = (out, J_new, J_al_new, dcost)
+                    break
+            if accepted is None:
+                if not self.increase():
+                    self.message = "lambda > lambda_max: no step of the line search reduced the cost"
+                    return "diverged"
+                continue
+            (xs, us), J_new, J_al_new, dcost = accepted
+            self.decrease()
+            self.prev = (self.xs, self.us, self.d, self.J)
+            self.xs, self.us, self.J, self.J_al = xs, us, J_new, J_al_new
+            self.d, self.K_current = None, False
+            self.history.append(J_new)
+            if dcost < opt["tol_fun"]:
+                self.message = f"cost change {dcost:.3g} < tol_fun"
+                return "converged"
+        self.message = f"max_iter = {opt['max_iter']} iterations reached"
+        return "max_iterations"
+
+    def final_gains(self) -> None:
+        """Gains at the returned iterate when the last backward pass was at the previous one."""
+        if self.K_current or not self.opt["final_gains"]:
+            return
+        d = self.d if self.d is not None else self.derivatives(self.xs, self.us)
+        if d is None:
+            return
+        self.d = d
+        da = self.augmented(d)
+        # Unregularised first: that is the local LQR policy of the plan (what IPOPT's gains use).
+        base = max(self.lam, self.opt["lambda_min"])
+        for reg in (0.0, *(base * 10.0**j for j in range(12))):
+            res = self.backward(da, reg)
+            if res is not None:
+                self.K, self.K_current = res[1], True
+                return
+
+
+def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
+    """Control-limited iLQR, with an augmented-Lagrangian outer loop for finite state bounds.
+
+    Args:
+        ocp: the problem (horizon T, nx states, nu inputs).
+        u_init: (T, nu) initial inputs (also (T,) when nu = 1, or (nu,) repeated over t); clipped to
+            ``[u_min, u_max]`` before the first rollout.
+        **options: see the table; Tassa's MATLAB names (``maxIter``, ``tolFun``, ``tolGrad``, ``lambda``,
+            ``dlambda``, ``lambdaFactor``, ``lambdaMin``, ``lambdaMax``, ``zMin``, ``Alpha``) are accepted.
+
+    ================  ======================  ==========================================================
+    option            default                 meaning
+    ================  ======================  ==========================================================
+    max_iter          500                     iLQR iterations in total (over all AL outer iterations)
+    tol_fun           1e-7                    stop when an accepted step reduces the cost by less
+    tol_grad          1e-4                    stop when mean_t max_i abs(k_i) / (abs(u_i) + 1) < tol_grad
+    lambda_grad       1e-5                    ... and lambda < lambda_grad
+    lambda_init       1.0                     initial regularisation lambda (added to Quu)
+    dlambda_init      1.0                     initial multiplicative change of lambda
+    lambda_factor     1.6                     growth factor of the change of lambda
+    lambda_min        1e-6                    below it lambda is set to 0 on success
+    lambda_max        1e10                    above it the solve stops, status ``"diverged"``
+    z_min             0.0                     accept a step when actual / expected reduction > z_min
+    alphas            10**linspace(0,-3,11)   line-search steps on the feedforward k
+    state_tol         1e-4                    allowed violation of the state bounds (AL stop)
+    mu_al_init        1.0                     initial AL penalty mu
+    mu_al_factor      10.0                    mu growth when the violation did not drop enough
+    mu_al_max         1e10                    mu is not raised beyond this
+    al_decrease       0.25                    "enough": violation <= al_decrease * previous violation
+    al_max_outer      20                      AL outer iterations; then status ``"infeasible"``
+    final_gains       True                    when the last accepted step ended the solve, evaluate
+                                              the derivatives once more and recompute K at the plan
+    ================  ======================  ==========================================================
+
+    Returns:
+        :class:`~infoctl.ocp.Solution` with ``x`` (T+1, nx), ``u`` (T, nu), ``K`` (T, nu, nx) (policy
+        ``u[t] + K[t] (x - x[t])``; rows of inputs clamped at a bound are 0), ``cost`` the true J (no AL
+        term), ``cost_history`` J of the initial guess and of every accepted step, ``status`` one of
+        ``converged``, ``max_iterations``, ``diverged``, ``infeasible`` (state bounds still violated by
+        more than ``state_tol`` after ``al_max_outer`` AL iterations) or ``failed`` (the initial guess
+        gives a non-finite rollout, cost or derivatives; the initial guess is returned), a ``message``,
+        ``timings`` (seconds in ``derivatives``, ``backward``, ``forward``), and ``info`` with
+        ``lambda``, ``outer_iterations``, ``mu_al``, ``al_history`` (violation after each outer
+        iteration) and call counts.
+
+    Raises:
+        ValueError: ``u_init`` of the wrong shape or not finite; an invalid option value.
+        TypeError: an unknown option.
+    """
+    t_start = time.perf_counter()
+    opt = _options(options)
+    us = ocp.check_inputs(u_init, "u_init")
+    if not np.all(np.isfinite(us)):
+        raise ValueError("u_init: contains NaN or Inf")
+    us = np.clip(us, ocp.u_min, ocp.u_max)
+    s = _ILQR(ocp, opt, us)
+    info: dict = {"outer_iterations": 0}
+    if not s.start():
+        status = "failed"
+    elif not (np.any(np.isfinite(ocp.x_min)) or np.any(np.isfinite(ocp.x_max))):
+        status = s.inner()
+    else:
+        status = _outer_loop(s, info)
+    if status != "failed":
+        s.final_gains()
+    with np.errstate(invalid="ignore"):
+        violation = ocp.violation(s.xs, s.us)
+    cost = s.J if status != "failed" else s.true_cost(s.xs, s.us)
+    info.update(lambda_=s.lam, **{f"n_{k}": v for k, v in s.counts.items()})
+    info["lambda"] = info.pop("lambda_")
+    return Solution(
+        x=s.xs,
+        u=s.us,
+        K=s.K,
+        cost=float(cost),
+        cost_history=list(s.history),
+        iterations=s.iterations,
+        status=status,
+        solver="ilqr",
+        message=s.message,
+        wall_time_s=time.perf_counter() - t_start,
+        timings=dict(s.timings),
+        constraint_violation=violation,
+        info=info,
+    )
+
+
+def _state_violation(ocp: OCP, xs: np.ndarray) -> float:
+    with np.errstate(invalid="ignore"):
+        v = np.maximum(ocp.x_min - xs[1:], xs[1:] - ocp.x_max)
+    return float(max(0.0, np.nanmax(v)))
+
+
+def _outer_loop(s: _ILQR, info: dict) -> str:
+    """PHR augmented Lagrangian around the inner iLQR; the state box is the only constraint."""
+    opt = s.opt
+    s.al = _AugmentedLagrangian(s.ocp, opt["mu_al_init"])
+    s.J_al = s.al.cost(s.xs)
+    history: list[float] = []
+    info.update(al_history=history)
+    prev_violation = math.inf
+    status = "infeasible"
+    for outer in range(1, int(opt["al_max_outer"]) + 1):
+        info["outer_iterations"] = outer
+        status = s.inner()
+        violation = _state_violation(s.ocp, s.xs)
+        history.append(violation)
+        info["mu_al"] = s.al.mu
+        if status != "converged":
+            s.message = f"AL outer iteration {outer}: {s.message}"
+            return status
+        if violation <= opt["state_tol"]:
+            s.message = f"{s.message}; state bounds met to {violation:.2g} after {outer} AL iteration(s)"
+            return "converged"
+        s.al.update(s.xs)
+        if violation > opt["al_decrease"] * prev_violation:
+            s.al.mu = min(s.al.mu * opt["mu_al_factor"], opt["mu_al_max"])
+        prev_violation = violation
+        # The AL term changed: the iterate's cost and the steps computed for the old one are stale.
+        s.J_al = s.al.cost(s.xs)
+        s.K_current = False
+    s.message = f"state bounds violated by {violation:.3g} > state_tol after {outer} AL iterations"
+    return "infeasible"
