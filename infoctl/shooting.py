@@ -33,7 +33,7 @@ import numpy as np
 
 from infoctl.ocp import OCP, Solution
 
-__all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status"]
+__all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
 
 #: IPOPT return status (``solver.stats()["return_status"]``) -> our status (``infoctl.ocp.STATUSES``).
 #: Any string not listed here (including CasADi errors) maps to ``"failed"``.
@@ -63,6 +63,9 @@ IPOPT_STATUS: dict[str, str] = {
 }
 
 _HESSIANS = {"exact": "exact", "limited-memory": "limited-memory"}
+
+#: ``expand=None`` expands an MX model only up to this many parameters (see :func:`solve_ipopt`).
+EXPAND_MAX_PARAMS = 10_000
 
 
 def map_status(return_status: str) -> str:
@@ -270,7 +273,7 @@ def solve_ipopt(
     x_init=None,
     *,
     hessian: str = "exact",
-    expand: bool = True,
+    expand: bool | None = None,
     max_iter: int = 1000,
     tol: float = 1e-8,
     verbose: bool = False,
@@ -289,13 +292,20 @@ def solve_ipopt(
             model's rollout of the (clipped) ``u_init``.
         hessian: ``"exact"`` (default) or ``"limited-memory"`` (IPOPT's L-BFGS; cheaper per
             iteration when the exact Hessian of the model is expensive, e.g. a big GP).
-        expand: expand the MX graph into SX (``nlpsol``'s ``expand``). Default True: much
-            faster evaluation for SX models and for MX models made of expandable operations
-            (mtimes, elementwise maths, reshapes). MX nodes without an SX form (linear solves,
-            ``inv``, external functions) make it fail; the solver is then built without
-            expansion (``info["expanded"]`` is False, ``info["expand_error"]`` says why). Set
-            False for very large matrix parameters, where the expanded graph (one SX node per
-            scalar operation of every matrix product) would cost more memory than it saves.
+        expand: expand the NLP's MX graph into SX (``nlpsol``'s ``expand``). None (default,
+            "auto"): expand SX models always (their Functions are SX already, the expansion only
+            inlines the map) and MX models with at most ``EXPAND_MAX_PARAMS`` parameters. A
+            bigger ``p`` means big matrix parameters (the GP belief factors), where every
+            matrix product would become one SX node per scalar operation, replicated over the
+            T steps of the map: build time and memory grow like T n^2 while the evaluation gains
+            little over MX's dense products. Measured on the GP MI cost (T = 20): N = 30
+            training points (16k parameters) build 8.4 s expanded vs 1.9 s MX, solve 0.4 s vs
+            0.7 s; at N = 120 (260k parameters) one stage alone takes 2.4 s to expand and its
+            Hessian evaluates no faster than MX's. True: always try (worth it when one problem
+            is replanned many times and its build fits in memory);
+            False: never. MX nodes without an SX form (linear solves, ``inv``, external
+            Functions) make the expansion fail; the solver is then built from MX
+            (``info["expanded"]`` False, ``info["expand_error"]`` says why).
         max_iter, tol: IPOPT's ``max_iter`` and ``tol``.
         verbose: IPOPT's iteration log (print_level 5) and CasADi's timings/warnings.
         bound_relax_factor: IPOPT's bound relaxation (default 1e-10, so inputs end within 1e-8
@@ -365,6 +375,8 @@ def solve_ipopt(
                 f"got {lam_x0.shape} and {lam_g0.shape}"
             )
 
+    if expand is None:
+        expand = isinstance(ocp.symbols[0], ca.SX) or ocp.np <= EXPAND_MAX_PARAMS
     opts = {
         "hessian": hessian,
         "expand": bool(expand),

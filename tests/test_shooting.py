@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from infoctl.ocp import OCP, STATUSES
-from infoctl.shooting import IPOPT_STATUS, map_status, solve_ipopt
+from infoctl.shooting import EXPAND_MAX_PARAMS, IPOPT_STATUS, map_status, solve_ipopt
 
 # ---------------------------------------------------------------------------- problems
 
@@ -303,3 +303,47 @@ def test_expand_falls_back_on_mx_models_that_do_not_expand():
     mxe = OCP(xe, ue, fe, 0.5 * ca.sumsqr(xe) + 0.05 * ue**2, 5 * ca.sumsqr(xe), [1, 0], 20, -1, 1)
     se = solve_ipopt(mxe)
     assert se.info["expanded"] and se.cost == pytest.approx(r.cost, rel=1e-8)
+
+
+def test_expand_auto_rule():
+    # SX models and small MX models are expanded by default; MX with big parameters are not.
+    assert solve_ipopt(double_integrator()).info["expanded"]
+    x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u"), ca.MX.sym("p", EXPAND_MAX_PARAMS + 1)
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u)
+    l = 0.5 * ca.sumsqr(x - p[0]) + 0.05 * u**2 + 1e-3 * ca.dot(p[1:], p[1:])
+    big = OCP(x, u, f, l, 5 * ca.sumsqr(x - p[0]), [1, 0], 10, -1, 1, p=p, p_value=np.full(p.numel(), 0.1))
+    s = solve_ipopt(big)
+    assert s.status == "converged" and not s.info["expanded"] and not s.info["expand_error"]
+    forced = solve_ipopt(big, expand=True)
+    assert forced.info["expanded"] and forced.cost == pytest.approx(s.cost, rel=1e-8)
+    assert len(big._cache["shooting"]) == 2  # one solver per expand setting
+
+
+def test_gp_information_cost_solves_with_and_without_expansion():
+    # The project's MX model: the GP mutual-information cost with the belief factors as p.
+    from infoctl.gp import GaussianProcess
+    from infoctl.information import InformationModel
+
+    rng = np.random.default_rng(0)
+    n = 12
+    X = rng.uniform(-1, 1, (n, 2))
+    Th = rng.uniform(0, 1, (3, 2))[rng.integers(0, 3, n)]
+    Y = np.c_[np.sin(X[:, 0]) * Th[:, 0], X[:, 1] * Th[:, 1]] + 0.05 * rng.standard_normal((n, 2))
+    gp = GaussianProcess(X, Th, Y, np.full((2, 4), 0.7), np.ones(2), np.full(2, 0.05))
+    im = InformationModel(gp)
+    x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u", 2), ca.MX.sym("p", im.n_params)
+    mi = im.mi_expr(x, p)
+    ocp = OCP(x, u, x + 0.1 * u, -mi + 0.1 * ca.sumsqr(u), -mi, [0, 0], 8, -1, 1, -1, 1, p=p)
+    belief = [
+        im.pack(im.factors([0.5, 0.5], np.diag([0.04, 0.03]))),
+        im.pack(im.factors([0.3, 0.6], 0.02 * np.eye(2))),
+    ]
+    for pv in belief:
+        o = ocp.with_parameters(pv)
+        mx, sx = solve_ipopt(o, expand=False), solve_ipopt(o, expand=True)
+        assert mx.status == sx.status == "converged"
+        assert not mx.info["expanded"] and sx.info["expanded"]  # mtimes/exp/log expand fine
+        assert mx.cost == pytest.approx(sx.cost, rel=1e-8)
+        us0 = np.zeros((8, 2))  # the default initial guess: the plan must improve on it
+        assert mx.cost < o.cost(o.rollout(us0), us0) - 1e-3
+    assert len(ocp._cache["shooting"]) == 2
