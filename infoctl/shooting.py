@@ -31,6 +31,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from infoctl.ilqr import backward_pass
 from infoctl.ocp import OCP, Solution
 
 __all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
@@ -199,19 +200,19 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 def _initial_guess(ocp: OCP, u_init, x_init) -> tuple[np.ndarray, np.ndarray]:
     """(xs (T+1, nx), us (T, nu)) from whichever of u_init / x_init is given (validated).
 
-    Missing inputs are zeros clipped to the bounds; missing states are the model's rollout of the
-    (clipped) inputs. ``xs[0]`` is always ``ocp.x0`` (it is fixed in the NLP).
+    Inputs are clipped to the bounds (missing ones are zeros, clipped); missing states are the
+    model's rollout of the inputs. ``xs[0]`` is always ``ocp.x0`` (it is fixed in the NLP).
     """
     T, nx = ocp.horizon, ocp.nx
     if u_init is None:
         us = np.clip(np.zeros((T, ocp.nu)), ocp.u_min, ocp.u_max)
     else:
-        us = ocp.check_inputs(u_init, "u_init").copy()
+        # IPOPT would move the guess into the bounds anyway; clipping first keeps the rolled-out
+        # states consistent with the inputs it starts from (a gap-free initial trajectory).
+        us = np.clip(ocp.check_inputs(u_init, "u_init"), ocp.u_min, ocp.u_max)
     if x_init is None:
-        # IPOPT moves the guess into the bounds anyway; rolling out the clipped inputs keeps the
-        # state guess consistent with what it will start from (a gap-free initial trajectory).
         with np.errstate(invalid="ignore"):
-            xs = ocp.rollout(np.clip(us, ocp.u_min, ocp.u_max))
+            xs = ocp.rollout(us)
     else:
         xs = np.array(x_init, dtype=float)
         if xs.shape != (T + 1, nx):
@@ -257,8 +258,6 @@ def _gains(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, dict[s
     works; otherwise (a saddle or a poorly converged iterate) the smallest of a few
     regularisations that succeeds is used and reported, and if none does, K is zero.
     """
-    from infoctl.ilqr import backward_pass  # imported here: ilqr may import this module
-
     d = ocp.derivatives(xs, us)
     for reg in (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
         out = backward_pass(d, us, ocp.u_min, ocp.u_max, reg=reg)
@@ -286,8 +285,8 @@ def solve_ipopt(
     Args:
         ocp: the problem; its ``p_value``, ``x0`` and bounds are read at every call, everything
             else is compiled once into a cached solver (``ocp._cache["shooting"]``).
-        u_init: (T, nu) initial inputs (also (nu,), or (T,) when nu = 1). None: zeros clipped to
-            the bounds.
+        u_init: (T, nu) initial inputs (also (nu,), or (T,) when nu = 1), clipped to the bounds.
+            None: zeros clipped to the bounds.
         x_init: (T+1, nx) initial states; ``x_init[0]`` is replaced by ``ocp.x0``. None: the
             model's rollout of the (clipped) ``u_init``.
         hessian: ``"exact"`` (default) or ``"limited-memory"`` (IPOPT's L-BFGS; cheaper per
