@@ -391,7 +391,24 @@ def solve_ipopt(
     built = key not in cache
     t0 = time.perf_counter()
     if built:
-        cache[key] = _build(ocp, key, opts)
+        try:
+            cache[key] = _build(ocp, key, opts)
+        except RuntimeError as e:  # e.g. an unknown entry of ipopt_options; nothing is cached
+            msg = f"CasADi error while building the solver: {str(e).strip().splitlines()[-1]}"
+            return Solution(
+                x=xs0,
+                u=us0,
+                K=np.zeros((T, nu, nx)),
+                cost=float("nan"),
+                cost_history=[],
+                iterations=0,
+                status="failed",
+                solver="ipopt",
+                message=msg,
+                wall_time_s=time.perf_counter() - t_start,
+                timings={"build": time.perf_counter() - t0, "solve": 0.0, "gains": 0.0},
+                constraint_violation=float("nan"),
+            )
     entry = cache[key]
     t_build = time.perf_counter() - t0 if built else 0.0
     info: dict[str, Any] = {
@@ -454,7 +471,9 @@ def solve_ipopt(
 
     xs = w[: nx * (T + 1)].reshape(T + 1, nx).copy()
     u_raw = w[nx * (T + 1) :].reshape(T, nu)
-    info["u_violation_before_clip"] = ocp.violation(np.tile(ocp.x0, (T + 1, 1)), u_raw)
+    with np.errstate(invalid="ignore"):
+        over = np.maximum(ocp.u_min - u_raw, u_raw - ocp.u_max)
+    info["u_violation_before_clip"] = float(max(0.0, np.nanmax(over, initial=0.0)))
     us = np.clip(u_raw, ocp.u_min, ocp.u_max)
     status = map_status(return_status) if not error else "failed"
     message = error or return_status

@@ -347,3 +347,10 @@ def test_gp_information_cost_solves_with_and_without_expansion():
         us0 = np.zeros((8, 2))  # the default initial guess: the plan must improve on it
         assert mx.cost < o.cost(o.rollout(us0), us0) - 1e-3
     assert len(ocp._cache["shooting"]) == 2
+
+
+def test_bad_ipopt_option_fails_without_raising_or_caching():
+    ocp = double_integrator()
+    s = solve_ipopt(ocp, ipopt_options={"no_such_option": 1})
+    assert s.status == "failed" and "building" in s.message and s.x.shape == (31, 2)
+    assert len(ocp._cache.get("shooting", {})) == 0
