@@ -1,0 +1,101 @@
+"""Shared small random GPs and beliefs for the tests of gp, information and belief.
+
+Every draw comes from ``numpy.random.default_rng(seed)`` with an explicit seed. Shapes follow
+:mod:`infoctl.gp`: X (N, dx), Theta (N, dtheta), Y (N, dy), lengthscales (dy, dx + dtheta).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from infoctl.gp import GaussianProcess
+
+
+def smooth_targets(Z: np.ndarray, dy: int, rng: np.random.Generator) -> np.ndarray:
+    """dy smooth functions of the rows of Z (N, dz): sums of a few random sinusoids."""
+    dz = Z.shape[1]
+    Y = np.zeros((Z.shape[0], dy))
+    for a in range(dy):
+        for _ in range(3):
+            w = rng.normal(0.0, 1.2, dz)
+            Y[:, a] += rng.uniform(0.3, 1.0) * np.sin(Z @ w + rng.uniform(0, 2 * np.pi))
+    return Y
+
+
+def random_gp(
+    seed: int,
+    dx: int = 2,
+    dtheta: int = 2,
+    dy: int = 3,
+    n_x: int = 7,
+    n_theta: int = 4,
+    structured: bool = True,
+    noise: tuple[float, float] = (0.05, 0.2),
+) -> GaussianProcess:
+    """A random GP with hand-set hyper-parameters (no fitting).
+
+    ``structured``: the training set is the product of n_x distinct states and n_theta distinct
+    objects (N = n_x n_theta, repeated x rows and thetas, like the experiments' grids); otherwise
+    N = n_x n_theta points with all inputs distinct.
+    """
+    rng = np.random.default_rng(seed)
+    N = n_x * n_theta
+    if structured:
+        Xu = rng.uniform(-1.5, 1.5, (n_x, dx))
+        Tu = rng.uniform(-1.0, 1.0, (n_theta, dtheta))
+        X = np.repeat(Xu, n_theta, axis=0)
+        Theta = np.tile(Tu, (n_x, 1))
+    else:
+        X = rng.uniform(-1.5, 1.5, (N, dx))
+        Theta = rng.uniform(-1.0, 1.0, (N, dtheta))
+    Z = np.hstack([X, Theta])
+    noise_std = rng.uniform(*noise, dy)
+    Y = smooth_targets(Z, dy, rng) + noise_std * rng.standard_normal((N, dy))
+    ell = np.hstack([rng.uniform(0.7, 1.5, (dy, dx)), rng.uniform(0.5, 1.0, (dy, dtheta))])
+    signal_std = rng.uniform(0.6, 1.4, dy)
+    return GaussianProcess(X, Theta, Y, ell, signal_std, noise_std)
+
+
+def random_belief(seed: int, dtheta: int = 2, scale: float = 0.35) -> tuple[np.ndarray, np.ndarray]:
+    """mu (dtheta,) near the training objects and a correlated SPD Sigma (dtheta, dtheta)."""
+    rng = np.random.default_rng(seed)
+    mu = rng.uniform(-0.5, 0.5, dtheta)
+    A = rng.normal(0.0, 1.0, (dtheta, dtheta))
+    Sigma = scale**2 * (A @ A.T / dtheta + 0.3 * np.eye(dtheta))
+    return mu, Sigma
+
+
+@pytest.fixture(scope="session")
+def gp():
+    """dx = 2, dtheta = 2, dy = 3, N = 28 on a 7 x 4 product grid."""
+    return random_gp(11)
+
+
+@pytest.fixture(scope="session")
+def gp_scattered():
+    """dx = 2, dtheta = 2, dy = 3, N = 24 with all inputs distinct."""
+    return random_gp(12, n_x=6, n_theta=4, structured=False)
+
+
+@pytest.fixture(scope="session")
+def gp_1d():
+    """dx = 1, dtheta = 1, dy = 2, N = 15."""
+    return random_gp(13, dx=1, dtheta=1, dy=2, n_x=5, n_theta=3)
+
+
+@pytest.fixture(scope="session")
+def belief():
+    return random_belief(21)
+
+
+@pytest.fixture(scope="session")
+def make_gp():
+    """The factory :func:`random_gp` (for tests that draw many GPs)."""
+    return random_gp
+
+
+@pytest.fixture(scope="session")
+def make_belief():
+    """The factory :func:`random_belief`."""
+    return random_belief
