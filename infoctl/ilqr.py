@@ -402,7 +402,14 @@ class _ILQR:
         self.ocp, self.opt = ocp, opt
         self.T, self.nx, self.nu = ocp.horizon, ocp.nx, ocp.nu
         self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
-        self.counts = {"derivatives": 0, "backward": 0, "backward_failures": 0, "forward": 0, "rejected": 0}
+        self.counts = {
+            "derivatives": 0,
+            "backward": 0,
+            "backward_failures": 0,
+            "forward": 0,
+            "nonfinite": 0,
+            "rejected": 0,
+        }
         self.fw = _forward_function(ocp)
         self.lam = float(opt["lambda_init"])
         self.dlam = float(opt["dlambda_init"])
@@ -520,7 +527,7 @@ class _ILQR:
                         self.message = "the derivatives at u_init's rollout are not finite (NaN or Inf)"
                         return "failed"
                     # The accepted step landed where the model has no derivatives: undo it.
-                    self.xs, self.us, self.d, self.J = self.prev
+                    self.xs, self.us, self.d, self.J, self.lam, self.dlam = self.prev
                     self.J_al = self.al.cost(self.xs) if self.al is not None else 0.0
                     self.prev = None
                     self.history.pop()
@@ -540,7 +547,17 @@ class _ILQR:
                     return "diverged"
             k, K, dV = res
             self.k, self.K, self.K_current = k, K, True
-            gnorm = float(np.mean(np.max(np.abs(k) / (np.abs(self.us) + 1.0), axis=1)))
+            gnorm = self.gnorm(k)
+            if gnorm < opt["tol_grad"] and self.lam >= opt["lambda_grad"]:
+                # A large lambda also makes k small, so Tassa's test needs lambda < lambda_grad; at a
+                # stationary point that would leave only failing line searches until "diverged",
+                # so the step is checked once more without regularisation.
+                res0 = self.backward(da, 0.0)
+                if res0 is not None and self.gnorm(res0[0]) < opt["tol_grad"]:
+                    k, K, dV = res0
+                    self.k, self.K = k, K
+                    gnorm = self.gnorm(k)
+                    self.lam = 0.0
             if gnorm < opt["tol_grad"] and self.lam < opt["lambda_grad"]:
                 self.decrease()
                 self.message = f"gradient criterion {gnorm:.3g} < tol_grad"
@@ -550,10 +567,9 @@ class _ILQR:
             for alpha in opt["alphas"]:
                 self.counts["forward"] += 1
                 out = self.rollout(alpha, k, K)
-                if out is None:
-                    continue
-                J_new = self.true_cost(*out)
+                J_new = math.nan if out is None else self.true_cost(*out)
                 if not math.isfinite(J_new):
+                    self.counts["nonfinite"] += 1
                     continue
                 J_al_new = self.al.cost(out[0]) if self.al is not None else 0.0
                 dcost = J_old - (J_new + J_al_new)
@@ -568,8 +584,10 @@ class _ILQR:
                     return "diverged"
                 continue
             (xs, us), J_new, J_al_new, dcost = accepted
+            # The regularisation before the decrease goes with the previous iterate, so that undoing
+            # a step also undoes the decrease (otherwise lambda cycles instead of growing).
+            self.prev = (self.xs, self.us, self.d, self.J, self.lam, self.dlam)
             self.decrease()
-            self.prev = (self.xs, self.us, self.d, self.J)
             self.xs, self.us, self.J, self.J_al = xs, us, J_new, J_al_new
             self.d, self.K_current = None, False
             self.history.append(J_new)
@@ -578,6 +596,10 @@ class _ILQR:
                 return "converged"
         self.message = f"max_iter = {opt['max_iter']} iterations reached"
         return "max_iterations"
+
+    def gnorm(self, k: np.ndarray) -> float:
+        """Tassa's relative step size: mean over t of max_i abs(k[t, i]) / (abs(u[t, i]) + 1)."""
+        return float(np.mean(np.max(np.abs(k) / (np.abs(self.us) + 1.0), axis=1)))
 
     def final_gains(self) -> None:
         """Gains at the returned iterate when the last backward pass was at the previous one."""
