@@ -208,11 +208,16 @@ def backward_pass(
             Qu, Qux = QuQux[:, 0], QuQux[:, 1:]
             Quu = d.luu[t] + fuT[t] @ Vxx @ d.fu[t]
             QuuF = Quu + eye
-            try:
-                np.linalg.cholesky(QuuF)  # the positive-definiteness test
-                sol = -np.linalg.solve(QuuF, QuQux)
-            except np.linalg.LinAlgError:
-                sol = None
+            if nu == 1:
+                # A scalar Quu: positive definiteness and the solve without LAPACK's call overhead.
+                q = float(QuuF[0, 0])
+                sol = -QuQux / q if q > 0 else None
+            else:
+                try:
+                    np.linalg.cholesky(QuuF)  # the positive-definiteness test
+                    sol = -np.linalg.solve(QuuF, QuQux)
+                except np.linalg.LinAlgError:
+                    sol = None
             if sol is not None:
                 # Unconstrained Newton step first: when it stays inside the box it is the box-QP's
                 # solution with every input free, at a fraction of the projected-Newton cost.
@@ -653,6 +658,27 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
                                               the derivatives once more and recompute K at the plan
     ================  ======================  ==========================================================
 
+    Algorithm (Tassa et al. 2014, with the choices where it is silent):
+
+    - Each iteration: derivatives at the iterate (one :meth:`OCP.derivatives` call), then
+      :func:`backward_pass` with ``Quu + lambda I`` (raise lambda and redo until it succeeds), then a
+      backtracking line search over ``alphas`` with one mapped rollout and one mapped cost per step.
+      A rollout or cost with NaN/Inf is a rejected step; no accepted step raises lambda.
+    - A step whose new iterate has non-finite derivatives is undone (with its lambda decrease) and
+      lambda raised, so the returned plan always has finite derivatives (and gains).
+    - The gradient test needs lambda < lambda_grad because a large lambda shrinks k too; when it holds
+      with a larger lambda, the step is recomputed unregularised (no derivative call) and the test
+      repeated on it, so that a stationary initial guess converges instead of "diverging".
+    - The returned ``K`` is computed at the returned plan, unregularised when ``Quu`` allows it
+      (``final_gains``); this may cost one more derivative call than iterations.
+    - State bounds (finite ``x_min``/``x_max``): the inner iLQR minimises J plus the PHR term of
+      :class:`_AugmentedLagrangian` (its gradient and Hessian added to ``lx, lxx, hx, hxx``); after each
+      converged inner solve, stop if the violation is <= ``state_tol``, else update the multipliers
+      ``lam <- max(0, lam + mu g)`` and multiply ``mu`` by ``mu_al_factor`` unless the violation fell
+      below ``al_decrease`` times the previous one. The next inner solve starts from the plan and
+      lambda of the last one. ``cost_history`` holds the true J, which may rise between outer
+      iterations as the plan is pushed into the box.
+
     Returns:
         :class:`~infoctl.ocp.Solution` with ``x`` (T+1, nx), ``u`` (T, nu), ``K`` (T, nu, nx) (policy
         ``u[t] + K[t] (x - x[t])``; rows of inputs clamped at a bound are 0), ``cost`` the true J (no AL
@@ -687,8 +713,8 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
     with np.errstate(invalid="ignore"):
         violation = ocp.violation(s.xs, s.us)
     cost = s.J if status != "failed" else s.true_cost(s.xs, s.us)
-    info.update(lambda_=s.lam, **{f"n_{k}": v for k, v in s.counts.items()})
-    info["lambda"] = info.pop("lambda_")
+    info["lambda"] = s.lam
+    info.update({f"n_{name}": n for name, n in s.counts.items()})
     return Solution(
         x=s.xs,
         u=s.us,

@@ -186,6 +186,21 @@ def test_box_constrained_double_integrator():
     assert sol.info["n_derivatives"] <= sol.iterations + 1
 
 
+def test_two_inputs_with_active_bounds_match_scipy():
+    # nu = 2 goes through the projected-Newton box-QP (nu = 1 has a closed form).
+    T = 20
+    ocp = lqr_problem(T, bound=0.3, seed=1)[0]
+    sol = solve_ilqr(ocp, np.zeros((T, 2)))
+    assert sol.status == "converged", sol.message
+    assert np.all(np.abs(sol.u) <= 0.3)
+    clamped = np.abs(sol.u) == 0.3
+    assert clamped.any() and (~clamped).any()
+    np.testing.assert_array_equal(sol.K[clamped], 0.0)
+    ref = single_shooting(ocp, np.zeros((T, 2)))
+    assert sol.cost == pytest.approx(ref.fun, rel=1e-7)
+    np.testing.assert_allclose(sol.u.reshape(-1), ref.x, atol=1e-3)
+
+
 def test_u_init_is_clipped_to_bounds():
     ocp = double_integrator()
     sol = solve_ilqr(ocp, np.full((30, 1), 7.0), max_iter=1)
