@@ -248,7 +248,15 @@ class GaussianProcess:
         """Read a file written by :meth:`save`; ValueError on another version or a corrupt file."""
         keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std")
         try:
-            with np.load(path, allow_pickle=False) as f:
+            f = np.load(path, allow_pickle=False)
+        except (OSError, EOFError) as e:
+            raise ValueError(f"{path}: cannot read GP file ({e})") from e
+        except Exception as e:  # a damaged header makes numpy take it for a pickle (its ValueError)
+            raise ValueError(f"{path}: corrupted GP file ({type(e).__name__}: {e})") from e
+        if not isinstance(f, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path}: not an infoctl GP file (a single array, not an .npz archive)")
+        try:
+            with f:
                 if "version" not in f or "kind" not in f or str(f["kind"]) != "infoctl.GaussianProcess":
                     raise ValueError(f"{path}: not an infoctl GP file")
                 version = int(f["version"])
