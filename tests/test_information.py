@@ -326,8 +326,8 @@ def test_mi_gradient_and_hessian_match_finite_differences(gp, belief):
                 for e in E
             ]
         )
-        assert np.max(np.abs(g0 - g_fd)) < 1e-7 * max(1.0, np.abs(g0).max())
-        assert np.max(np.abs(H0 - H_fd)) < 1e-6 * max(1.0, np.abs(H0).max())
+        assert np.max(np.abs(g0 - g_fd)) < 1e-7 * np.abs(g0).max()  # relative: |g| ~ 0.03 here
+        assert np.max(np.abs(H0 - H_fd)) < 1e-6 * np.abs(H0).max()
         np.testing.assert_allclose(H0, H0.T, atol=1e-12)
         assert abs(I0.item() - mutual_information(gp, x0, *belief)) < 1e-14
 
