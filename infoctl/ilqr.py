@@ -327,8 +327,19 @@ def _forward_function(ocp: OCP) -> ca.Function:
             step = step.expand()
         except RuntimeError:
             pass
-        # One C-level loop over t per rollout instead of T Python calls into CasADi.
-        return step.mapaccum("ilqr_forward", ocp.horizon)
+        # One C-level loop over t per rollout instead of T Python calls into CasADi. Unrolled
+        # rather than mapaccum: mapaccum would copy p (up to ~1e6 belief factors) T times.
+        T = ocp.horizon
+        X0, U, X = ca.MX.sym("x0", nx), ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
+        k_, K_ = ca.MX.sym("k", nu, T), ca.MX.sym("K", nu * nx, T)
+        xc, xs, us = X0, [], []
+        for t in range(T):
+            xc, un = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], alpha, p, lo, hi)
+            xs.append(xc)
+            us.append(un)
+        return ca.Function(
+            "ilqr_forward", [X0, U, X, k_, K_, alpha, p, lo, hi], [ca.horzcat(*xs), ca.horzcat(*us)]
+        )
 
     return ocp._mapped("ilqr_forward", make)
 
@@ -438,7 +449,7 @@ class _ILQR:
         try:
             Kv = K.transpose(0, 2, 1).reshape(self.T, -1).T  # column-major K[t], stacked over t
             X, U = self.fw(
-                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.ocp.p_value,
+                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.ocp.p_dm,
                 self.ocp.u_min, self.ocp.u_max,
             )  # fmt: skip
             xs = np.vstack([self.ocp.x0, np.asarray(X).T])

@@ -113,7 +113,7 @@ def _logdet_ldl(A) -> ca.MX:
 class BeliefFactors:
     """Belief-only factors of the moments (see the module docstring).
 
-    Shapes (n = dy G): ``Wm``, ``We`` (n, n); ``v`` (n,); ``V`` (n, dtheta) (C^T = Kx^T V);
+    Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds their sum ``W``); ``v`` (n,); ``V`` (n, dtheta) (C^T = Kx^T V);
     ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta) Cholesky factor of Sigma.
     """
 
@@ -157,7 +157,7 @@ class InformationModel:
         self.ellt = gp.lengthscales[:, self.dx :]
         self.diag_const = gp.signal_std**2 + gp.noise_std**2
         n, dt = self.n, self.dtheta
-        self._sizes = [("Wm", n * n), ("We", n * n), ("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
+        self._sizes = [("W", n * n), ("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
         self.n_params = sum(s for _, s in self._sizes)
         x = ca.MX.sym("x", self.dx)
         p = ca.MX.sym("p", self.n_params)
@@ -233,14 +233,12 @@ class InformationModel:
 
     def pack(self, fac: BeliefFactors) -> np.ndarray:
         """The parameter vector p (n_params,) of the CasADi Functions (column-major blocks)."""
-        return np.concatenate(
-            [fac.Wm.ravel("F"), fac.We.ravel("F"), fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")]
-        )
+        return np.concatenate([(fac.Wm + fac.We).ravel("F"), fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")])
 
     def _unpack(self, p):
         out, k = {}, 0
         n, dt = self.n, self.dtheta
-        shapes = {"Wm": (n, n), "We": (n, n), "v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}
+        shapes = {"W": (n, n), "v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}
         for name, size in self._sizes:
             out[name] = ca.reshape(p[k : k + size], *shapes[name])
             k += size
@@ -260,9 +258,8 @@ class InformationModel:
         Build this inline into a cost so that derivatives are taken with respect to x only.
         """
         q = self._unpack(p)
-        Kx = ca.diagcat(*[self._kx_sym(a, x) for a in range(self.dy)])  # (n, dy)
-        W = q["Wm"] + q["We"]
-        Phi = ca.mtimes(Kx.T, ca.mtimes(W, Kx)) + ca.diag(ca.DM(self.diag_const))
+        Kx = ca.densify(ca.diagcat(*[self._kx_sym(a, x) for a in range(self.dy)]))  # (n, dy)
+        Phi = ca.mtimes(Kx.T, ca.mtimes(q["W"], Kx)) + ca.diag(ca.DM(self.diag_const))
         Phi = 0.5 * (Phi + Phi.T)
         m = ca.mtimes(Kx.T, q["v"])
         ChT = ca.mtimes(Kx.T, q["Vh"])  # (dy, dtheta) = (Ls^{-1} C)^T
@@ -275,7 +272,7 @@ class InformationModel:
         return self.moments_expr(x, p)[3]
 
     def trajectory_fn(self, n_samples: int, form: str = "exact") -> ca.Function:
-        """CasADi Function ``(Xt (dx, n_samples), p) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
+        """CasADi Function ``(Xt (dx, n_samples), p, We) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
 
         Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``S``
         includes the observation noise on its diagonal.
@@ -288,6 +285,7 @@ class InformationModel:
         dy, dx, nt = self.dy, self.dx, n_samples
         Xt = ca.MX.sym("Xt", dx, nt)
         p = ca.MX.sym("p", self.n_params)
+        We = ca.MX.sym("We", self.n, self.n)
         q = self._unpack(p)
         blocks, kxx = [], []
         for a in range(dy):
@@ -307,8 +305,8 @@ class InformationModel:
         Kbig = Kbig[:, perm]
         M = ca.mtimes(Kbig.T, q["v"])
         Cn = ca.mtimes(q["Ls"], ca.mtimes(Kbig.T, q["Vh"]).T)
-        S = ca.mtimes(Kbig.T, ca.mtimes(q["Wm"], Kbig))
-        Se = ca.mtimes(Kbig.T, ca.mtimes(q["We"], Kbig))
+        Se = ca.mtimes(Kbig.T, ca.mtimes(We, Kbig))
+        S = ca.mtimes(Kbig.T, ca.mtimes(q["W"], Kbig)) - Se
         noise = np.tile(self.gp.noise_std**2, nt)
         sig2 = self.gp.signal_std**2
         if form == "exact":
@@ -321,7 +319,7 @@ class InformationModel:
             Se = Se * ca.DM(mask) + ca.diag(ca.DM(np.tile(sig2, nt)))
         S = S + Se + ca.diag(ca.DM(noise))
         S = 0.5 * (S + S.T)
-        fn = ca.Function("trajectory_moments", [Xt, p], [M, Cn, S], ["Xt", "p"], ["M", "Cn", "S"])
+        fn = ca.Function("trajectory_moments", [Xt, p, We], [M, Cn, S], ["Xt", "p", "We"], ["M", "Cn", "S"])
         self._traj_fns[key] = fn
         return fn
 
@@ -352,9 +350,10 @@ def information_model(gp: GaussianProcess) -> InformationModel:
     return model
 
 
-def _params(gp, mu, Sigma) -> tuple[InformationModel, np.ndarray]:
+def _params(gp, mu, Sigma) -> tuple[InformationModel, ca.DM, BeliefFactors]:
     model = information_model(gp)
-    return model, model.pack(model.factors(mu, Sigma))
+    fac = model.factors(mu, Sigma)
+    return model, ca.DM(model.pack(fac)), fac
 
 
 def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -363,7 +362,7 @@ def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, 
     Args: x (dx,), mu (dtheta,), Sigma (dtheta, dtheta) symmetric positive definite.
     Returns: m (dy,), Phi (dy, dy) including the observation noise, C (dtheta, dy) = Cov[theta, y].
     """
-    model, p = _params(gp, mu, Sigma)
+    model, p, _ = _params(gp, mu, Sigma)
     x = model.check_x(x)
     m, Phi, C, _ = model.moments_fn(x, p)
     return np.asarray(m).reshape(-1), np.asarray(Phi), np.asarray(C).reshape(model.dtheta, model.dy)
@@ -371,7 +370,7 @@ def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, 
 
 def mutual_information(gp: GaussianProcess, x, mu, Sigma) -> float:
     """I[theta, y | x] in nats, for x (dx,), mu (dtheta,), Sigma (dtheta, dtheta)."""
-    model, p = _params(gp, mu, Sigma)
+    model, p, _ = _params(gp, mu, Sigma)
     x = model.check_x(x)
     return float(model.mi_fn(x, p))
 
@@ -382,9 +381,9 @@ def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact")
     ``form="exact"`` keeps the GP's epistemic cross-covariance; ``"paper"`` drops it (the paper's
     delta_xx'). Both treat x and x2 as two different samples.
     """
-    model, p = _params(gp, mu, Sigma)
+    model, p, fac = _params(gp, mu, Sigma)
     xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
-    _, _, S = model.trajectory_fn(2, form)(xs.T, p)
+    _, _, S = model.trajectory_fn(2, form)(xs.T, p, fac.We)
     dy = model.dy
     return np.asarray(S)[:dy, dy:]
 
@@ -396,7 +395,7 @@ def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
     Returns: M (n dy,), Cn (dtheta, n dy), S (n dy, n dy), time-major ``[y_0; y_1; ...]``,
     S with the observation noise.
     """
-    model, p = _params(gp, mu, Sigma)
+    model, p, fac = _params(gp, mu, Sigma)
     xs = model.check_xs(xs)
-    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p)
+    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p, fac.We)
     return np.asarray(M).reshape(-1), np.asarray(Cn), np.asarray(S)

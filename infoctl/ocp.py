@@ -42,6 +42,12 @@ def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
     return arr
 
 
+def _map_shared_p(fn: ca.Function, T: int, p_index: int) -> ca.Function:
+    """``fn`` mapped over T time steps with input ``p_index`` (the parameters) shared, not
+    repeated: a plain ``map`` would copy p T times, which for the belief factors is 1e7+ numbers."""
+    return fn.map(f"{fn.name()}_map", "serial", T, [p_index], [])
+
+
 def _is_symbol_vector(s) -> bool:
     return isinstance(s, ca.SX | ca.MX) and s.is_column() and s.is_valid_input()
 
@@ -178,6 +184,9 @@ class OCP:
                 i = int(bad[0])
                 raise ValueError(f"{nm}_min[{i}] = {lo[i]} > {nm}_max[{i}] = {hi[i]}")
         self.p_value = _as_bound(p_value, self.np, "p_value", 0.0) if self.np else np.zeros(0)
+        # Converting a large numpy parameter vector to a CasADi DM costs milliseconds (the belief
+        # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion.
+        self.p_dm = ca.DM(self.p_value)
         self.name = name
         self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
         self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
@@ -193,6 +202,7 @@ class OCP:
         new.p_value = _as_bound(p_value, self.np, "p_value", 0.0)
         if not np.all(np.isfinite(new.p_value)):
             raise ValueError("p_value: must be finite")
+        new.p_dm = ca.DM(new.p_value)
         return new
 
     def with_x0(self, x0) -> OCP:
@@ -230,7 +240,7 @@ class OCP:
         return xs
 
     def _fnum(self):
-        p = self.p_value
+        p = self.p_dm
 
         def step(x, u):
             return np.asarray(self.f(x, u, p)).reshape(-1)
@@ -240,9 +250,9 @@ class OCP:
     def costs(self, xs, us) -> np.ndarray:
         """Per-stage costs (T+1,): l(x_t, u_t) for t < T, then h(x_T)."""
         T = self.horizon
-        L = self._mapped("lmap", lambda: self.l.map(T))
-        lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_value)).reshape(-1)
-        return np.append(lt, float(np.asarray(self.h(xs[T], self.p_value)).reshape(-1)[0]))
+        L = self._mapped("lmap", lambda: _map_shared_p(self.l, T, 2))
+        lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm)).reshape(-1)
+        return np.append(lt, float(np.asarray(self.h(xs[T], self.p_dm)).reshape(-1)[0]))
 
     def cost(self, xs, us) -> float:
         """J = h(x_T) + sum_t l(x_t, u_t)."""
@@ -285,7 +295,7 @@ class OCP:
             Hh, gh = ca.hessian(tc, x)
             th = ca.Function("thess", [x, p], [tc, gh, Hh])
             T = self.horizon
-            return fj.map(T), lh.map(T), th
+            return _map_shared_p(fj, T, 2), _map_shared_p(lh, T, 2), th
 
         return self._mapped("derivative_functions", make)
 
@@ -293,7 +303,7 @@ class OCP:
         """All derivatives along (xs (T+1, nx), us (T, nu)), by the mapped Functions."""
         fj, lh, th = self.derivative_functions()
         T, nx, nu = self.horizon, self.nx, self.nu
-        X, U, p = np.asarray(xs[:T]).T, np.asarray(us).T, self.p_value
+        X, U, p = np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm
         fx, fu = (np.asarray(a) for a in fj(X, U, p))
         out = [np.asarray(a) for a in lh(X, U, p)]
         h, hx, hxx = (np.asarray(a) for a in th(xs[T], p))

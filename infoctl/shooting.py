@@ -228,9 +228,9 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
         bad = np.argwhere(~np.isfinite(arr))
         if bad.size:
             return f"initial guess: {name} is not finite at t={int(bad[0, 0])} (NaN or Inf)"
-    F = ocp._mapped("fmap", lambda: ocp.f.map(T))
+    F = ocp._mapped("fmap", lambda: ocp.f.map("f_map", "serial", T, [2], []))
     with np.errstate(all="ignore"):
-        fx = np.asarray(F(xs[:T].T, us.T, ocp.p_value)).T
+        fx = np.asarray(F(xs[:T].T, us.T, ocp.p_dm)).T
         costs = ocp.costs(xs, us)
     bad = np.argwhere(~np.isfinite(fx))
     if bad.size:
@@ -444,7 +444,7 @@ def solve_ipopt(
     lbx = np.concatenate([lbx_X.ravel(order="F"), np.tile(ocp.u_min, T)])
     ubx = np.concatenate([ubx_X.ravel(order="F"), np.tile(ocp.u_max, T)])
     w0 = np.concatenate([xs0.ravel(), us0.ravel()])  # row-major (T+1, nx) == vec of (nx, T+1)
-    args: dict[str, Any] = {"x0": w0, "p": ocp.p_value, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+    args: dict[str, Any] = {"x0": w0, "p": ocp.p_dm, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
     if lam_x0 is not None:
         args.update(lam_x0=lam_x0, lam_g0=lam_g0)
 
@@ -481,7 +481,7 @@ def solve_ipopt(
     timings = {"build": t_build, "solve": t_solve, "gains": 0.0}
     extra: dict[str, Any] = {}
     if np.all(np.isfinite(xs)) and np.all(np.isfinite(us)):
-        gap = np.asarray(entry["gaps"](xs.T, us.T, ocp.p_value), dtype=float)
+        gap = np.asarray(entry["gaps"](xs.T, us.T, ocp.p_dm), dtype=float)
         info["dynamics_gap"] = float(np.max(np.abs(gap))) if gap.size else 0.0
         extra["violation"] = max(ocp.violation(xs, us), info["dynamics_gap"])
         extra["cost"] = ocp.cost(xs, us)

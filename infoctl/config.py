@@ -1,0 +1,309 @@
+"""Scenario files (``models/*.toml``): schema, validation, and the error users see.
+
+A scenario is a TOML file with a top-level ``kind`` (``"arm"`` or ``"finger"``) and sections
+whose keys are checked against :data:`SCHEMAS` on load: unknown keys, missing keys, wrong types,
+wrong lengths, non-finite numbers and out-of-range values each raise :class:`ConfigError`, whose
+message has the form ``<file>: <section.key>: <what is wrong>``. The CLI prints it as
+``error: ...`` with exit status 2. The schema is the reference of the file format (the README's
+"Scenario file reference" is generated from the same table by ``infoctl schema``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ConfigError", "Field", "SCHEMAS", "load_scenario_file", "validate", "content_hash"]
+
+
+class ConfigError(ValueError):
+    """A scenario file or command-line value that does not fit the schema."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key: ``kind`` in {float, int, str, bool, vector, matrix, strings}; ``length`` for
+    vectors (an int, or the name of another key whose length it must match); ``low``/``high``
+    bounds (``strict`` makes them exclusive); ``finite`` forbids inf (NaN is never allowed)."""
+
+    kind: str
+    doc: str
+    length: int | str | None = None
+    low: float | None = None
+    high: float | None = None
+    strict: bool = False
+    finite: bool = True
+    choices: tuple | None = None
+    required: bool = True
+    default: Any = None
+
+
+_POS = {"low": 0.0, "strict": True}
+_NONNEG = {"low": 0.0}
+
+_COMMON = {
+    "planning": {
+        "horizon": Field("int", "T, number of control steps of one exploratory action", low=1),
+        "dt": Field("float", "control period (s)", **_POS),
+        "x0": Field("vector", "initial state", length="__nx__"),
+        "u_init": Field("vector", "initial guess of the input, held over the horizon", length="__nu__"),
+        "u_min": Field("vector", "input lower bound", length="__nu__"),
+        "u_max": Field("vector", "input upper bound", length="__nu__"),
+        "x_min": Field("vector", "state lower bound (may be -inf)", length="__nx__", finite=False),
+        "x_max": Field("vector", "state upper bound (may be inf)", length="__nx__", finite=False),
+        "r": Field("float", "energy weight: R = r I in the running cost", **_NONNEG),
+        "r_values": Field("vector", "the small and large r compared by evaluate/figures", low=0.0),
+        "rho0": Field("float", "rho(n) = rho0 exp(-rho_decay n^2)", **_POS),
+        "rho_decay": Field("float", "decay of rho(n) over the updates n", **_NONNEG),
+        "info_weight": Field("float", "weight of exp(-rho I) in the running cost", **_POS),
+        "barrier_weight": Field("float", "weight of the exponential barriers", **_NONNEG),
+        "barrier_slope": Field("float", "slope of the exponential barriers", **_POS),
+    },
+    "belief": {
+        "prior_mean": Field("vector", "mu_0", length="__dtheta__"),
+        "prior_cov": Field("matrix", "Sigma_0 (symmetric positive definite)", length="__dtheta__"),
+        "form": Field("str", "trajectory cross-covariance form", choices=("exact", "paper")),
+        "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **_POS),
+        "n_max": Field("int", "maximum number of belief updates", low=1),
+        "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+    },
+    "solver": {
+        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
+        "max_iter": Field("int", "iteration limit of either solver", low=1),
+        "ilqr_tol_fun": Field("float", "iLQR stop on relative cost change", **_POS),
+        "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
+    },
+    "gp": {
+        "restarts": Field("int", "hyper-parameter restarts", low=1),
+        "seed": Field("int", "seed of the restarts and the training noise", low=0),
+        "min_noise_ratio": Field("float", "lower bound of noise_std / std(y)", **_POS),
+    },
+}
+
+SCHEMAS: dict[str, dict[str, dict[str, Field]]] = {
+    "arm": {
+        **_COMMON,
+        "arm": {
+            "mass": Field("float", "link mass (kg), uniform rod", **_POS),
+            "length": Field("float", "link length, joint to tip (m)", **_POS),
+            "damping": Field("float", "joint damping b (N m s/rad)", **_NONNEG),
+            "gravity": Field("float", "gravity along -y (m/s^2)", **_NONNEG),
+            "friction_smoothing": Field(
+                "float", "smoothing of sign/|.| in the planning model (m/s, N)", **_POS
+            ),
+        },
+        "object": {
+            "stiffness": Field("float", "K (N/m)", **_NONNEG),
+            "friction": Field("float", "mu'", **_NONNEG),
+            "names": Field("strings", "object names (used by --object)"),
+            "database": Field("vector", "theta = D of each object (N s/m)", length="object.names"),
+            "sensor_noise": Field("vector", "std of the f1, f2 sensor noise (N)", length=2, **_POS),
+        },
+        "training": {
+            "grid": Field("vector", "grid points in (q, qdot)", length=2, low=2),
+            "q_range": Field("vector", "q range of the grid (rad)", length=2),
+            "qdot_range": Field("vector", "qdot range of the grid (rad/s)", length=2),
+        },
+        "controllers": {
+            "target": Field("vector", "x_d of the PD baselines", length=2),
+            "pd_high": Field("vector", "[kp, kd] of the high-gain PD", length=2, low=0.0),
+            "pd_low": Field("vector", "[kp, kd] of the low-gain PD", length=2, low=0.0),
+        },
+    },
+    "finger": {
+        **_COMMON,
+        "finger": {
+            "data": Field(
+                "str", "artefact with the GP training set, NARX model and manifold (relative to the file)"
+            ),
+            "sensor_noise": Field(
+                "vector", "std of the tactile features (pressure, stiffness, rubbing)", length=3, **_POS
+            ),
+        },
+        "controllers": {
+            "target": Field("vector", "x_d of the PD baselines", length=4),
+            "pd_high": Field("vector", "[kp, kd] of the high-gain PD (per joint)", length=2, low=0.0),
+            "pd_low": Field("vector", "[kp, kd] of the low-gain PD (per joint)", length=2, low=0.0),
+        },
+    },
+}
+
+_DIMS = {
+    "arm": {"__nx__": 2, "__nu__": 1, "__dtheta__": 1},
+    "finger": {"__nx__": 4, "__nu__": 2, "__dtheta__": 2},
+}
+
+
+def _check_number(where: str, v, f: Field, integer: bool) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(f"{where}: expected {'an integer' if integer else 'a number'}, got {v!r}")
+    if integer and not (isinstance(v, int) or float(v).is_integer()):
+        raise ConfigError(f"{where}: expected an integer, got {v!r}")
+    if math.isnan(v):
+        raise ConfigError(f"{where}: is NaN")
+    if f.finite and math.isinf(v):
+        raise ConfigError(f"{where}: must be finite, got {v!r}")
+    if f.low is not None and (v <= f.low if f.strict else v < f.low):
+        raise ConfigError(f"{where}: must be {'>' if f.strict else '>='} {f.low:g}, got {v!r}")
+    if f.high is not None and v > f.high:
+        raise ConfigError(f"{where}: must be <= {f.high:g}, got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _check(where: str, v, f: Field, length: int | None):
+    if f.kind in ("float", "int"):
+        return _check_number(where, v, f, f.kind == "int")
+    if f.kind == "bool":
+        if not isinstance(v, bool):
+            raise ConfigError(f"{where}: expected true or false, got {v!r}")
+        return v
+    if f.kind == "str":
+        if not isinstance(v, str):
+            raise ConfigError(f"{where}: expected a string, got {v!r}")
+        if f.choices and v not in f.choices:
+            raise ConfigError(f"{where}: expected one of {', '.join(f.choices)}, got {v!r}")
+        return v
+    if f.kind == "strings":
+        if not isinstance(v, list) or not v or not all(isinstance(s, str) and s for s in v):
+            raise ConfigError(f"{where}: expected a non-empty list of names, got {v!r}")
+        if len(set(v)) != len(v):
+            raise ConfigError(f"{where}: names must be unique, got {v!r}")
+        return list(v)
+    if f.kind == "vector":
+        if not isinstance(v, list):
+            raise ConfigError(f"{where}: expected a list of numbers, got {v!r}")
+        if length is not None and len(v) != length:
+            raise ConfigError(f"{where}: expected {length} values, got {len(v)}")
+        if not v:
+            raise ConfigError(f"{where}: is empty")
+        return np.array([_check_number(f"{where}[{i}]", e, f, False) for i, e in enumerate(v)])
+    if f.kind == "matrix":
+        if not isinstance(v, list) or not all(isinstance(r, list) for r in v):
+            raise ConfigError(f"{where}: expected a list of rows, got {v!r}")
+        if length is not None and (len(v) != length or any(len(r) != length for r in v)):
+            raise ConfigError(f"{where}: expected a {length} x {length} matrix, got {v!r}")
+        return np.array(
+            [
+                [_check_number(f"{where}[{i}][{j}]", e, f, False) for j, e in enumerate(r)]
+                for i, r in enumerate(v)
+            ]
+        )
+    raise AssertionError(f.kind)
+
+
+def validate(raw: dict, source: str = "<scenario>") -> dict:
+    """Check a parsed scenario against its schema; returns sections of numpy-typed values."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a table")
+    kind = raw.get("kind")
+    if kind not in SCHEMAS:
+        raise ConfigError(f"{source}: kind: expected one of {', '.join(SCHEMAS)}, got {kind!r}")
+    schema = SCHEMAS[kind]
+    known_top = {"kind", "name", "description", *schema}
+    for k in raw:
+        if k not in known_top:
+            raise ConfigError(f"{source}: {k}: unknown key (known: {', '.join(sorted(known_top))})")
+    out: dict[str, Any] = {
+        "kind": kind,
+        "name": str(raw.get("name", kind)),
+        "description": str(raw.get("description", "")),
+    }
+    for section, fields in schema.items():
+        sec = raw.get(section)
+        if sec is None:
+            raise ConfigError(f"{source}: {section}: missing section")
+        if not isinstance(sec, dict):
+            raise ConfigError(f"{source}: {section}: expected a table, got {sec!r}")
+        for k in sec:
+            if k not in fields:
+                raise ConfigError(f"{source}: {section}.{k}: unknown key (known: {', '.join(fields)})")
+        out[section] = {}
+    dims = _DIMS[kind]
+    # Two passes: lengths may refer to other keys ("object.names").
+    for _ in range(2):
+        for section, fields in schema.items():
+            sec = raw[section]
+            for k, f in fields.items():
+                where = f"{source}: {section}.{k}"
+                if k in out[section]:
+                    continue
+                if k not in sec:
+                    if f.required:
+                        raise ConfigError(f"{where}: missing key ({f.doc})")
+                    out[section][k] = f.default
+                    continue
+                length = f.length
+                if isinstance(length, str):
+                    if length in dims:
+                        length = dims[length]
+                    else:
+                        s2, k2 = length.split(".")
+                        if k2 not in out.get(s2, {}):
+                            continue
+                        length = len(out[s2][k2])
+                out[section][k] = _check(where, sec[k], f, length)
+    _cross_checks(out, source)
+    return out
+
+
+def _cross_checks(c: dict, source: str) -> None:
+    p, b = c["planning"], c["belief"]
+    for lo, hi in (("u_min", "u_max"), ("x_min", "x_max")):
+        bad = np.nonzero(p[lo] > p[hi])[0]
+        if bad.size:
+            i = int(bad[0])
+            raise ConfigError(f"{source}: planning.{lo}: {lo}[{i}] = {p[lo][i]:g} > {hi}[{i}] = {p[hi][i]:g}")
+    out = np.nonzero((p["x0"] < p["x_min"]) | (p["x0"] > p["x_max"]))[0]
+    if out.size:
+        i = int(out[0])
+        raise ConfigError(
+            f"{source}: planning.x0: x0[{i}] = {p['x0'][i]:g} outside the state bounds "
+            f"[{p['x_min'][i]:g}, {p['x_max'][i]:g}]"
+        )
+    S = b["prior_cov"]
+    if not np.allclose(S, S.T):
+        raise ConfigError(f"{source}: belief.prior_cov: not symmetric")
+    if np.linalg.eigvalsh(0.5 * (S + S.T)).min() <= 0:
+        raise ConfigError(
+            f"{source}: belief.prior_cov: not positive definite (eigenvalues {np.linalg.eigvalsh(S)})"
+        )
+    for k in ("q_range", "qdot_range"):
+        rng = c.get("training", {}).get(k)
+        if rng is not None and not rng[0] < rng[1]:
+            raise ConfigError(
+                f"{source}: training.{k}: expected [low, high] with low < high, got {list(rng)}"
+            )
+
+
+def load_scenario_file(path) -> tuple[dict, dict]:
+    """Read and validate a scenario file: returns (validated config, raw TOML dict)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such scenario file")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file") from None
+    return validate(raw, str(path)), raw
+
+
+def content_hash(obj) -> str:
+    """Stable hash of a JSON-able object (the cache key of fitted models)."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=_jsonable).encode()).hexdigest()[:16]
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(type(o).__name__)
