@@ -96,6 +96,7 @@ __all__ = [
     "Q_MIN",
     "Q_MAX",
     "U_MAX",
+    "random_inputs",
 ]
 
 DT = 0.01
@@ -384,3 +385,21 @@ class FingerPlant:
             us[t] = self.clip(policy(t, xs[t].copy()))
             xs[t + 1], ys[t + 1] = self.step(us[t], rng)
         return xs, us, ys
+
+
+#: Ranges of the random exploratory inputs (rad): mostly pushing, rubbing both ways.
+RANDOM_U_LOW = np.array([-0.1, -0.4])
+RANDOM_U_HIGH = np.array([0.4, 0.4])
+
+
+def random_inputs(T: int, rng: np.random.Generator, hold: tuple[int, int] = (5, 30)) -> np.ndarray:
+    """Random piecewise-constant inputs ``us`` (T, 2): each joint independently holds a value drawn
+    uniformly in ``[RANDOM_U_LOW, RANDOM_U_HIGH]`` for a random number of steps in ``hold``."""
+    us = np.empty((T, 2))
+    for j in range(2):
+        t = 0
+        while t < T:
+            k = int(rng.integers(hold[0], hold[1] + 1))
+            us[t : t + k, j] = rng.uniform(RANDOM_U_LOW[j], RANDOM_U_HIGH[j])
+            t += k
+    return us
