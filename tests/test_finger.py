@@ -1,0 +1,154 @@
+"""Finger plant, NARX identification and object manifold (uses the shipped models/finger_data.npz)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import mujoco
+import numpy as np
+import pytest
+
+from infoctl.finger import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml
+from infoctl.manifold import descriptor, fit_manifold, most_similar_pair
+from infoctl.sysid import NarxModel, evaluate_fit, record_excitation
+
+DATA = DEFAULT_XML.parent / "finger_data.npz"
+
+
+@pytest.fixture(scope="module")
+def data():
+    with np.load(DATA) as f:
+        return dict(f)
+
+
+def const(u):
+    return lambda t, x: np.asarray(u, float)
+
+
+def test_xml_is_generated_and_steps():
+    assert DEFAULT_XML.read_text() == finger_xml()
+    m = mujoco.MjModel.from_xml_path(str(DEFAULT_XML))
+    assert m.opt.timestep == pytest.approx(0.001)
+    d = mujoco.MjData(m)
+    mujoco.mj_step(m, d, nstep=20)
+    assert np.all(np.isfinite(d.qpos))
+
+
+def test_execute_shapes_clipping_and_determinism():
+    p = FingerPlant("sponge")
+    assert p.dt == 0.01 and p.objects == tuple(OBJECTS)
+    assert p.u_min.shape == p.u_max.shape == (2,)
+    xs, us, ys = p.execute(const([5.0, -5.0]), X0, 12, np.random.default_rng(3))
+    assert xs.shape == (13, 4) and us.shape == (12, 2) and ys.shape == (13, 3)
+    np.testing.assert_array_equal(us, np.tile([p.u_max[0], p.u_min[1]], (12, 1)))
+    np.testing.assert_array_equal(xs[0], X0)
+    xs2, us2, ys2 = p.execute(const([5.0, -5.0]), X0, 12, np.random.default_rng(3))
+    np.testing.assert_array_equal(xs, xs2)
+    np.testing.assert_array_equal(ys, ys2)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="tumbler"):
+        FingerPlant("mug")
+    p = FingerPlant("tumbler")
+    with pytest.raises(ValueError):
+        p.step(np.array([0.1]))
+    with pytest.raises(ValueError):
+        p.reset(np.array([0.0, np.nan, 0.0, 0.0]))
+
+
+def test_features_contact_stiffness_and_rubbing():
+    _, _, y_free = FingerPlant(None).execute(const([0.2, 0.3]), X0, 50, None)
+    np.testing.assert_array_equal(y_free, 0.0)
+    rub = [0.2, 0.3]
+    res = {o: FingerPlant(o).execute(const(rub), X0, 100, None) for o in OBJECTS}
+    for o, (_, _, ys) in res.items():
+        assert np.all(ys[20:, 0] > 0.5), o  # pushing with u3 = 0.2 keeps the tip in contact
+        assert np.all(np.isfinite(ys))
+    K = {o: r[2][20:, 1].mean() for o, r in res.items()}
+    R = {o: r[2][40:, 2].mean() for o, r in res.items()}
+    assert K["tumbler"] > K["bumpycup"] > K["papercup"] and K["tumbler"] > K["sponge"]
+    assert R["bumpycup"] > R["tumbler"] + 0.03
+    assert R["sponge"] > 2 * max(R["papercup"], R["tumbler"], R["bumpycup"])
+    # the bumpy cup's ridges make the ratio fluctuate while rubbing; the tumbler's is steady
+    assert res["bumpycup"][2][40:, 2].std() > 5 * res["tumbler"][2][40:, 2].std()
+
+
+def test_narx_casadi_equals_numpy(data):
+    model = NarxModel.from_arrays(data)
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
+    f = ca.Function("f", [x, u], [model.casadi(x, u)])
+    xm, um = ca.MX.sym("x", 4), ca.MX.sym("u", 2)
+    fm = ca.Function("fm", [xm, um], [model.casadi(xm, um)])
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        xv = rng.uniform([0, -0.5, -0.35, -0.5], [1.5, 0.5, 0.35, 0.5])
+        uv = rng.uniform(-0.5, 0.5, 2)
+        ref = model.step(xv, uv)
+        np.testing.assert_allclose(np.array(f(xv, uv)).ravel(), ref, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(np.array(fm(xv, uv)).ravel(), ref, atol=1e-12, rtol=0)
+
+
+def test_narx_one_step_on_fresh_data(data):
+    """One-step velocity error on records the model never saw (another seed): NRMSE below 0.06 and
+    below 2/3 of the persistence forecast ``qdot[t+1] = qdot[t]``.
+
+    The builder's held-out one-step NRMSEs are 0.02-0.05 (fit 95-98 %). Persistence already scores
+    ~0.09 because the velocity is smooth at 10 ms, so a bound relative to the signal's std alone
+    (e.g. 0.1) would not tell a model from copying; 0.06 and 2/3 of persistence do."""
+    model = NarxModel.from_arrays(data)
+    rng = np.random.default_rng(12345)
+    recs = [record_excitation(None, 10.0, rng), record_excitation("papercup", 10.0, rng)]
+    ev = evaluate_fit(model, recs)
+    for j in ("FFJ3", "FFJ4"):
+        k = 1 if j == "FFJ3" else 3
+        v_next = np.concatenate([r["xs"][1:, k] for r in recs])
+        v_prev = np.concatenate([r["xs"][:-1, k] for r in recs])
+        persistence = np.sqrt(np.mean((v_next - v_prev) ** 2)) / v_next.std()
+        assert ev[f"{j}_onestep_qd_nrmse"] < min(0.06, 2.0 / 3.0 * persistence), (ev, persistence)
+        assert ev[f"{j}_onestep_q_nrmse"] < 0.01, ev
+
+
+def test_manifold_separates_objects(data):
+    """Held-out per-trajectory embeddings: every pair of object means is farther apart than the sum
+    of the two RMS within-object spreads (the closest pair, tumbler/bumpy cup, at ~1.3x), and the
+    nearest object parameter classifies > 90 % of the trajectories."""
+    Z, lab = data["traj_embed"], data["traj_label"]
+    names = [str(n) for n in data["names"]]
+    mus = np.stack([Z[lab == i].mean(0) for i in range(len(names))])
+    spread = np.array([np.sqrt(np.mean(np.sum((Z[lab == i] - mus[i]) ** 2, 1))) for i in range(len(names))])
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            assert np.linalg.norm(mus[i] - mus[j]) > spread[i] + spread[j], (names[i], names[j])
+    # nearest object parameter classifies the held-out trajectories
+    pred = np.argmin(np.linalg.norm(Z[:, None] - data["thetas"][None], axis=-1), axis=1)
+    assert np.mean(pred == lab) > 0.9
+    a, b, _ = most_similar_pair(data["thetas"], names)
+    assert [a, b] == [str(s) for s in data["most_similar"]]
+
+
+def test_manifold_fit_small():
+    rng = np.random.default_rng(0)
+    Phi, lab = [], []
+    for i, o in enumerate(OBJECTS):
+        p = FingerPlant(o)
+        for _ in range(4):
+            us = np.column_stack([rng.uniform(0.1, 0.3, 60), rng.choice([-0.3, 0.3]) * np.ones(60)])
+            xs, _, ys = p.execute(lambda t, x, us=us: us[t], X0, 60, rng)
+            Phi.append(descriptor(xs, ys))
+            lab.append(i)
+    man = fit_manifold(np.array(Phi), np.array(lab), tuple(OBJECTS))
+    assert man.thetas.shape == (4, 2)
+    assert man.thetas.min() >= 0.1 - 1e-12 and man.thetas.max() <= 0.9 + 1e-12
+    with pytest.raises(ValueError, match="sponge"):
+        man.theta("glass")
+
+
+def test_artefact_keys_and_shapes(data):
+    L = len(OBJECTS)
+    assert data["X"].shape == (400, 4) and data["Theta"].shape == (400, 2) and data["Y"].shape == (400, 3)
+    assert np.bincount(data["obj_index"]).tolist() == [100] * L
+    np.testing.assert_array_equal(data["Theta"], data["thetas"][data["obj_index"]])
+    assert [str(n) for n in data["names"]] == list(OBJECTS)
+    assert str(data["mujoco_version"]) == mujoco.__version__
+    assert int(data["seed"]) == 0
+    assert DATA.stat().st_size < 1_000_000
