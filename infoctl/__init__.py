@@ -1,0 +1,58 @@
+"""infoctl: information maximisation control for active tactile object recognition.
+
+Plan exploratory actions that maximise the mutual information between the object parameter
+theta and the touch's observations (GP observation model) while spending little energy, execute
+them, update a Gaussian belief, repeat. See README.md and docs/method.md.
+"""
+
+__version__ = "0.1.0"
+
+from .belief import GaussianBelief, update  # noqa: E402
+from .gp import GaussianProcess  # noqa: E402
+from .information import (  # noqa: E402
+    InformationModel,
+    cross_covariance,
+    moments,
+    mutual_information,
+    trajectory_moments,
+)
+from .ocp import OCP, Solution  # noqa: E402
+
+__all__ = [
+    "GaussianProcess",
+    "InformationModel",
+    "moments",
+    "cross_covariance",
+    "mutual_information",
+    "trajectory_moments",
+    "GaussianBelief",
+    "update",
+    "OCP",
+    "Solution",
+    "solve_ilqr",
+    "solve_ipopt",
+    "load_scenario",
+    "run_episode",
+]
+
+
+def __getattr__(name):
+    # Solvers, scenarios and the loop are imported on first use: they pull in more of casadi's
+    # machinery (and mujoco for the finger) than the core needs.
+    if name == "solve_ilqr":
+        from .ilqr import solve_ilqr
+
+        return solve_ilqr
+    if name == "solve_ipopt":
+        from .shooting import solve_ipopt
+
+        return solve_ipopt
+    if name == "load_scenario":
+        from .scenario import load
+
+        return load
+    if name == "run_episode":
+        from .recognition import run_episode
+
+        return run_episode
+    raise AttributeError(name)

@@ -1,0 +1,195 @@
+"""Figures: the paper's Fig. 3 (MI map), Fig. 4 (actions, arm motion, belief convergence), the
+solver comparison, the evaluation summary, and the finger's figures. Matplotlib, Agg backend;
+every figure is written atomically as PNG (and PDF where asked), with titles, labels and units.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
+
+__all__ = ["save", "mi_map", "compare_plot", "plan_plot", "fig4", "episode_plot", "evaluate_plot"]
+
+
+def save(fig, path, pdf: bool = False) -> list[Path]:
+    """Write ``fig`` to ``path`` (PNG) and optionally the same name with .pdf; atomic."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for p, fmt in [(path, path.suffix.lstrip(".") or "png")] + (
+        [(path.with_suffix(".pdf"), "pdf")] if pdf else []
+    ):
+        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+        os.close(fd)
+        try:
+            fig.savefig(tmp, format=fmt, dpi=120, bbox_inches="tight")
+            os.replace(tmp, p)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        out.append(p)
+    plt.close(fig)
+    return out
+
+
+def mi_map(q, qdot, MI, path, title="Mutual information under the prior belief", pdf=False):
+    """Fig. 3: MI over (q, qdot). q (nq,), qdot (nv,), MI (nq, nv) in nats."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    im = ax.pcolormesh(q, qdot, MI.T, shading="auto", cmap="viridis")
+    fig.colorbar(im, ax=ax, label="I[theta, y | x] (nats)")
+    ax.set_xlabel("q (rad)")
+    ax.set_ylabel("qdot (rad/s)")
+    ax.set_title(title)
+    return save(fig, path, pdf)
+
+
+def _time(n, dt):
+    return np.arange(n) * dt
+
+
+def compare_plot(solutions: dict, dt: float, path, state_labels=None, pdf=False):
+    """Overlay u(t) and x(t) of several solutions (label -> Solution)."""
+    first = next(iter(solutions.values()))
+    nx, nu = first.x.shape[1], first.u.shape[1]
+    fig, axes = plt.subplots(1, nx + nu, figsize=(4 * (nx + nu), 3.4))
+    for label, s in solutions.items():
+        for j in range(nu):
+            axes[j].step(_time(len(s.u), dt), s.u[:, j], where="post", label=label)
+        for i in range(nx):
+            axes[nu + i].plot(_time(len(s.x), dt), s.x[:, i], label=label)
+    for j in range(nu):
+        axes[j].set_title(f"input u[{j}]")
+        axes[j].set_xlabel("t (s)")
+    for i in range(nx):
+        axes[nu + i].set_title(state_labels[i] if state_labels else f"state x[{i}]")
+        axes[nu + i].set_xlabel("t (s)")
+    axes[0].legend()
+    fig.suptitle("Planned actions")
+    fig.tight_layout()
+    return save(fig, path, pdf)
+
+
+def plan_plot(sol, mi, dt: float, path, state_labels=None, pdf=False):
+    """One plan: inputs, states and the MI along the planned trajectory."""
+    nx, nu = sol.x.shape[1], sol.u.shape[1]
+    fig, axes = plt.subplots(1, nu + nx + 1, figsize=(4 * (nu + nx + 1), 3.4))
+    for j in range(nu):
+        axes[j].step(_time(len(sol.u), dt), sol.u[:, j], where="post")
+        axes[j].set_title(f"input u[{j}]")
+    for i in range(nx):
+        axes[nu + i].plot(_time(len(sol.x), dt), sol.x[:, i])
+        axes[nu + i].set_title(state_labels[i] if state_labels else f"x[{i}]")
+    axes[-1].plot(_time(len(mi), dt), mi)
+    axes[-1].set_title("I[theta, y | x_t] (nats)")
+    for a in axes:
+        a.set_xlabel("t (s)")
+    fig.suptitle(f"{sol.solver}: {sol.status}, J = {sol.cost:.4g}")
+    fig.tight_layout()
+    return save(fig, path, pdf)
+
+
+def _arm_plane(ax, qs, length: float, dt: float):
+    """The arm drawn in the plane every few steps, tip path coloured by time."""
+    tips = np.c_[length * np.cos(qs), length * np.sin(qs)]
+    t = _time(len(qs), dt)
+    for k in range(0, len(qs), max(1, len(qs) // 12)):
+        ax.plot([0, tips[k, 0]], [0, tips[k, 1]], color="0.75", lw=1)
+    seg = np.stack([tips[:-1], tips[1:]], 1)
+    lc = LineCollection(seg, cmap="plasma", array=t[:-1], lw=2.5)
+    ax.add_collection(lc)
+    ax.scatter(tips[:, 0], tips[:, 1], c=t, cmap="plasma", s=8, zorder=3)
+    ax.axvline(0, color="k", lw=0.8, ls=":")
+    ax.set_aspect("equal")
+    ax.set_xlim(-0.1 * length, 1.15 * length)
+    ax.set_ylim(-1.15 * length, 1.15 * length)
+    ax.set_xlabel("xi_x (m)")
+    ax.set_ylabel("xi_y (m)")
+    return lc
+
+
+def _belief_axis(ax, episode, true_theta, j: int = 0, label="theta"):
+    means = np.array([b.mean[j] for b in episode.beliefs])
+    stds = np.array([b.std[j] for b in episode.beliefs])
+    n = np.arange(len(means))
+    ax.plot(n, means, "k-o", ms=3, label="mean")
+    ax.fill_between(n, means - stds, means + stds, color="0.7", alpha=0.6, label="+-1 std")
+    ax.axhline(true_theta, color="tab:cyan", lw=2, label="true")
+    ax.set_xlabel("update n")
+    ax.set_ylabel(label)
+
+
+def fig4(episodes: dict, scenario, path, pdf=True):
+    """Fig. 4: per controller (label -> Episode): torque at n = 0, arm motion, belief over n."""
+    k = len(episodes)
+    fig, axes = plt.subplots(3, k, figsize=(3.6 * k, 9.5), squeeze=False)
+    length = float(scenario.config["arm"]["length"])
+    dt = scenario.dt
+    lc = None
+    for c, (label, ep) in enumerate(episodes.items()):
+        rec = ep.records[0]
+        axes[0, c].step(_time(len(rec.us), dt), rec.us[:, 0], where="post")
+        axes[0, c].set_title(f"{label}\ninput at n = 0 (E = {rec.energy:.2f})")
+        axes[0, c].set_xlabel("t (s)")
+        axes[0, c].set_ylabel("u (N m)")
+        lc = _arm_plane(axes[1, c], rec.xs[:, 0], length, dt)
+        axes[1, c].set_title("arm motion (tip coloured by time)")
+        true = scenario.thetas[scenario.object_index(ep.object), 0]
+        _belief_axis(axes[2, c], ep, true, label="D (belief)")
+        axes[2, c].set_title(f"belief, recognised {ep.recognized}")
+    axes[2, 0].legend(fontsize=8)
+    if lc is not None:
+        fig.colorbar(lc, ax=axes[1, :].tolist(), label="t (s)", shrink=0.8)
+    fig.suptitle("Experiment 1: exploratory actions and belief convergence")
+    return save(fig, path, pdf)
+
+
+def episode_plot(episode, scenario, path, pdf=False):
+    """One episode: executed inputs per update, states, and the belief over the updates."""
+    dt = scenario.dt
+    dth = len(episode.beliefs[0].mean)
+    fig, axes = plt.subplots(1, 2 + dth, figsize=(4.2 * (2 + dth), 3.6))
+    cmap = plt.get_cmap("viridis")
+    for i, rec in enumerate(episode.records):
+        col = cmap(i / max(1, len(episode.records) - 1))
+        axes[0].step(_time(len(rec.us), dt), rec.us[:, 0], where="post", color=col)
+        axes[1].plot(_time(len(rec.xs), dt), rec.xs[:, 0], color=col)
+    axes[0].set_title("executed input u[0] per update")
+    axes[1].set_title("x[0] per update")
+    for a in axes[:2]:
+        a.set_xlabel("t (s)")
+    true = scenario.thetas[scenario.object_index(episode.object)]
+    for j in range(dth):
+        _belief_axis(axes[2 + j], episode, true[j], j, label=f"theta[{j}]")
+    axes[2].legend(fontsize=8)
+    fig.suptitle(f"{episode.controller} on {episode.object}: recognised {episode.recognized}")
+    fig.tight_layout()
+    return save(fig, path, pdf)
+
+
+def evaluate_plot(rows: list[dict], path, pdf=False):
+    """Evaluation summary: recognition rate, energy, updates and max |K| per (object, controller)."""
+    labels = [f"{r['object']}\n{r['controller']}" for r in rows]
+    keys = [
+        ("recognition_rate", "recognition rate"),
+        ("energy_mean", "energy per episode (sum u^2 dt)"),
+        ("updates_mean", "updates to recognition"),
+        ("max_abs_gain", "max |K|"),
+    ]
+    fig, axes = plt.subplots(len(keys), 1, figsize=(max(6, 0.7 * len(rows)), 2.6 * len(keys)))
+    x = np.arange(len(rows))
+    for a, (k, title) in zip(axes, keys, strict=True):
+        vals = [np.nan if r.get(k) is None else float(r[k]) for r in rows]
+        a.bar(x, vals, color="tab:blue")
+        a.set_title(title)
+        a.set_xticks(x, labels if a is axes[-1] else [""] * len(rows), fontsize=7)
+    fig.suptitle("Evaluation over objects, controllers and seeds")
+    fig.tight_layout()
+    return save(fig, path, pdf)

@@ -1,0 +1,225 @@
+"""Active recognition: plan, execute on the plant, update the belief, repeat (the paper's Steps 1-6).
+
+For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` and rho(n)
+(controller ``info``), or take a baseline controller (``pd-high``, ``pd-low``, ``open-loop``);
+execute it on the plant (the simulator with sensor noise, not the planning model) as the
+feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
+update of :mod:`infoctl.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
+The result is the database object nearest to the final mean.
+
+A plan whose solver does not converge is still executed when its best iterate is finite (the
+status is recorded); a plan that is not finite, or a belief update that fails, stops the episode
+with ``stop_reason`` saying why.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .belief import BeliefUpdateError, GaussianBelief, update
+from .ocp import Solution
+from .scenario import Scenario
+
+__all__ = ["CONTROLLERS", "UpdateRecord", "Episode", "run_episode", "plan"]
+
+CONTROLLERS = ("info", "pd-high", "pd-low", "open-loop")
+SOLVERS = ("ilqr", "ipopt")
+
+
+@dataclass
+class UpdateRecord:
+    """One update n: belief before it, the plan, what was executed, and what it cost.
+
+    Shapes: plan_u (T, nu), plan_x (T+1, nx), plan_K (T, nu, nx); xs (T+1, nx), us (T, nu),
+    ys (T+1, dy); mi_plan, mi_executed (T+1,) under the belief before the update.
+    """
+
+    n: int
+    mean: np.ndarray
+    cov: np.ndarray
+    plan_u: np.ndarray | None
+    plan_x: np.ndarray | None
+    plan_K: np.ndarray | None
+    xs: np.ndarray
+    us: np.ndarray
+    ys: np.ndarray
+    mi_plan: np.ndarray | None
+    mi_executed: np.ndarray
+    energy: float
+    max_abs_gain: float
+    status: str
+    iterations: int
+    planning_time_s: float
+    cost: float | None
+
+
+@dataclass
+class Episode:
+    """A whole recognition run; ``beliefs`` has n_updates + 1 entries (the prior first)."""
+
+    object: str
+    controller: str
+    solver: str | None
+    r: float | None
+    seed: int
+    records: list[UpdateRecord] = field(default_factory=list)
+    beliefs: list[GaussianBelief] = field(default_factory=list)
+    recognized: str = ""
+    correct: bool = False
+    stop_reason: str = ""
+
+    @property
+    def updates(self) -> int:
+        return len(self.records)
+
+    @property
+    def energy(self) -> float:
+        return float(sum(r.energy for r in self.records))
+
+    @property
+    def max_abs_gain(self) -> float:
+        return float(max((r.max_abs_gain for r in self.records), default=0.0))
+
+    @property
+    def planning_time_s(self) -> float:
+        return float(sum(r.planning_time_s for r in self.records))
+
+    def updates_to_recognition(self, scenario: Scenario) -> int | None:
+        """First n after which the nearest object is the true one and stays so; None if never."""
+        true = scenario.object_index(self.object)
+        nearest = [scenario.nearest(b) for b in self.beliefs[1:]]
+        for k in range(len(nearest)):
+            if all(i == true for i in nearest[k:]):
+                return k + 1
+        return None
+
+
+def plan(
+    scenario: Scenario, belief: GaussianBelief, n: int, solver: str = "ilqr", r=None, **options
+) -> Solution:
+    """One exploratory action from x0 for a belief and update index n."""
+    from .ilqr import solve_ilqr
+    from .shooting import solve_ipopt
+
+    if solver not in SOLVERS:
+        raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
+    ocp = scenario.plan_ocp(belief, n, r)
+    s = scenario.config["solver"]
+    if solver == "ilqr":
+        opts = {"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"]} | options
+        return solve_ilqr(ocp, scenario.u_init(), **opts)
+    opts = {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]} | options
+    return solve_ipopt(ocp, u_init=scenario.u_init(), **opts)
+
+
+def _pd_policy(scenario: Scenario, which: str) -> tuple[Callable, float]:
+    c = scenario.config["controllers"]
+    kp, kd = (float(v) for v in c["pd_high" if which == "pd-high" else "pd_low"])
+    target = np.asarray(c["target"], float)
+    nq = target.size // 2
+    qd_idx, vd_idx = np.arange(0, 2 * nq, 2), np.arange(1, 2 * nq, 2)
+
+    def policy(t, x):
+        return kp * (target[qd_idx] - x[qd_idx]) + kd * (target[vd_idx] - x[vd_idx])
+
+    return policy, max(kp, kd)
+
+
+def run_episode(
+    scenario: Scenario,
+    obj: str,
+    controller: str = "info",
+    solver: str = "ilqr",
+    r: float | None = None,
+    seed: int = 0,
+    n_max: int | None = None,
+    solver_options: dict | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Episode:
+    """Run one recognition episode on object ``obj`` (a name of the scenario's database)."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    true_idx = scenario.object_index(obj)
+    plant = scenario.plant(obj)
+    rng = np.random.default_rng(seed)
+    bcfg = scenario.config["belief"]
+    n_max = int(bcfg["n_max"] if n_max is None else n_max)
+    T = scenario.horizon
+    x0 = np.asarray(scenario.config["planning"]["x0"], float)
+    belief = scenario.prior()
+    ep = Episode(
+        object=obj,
+        controller=controller,
+        solver=solver if controller == "info" else None,
+        r=(float(scenario.config["planning"]["r"] if r is None else r) if controller == "info" else None),
+        seed=seed,
+        beliefs=[belief],
+    )
+    prob = scenario.problem
+    for n in range(n_max):
+        sol = None
+        t0 = time.perf_counter()
+        if controller == "info":
+            sol = plan(scenario, belief, n, solver, r, **(solver_options or {}))
+            if not (np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x))):
+                ep.stop_reason = f"plan {n} is not finite (solver status {sol.status}: {sol.message})"
+                break
+            policy, gain = sol.policy, float(np.abs(sol.K).max())
+        elif controller == "open-loop":
+            u0 = np.asarray(scenario.config["planning"]["u_init"], float)
+            policy, gain = (lambda t, x, u0=u0: u0), 0.0
+        else:
+            policy, gain = _pd_policy(scenario, controller)
+        t_plan = time.perf_counter() - t0
+        xs, us, ys = plant.execute(policy, x0, T, rng)
+        p = prob.parameters(belief, n, 0.0, scenario.dynamics_parameters(belief))
+        mi_exec = prob.mutual_information(xs, p)
+        mi_plan = prob.mutual_information(sol.x, p) if sol is not None else None
+        try:
+            mu_new, S_new = update(scenario.gp, xs, ys, belief.mean, belief.cov, form=bcfg["form"])
+            new_belief = GaussianBelief(mu_new, S_new)
+        except (BeliefUpdateError, ValueError) as e:
+            ep.stop_reason = f"belief update {n} failed: {e}"
+            break
+        ep.records.append(
+            UpdateRecord(
+                n=n,
+                mean=belief.mean,
+                cov=belief.cov,
+                plan_u=None if sol is None else sol.u,
+                plan_x=None if sol is None else sol.x,
+                plan_K=None if sol is None else sol.K,
+                xs=xs,
+                us=us,
+                ys=ys,
+                mi_plan=mi_plan,
+                mi_executed=mi_exec,
+                energy=float(np.sum(us**2) * scenario.dt),
+                max_abs_gain=gain,
+                status="n/a" if sol is None else sol.status,
+                iterations=0 if sol is None else sol.iterations,
+                planning_time_s=t_plan,
+                cost=None if sol is None else float(sol.cost),
+            )
+        )
+        belief = new_belief
+        ep.beliefs.append(belief)
+        if progress:
+            progress(
+                f"update {n}: mean {np.array2string(belief.mean, precision=3)}, "
+                f"std {np.array2string(belief.std, precision=3)}, plan {t_plan:.2f} s"
+                + ("" if sol is None else f" ({sol.status}, {sol.iterations} it)")
+            )
+        if belief.frobenius2 < bcfg["eps"]:
+            ep.stop_reason = f"||Sigma||_F^2 = {belief.frobenius2:.3g} < eps = {bcfg['eps']:g}"
+            break
+    else:
+        ep.stop_reason = f"n_max = {n_max} updates"
+    idx = scenario.nearest(ep.beliefs[-1])
+    ep.recognized = scenario.names[idx]
+    ep.correct = idx == true_idx
+    return ep

@@ -1,0 +1,100 @@
+"""Result files: atomic JSON and ``.npz`` writing, provenance (config, seed, versions).
+
+Every file is written to a temporary file in the target directory and renamed, so an
+interrupted or failed run leaves no partial result; an existing file is only replaced with
+``force=True`` (the CLI's ``--force``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["versions", "to_jsonable", "write_json", "write_npz", "check_writable", "OutputExists"]
+
+
+class OutputExists(ValueError):
+    """The output file exists and ``--force`` was not given."""
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages that determine the numbers."""
+    import casadi
+    import matplotlib
+    import scipy
+
+    from . import __version__
+
+    out = {
+        "infoctl": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "matplotlib": matplotlib.__version__,
+    }
+    if "mujoco" in sys.modules:
+        out["mujoco"] = sys.modules["mujoco"].__version__
+    return out
+
+
+def to_jsonable(o: Any) -> Any:
+    """numpy arrays and scalars to lists and floats; non-finite floats to strings."""
+    if isinstance(o, dict):
+        return {str(k): to_jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [to_jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return to_jsonable(o.tolist())
+    if isinstance(o, np.generic):
+        return to_jsonable(o.item())
+    if isinstance(o, float) and not np.isfinite(o):
+        return str(o)
+    if isinstance(o, Path):
+        return str(o)
+    return o
+
+
+def check_writable(path: str | Path | None, force: bool) -> None:
+    """Refuse to overwrite an existing output without force (checked before any work is done)."""
+    if path is None or str(path) == "-":
+        return
+    p = Path(path)
+    if p.exists() and not force:
+        raise OutputExists(f"{p}: exists (use --force to overwrite)")
+    if p.parent and not p.parent.exists():
+        p.parent.mkdir(parents=True, exist_ok=True)
+
+
+def _atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(obj: Any, path: str | Path) -> None:
+    """Write JSON to a file atomically, or to stdout for ``-``."""
+    text = json.dumps(to_jsonable(obj), indent=1, sort_keys=True)
+    if str(path) == "-":
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+        return
+    _atomic(Path(path), lambda fh: fh.write(text.encode()))
+
+
+def write_npz(arrays: dict[str, np.ndarray], path: str | Path) -> None:
+    """Write arrays to ``.npz`` atomically."""
+    _atomic(Path(path), lambda fh: np.savez_compressed(fh, **{k: np.asarray(v) for k, v in arrays.items()}))
