@@ -109,6 +109,27 @@ def _logdet_ldl(A) -> ca.MX:
     return out
 
 
+def _logdet_entries(A) -> ca.MX:
+    """log det of small symmetric positive definite matrices given entrywise (``A[i][j]``, each a
+    (1, T) row: T matrices at once) by LDL^T on the lower triangle, elementwise over T."""
+    n = len(A)
+    L = [[None] * n for _ in range(n)]
+    d = [None] * n
+    out = 0
+    for j in range(n):
+        s = A[j][j]
+        for k in range(j):
+            s = s - L[j][k] ** 2 * d[k]
+        d[j] = s
+        out = out + ca.log(s)
+        for i in range(j + 1, n):
+            s = A[i][j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * d[k]
+            L[i][j] = s / d[j]
+    return out
+
+
 @dataclass
 class BeliefFactors:
     """Belief-only factors of the moments (see the module docstring).
@@ -246,30 +267,67 @@ class InformationModel:
 
     # ------------------------------------------------------------------ symbolic graph
     def _kx_sym(self, a: int, x):
-        """kx_a over the G distinct training x rows: (G, 1) for x (dx, 1)."""
-        Xs = ca.DM(self.Xu / self.ellx[a])
-        xs = x / ca.DM(self.ellx[a])
-        d2 = ca.sum2((Xs - ca.repmat(xs.T, self.G, 1)) ** 2)
+        """kx_a over the G distinct training x rows: (G, T) for x (dx, T) (T = 1: one state).
+
+        Differences per coordinate (not the expanded ``|a|^2 + |b|^2 - 2 a^T b``), so the values
+        and their derivatives are as accurate as for a single state.
+        """
+        T = x.shape[1]
+        d2 = 0
+        for j in range(self.dx):
+            col = ca.DM(self.Xu[:, j] / self.ellx[a, j])
+            row = x[j, :] / float(self.ellx[a, j])
+            diff = (ca.repmat(col, 1, T) - ca.repmat(row, self.G, 1)) if T > 1 else col - row
+            d2 = d2 + diff**2
         return ca.exp(-0.5 * d2)
+
+    def _moment_entries(self, X, p):
+        """Per-output pieces of the moments of every column of X (dx, T), each a (1, T) row or
+        (dtheta, T) block: ``m[a]``, ``Phi[a][b]`` (a <= b, with noise), ``ChT[a]`` (Ls^{-1} C
+        column a, (dtheta, T)), ``S[a][b] = Phi_ab - Ch_a^T Ch_b``, and ``Ls``.
+
+        Per-output blocks ``Phi_ab = k_a^T W_ab k_b`` (W symmetric, so only a <= b), evaluated for
+        all T columns at once as ``sum1(K_a * (W_ab K_b))`` (matrix-matrix products).
+        """
+        q = self._unpack(p)
+        dy, G = self.dy, self.G
+        K = [self._kx_sym(a, X) for a in range(dy)]
+        W = q["W"]
+        m = [ca.mtimes(q["v"][a * G : (a + 1) * G].T, K[a]) for a in range(dy)]
+        ChT = [ca.mtimes(q["Vh"][a * G : (a + 1) * G, :].T, K[a]) for a in range(dy)]
+        Phi = [[None] * dy for _ in range(dy)]
+        S = [[None] * dy for _ in range(dy)]
+        for a in range(dy):
+            for b in range(a, dy):
+                Wab = W[a * G : (a + 1) * G, b * G : (b + 1) * G]
+                ph = ca.sum1(K[a] * ca.mtimes(Wab, K[b]))
+                if a == b:
+                    ph = ph + float(self.diag_const[a])
+                Phi[a][b] = Phi[b][a] = ph
+                S[a][b] = S[b][a] = ph - ca.sum1(ChT[a] * ChT[b])
+        return {"m": m, "Phi": Phi, "ChT": ChT, "S": S, "Ls": q["Ls"]}
 
     def moments_expr(self, x, p):
         """Symbolic (m (dy,1), Phi (dy,dy), C (dtheta,dy), I) in x (dx,1) and p (n_params,1).
 
         Build this inline into a cost so that derivatives are taken with respect to x only.
         """
-        q = self._unpack(p)
-        Kx = ca.densify(ca.diagcat(*[self._kx_sym(a, x) for a in range(self.dy)]))  # (n, dy)
-        Phi = ca.mtimes(Kx.T, ca.mtimes(q["W"], Kx)) + ca.diag(ca.DM(self.diag_const))
-        Phi = 0.5 * (Phi + Phi.T)
-        m = ca.mtimes(Kx.T, q["v"])
-        ChT = ca.mtimes(Kx.T, q["Vh"])  # (dy, dtheta) = (Ls^{-1} C)^T
-        C = ca.mtimes(q["Ls"], ChT.T)
-        I = 0.5 * (_logdet_ldl(Phi) - _logdet_ldl(Phi - ca.mtimes(ChT, ChT.T)))
+        e = self._moment_entries(x, p)
+        dy = self.dy
+        m = ca.vertcat(*e["m"])
+        Phi = ca.vertcat(*[ca.horzcat(*e["Phi"][a]) for a in range(dy)])
+        C = ca.mtimes(e["Ls"], ca.horzcat(*e["ChT"]))
+        I = 0.5 * (_logdet_entries(e["Phi"]) - _logdet_entries(e["S"]))
         return m, Phi, C, I
 
     def mi_expr(self, x, p):
-        """Symbolic I[theta, y | x] (nats) in x (dx,1) and p (n_params,1)."""
-        return self.moments_expr(x, p)[3]
+        """Symbolic I[theta, y | x] (nats) in x (dx,1) and p (n_params,1).
+
+        ``x`` may also be a (dx, T) matrix of T states: the result is then the (1, T) row of the
+        MI of every column, evaluated with matrix-matrix products (the whole-trajectory path).
+        """
+        e = self._moment_entries(x, p)
+        return 0.5 * (_logdet_entries(e["Phi"]) - _logdet_entries(e["S"]))
 
     def trajectory_fn(self, n_samples: int, form: str = "exact") -> ca.Function:
         """CasADi Function ``(Xt (dx, n_samples), p, We) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.

@@ -151,6 +151,7 @@ class OCP:
         p=None,
         p_value=None,
         name: str = "ocp",
+        stage_cost_batch=None,
     ) -> None:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
@@ -193,6 +194,95 @@ class OCP:
         self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
         self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
         self._cache: dict = {}
+        if stage_cost_batch is not None:
+            self.set_stage_cost_batch(stage_cost_batch)
+
+    # ------------------------------------------------------------------ whole-trajectory path
+    def set_stage_cost_batch(self, builder) -> None:
+        """Use a whole-trajectory form of the running cost for derivatives and costs.
+
+        ``builder(X, U, p)`` returns the (1, T) row ``[l(X[:, t], U[:, t], p)]_t`` for symbols X
+        (nx, T), U (nu, T) of the same type as ``x`` (it must equal the running cost column by
+        column; e.g. the MI of :meth:`~infoctl.information.InformationModel.mi_expr` accepts a
+        (dx, T) matrix). CasADi then sees matrix-matrix products over the trajectory instead of T
+        matrix-vector products; the Hessian stays block-diagonal (the cost is separable in t), so
+        it is taken by nx + nu forward sweeps over the reverse gradient, one per coordinate of
+        all stages at once. Problems built from this one (:meth:`with_parameters`) share it.
+        """
+        if not callable(builder):
+            raise TypeError(
+                f"stage_cost_batch: expected a callable (X, U, p) -> (1, T), got {type(builder).__name__}"
+            )
+        for k in ("stage_cost_batch", "derivative_functions", "lmap"):
+            self._cache.pop(k, None)
+        self._cache["stage_cost_batch"] = builder
+
+    @property
+    def stage_cost_batch(self):
+        """The whole-trajectory running-cost builder (None: per-stage ``Function.map``)."""
+        return self._cache.get("stage_cost_batch")
+
+    def _batch_expr(self, X, U, P):
+        """(1, T') row of running costs of the columns of X (nx, T'), U (nu, T'), for T' >= 1."""
+        row = self.stage_cost_batch(X, U, P)
+        if not isinstance(row, ca.SX | ca.MX):
+            row = type(X)(row)
+        T = X.shape[1]
+        if row.shape == (T, 1) and T > 1:
+            row = row.T
+        if row.shape != (1, T):
+            raise ValueError(f"stage_cost_batch: expected a (1, {T}) row, got shape {row.shape}")
+        return row
+
+    def stage_cost_sum(self, X, U, P):
+        """Symbolic ``sum_t l(X[:, t], U[:, t], P)`` (the trajectory path when there is one)."""
+        if self.stage_cost_batch is not None:
+            return ca.sum2(self._batch_expr(X, U, P))
+        T = X.shape[1]
+        return self.l.map("l_sum", "serial", T, [2], [0])(X, U, P)
+
+    def _batch_functions(self):
+        """(cost row Function, cost derivative Function) of the trajectory path, built once."""
+
+        def make():
+            x, u, p = self._sym[:3]
+            T, nx, nu = self.horizon, self.nx, self.nu
+            nz = nx + nu
+            Zs = type(x).sym("Z", nz, T)
+            rowz = self._batch_expr(Zs[:nx, :], Zs[nx:, :], p)
+            rows, cols = ca.jacobian_sparsity(rowz.T, Zs).get_triplet()
+            if any(c // nz != r for r, c in zip(rows, cols, strict=True)):
+                raise ValueError(
+                    "stage_cost_batch: column t of the cost must depend on X[:, t], U[:, t] only"
+                )
+            total = ca.sum2(rowz)
+            g = ca.gradient(total, Zs)  # (nz, T): per-stage gradients
+            cols_h = []
+            for j in range(nz):
+                seed = np.zeros((nz, T))
+                seed[j, :] = 1.0
+                cols_h.append(ca.jtimes(g, Zs, ca.DM(seed)))  # (nz, T): column j of every block
+            Hs = ca.horzcat(*cols_h)  # (nz, nz T), column j T + t = H_t[:, j]
+
+            # to the stacked layout of the mapped Functions: block t at columns t c .. (t+1) c
+            def blk(r0, r1, c0, c1):
+                c = c1 - c0
+                idx = [(c0 + j) * T + t for t in range(T) for j in range(c)]
+                return Hs[r0:r1, idx]
+
+            lrow = ca.Function("lbatch", [Zs, p], [rowz])
+            lh = ca.Function(
+                "lhess_batch",
+                [Zs, p],
+                [rowz, g[:nx, :], g[nx:, :], blk(0, nx, 0, nx), blk(nx, nz, nx, nz), blk(nx, nz, 0, nx)],
+            )
+            Xi, Ui = type(x).sym("X", nx, T), type(x).sym("U", nu, T)
+            Zi = ca.vertcat(Xi, Ui)
+            lrow_xu = ca.Function("lbatch_xu", [Xi, Ui, p], [lrow(Zi, p)])
+            lh_xu = ca.Function("lhess_batch_xu", [Xi, Ui, p], lh(Zi, p))
+            return lrow_xu, lh_xu
+
+        return self._mapped("batch_functions", make)
 
     # ------------------------------------------------------------------ parameters
     def with_parameters(self, p_value) -> OCP:
@@ -250,7 +340,10 @@ class OCP:
     def costs(self, xs, us) -> np.ndarray:
         """Per-stage costs (T+1,): l(x_t, u_t) for t < T, then h(x_T)."""
         T = self.horizon
-        L = self._mapped("lmap", lambda: _map_shared_p(self.l, T, 2))
+        if self.stage_cost_batch is not None:
+            L = self._batch_functions()[0]
+        else:
+            L = self._mapped("lmap", lambda: _map_shared_p(self.l, T, 2))
         lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm)).reshape(-1)
         return np.append(lt, float(np.asarray(self.h(xs[T], self.p_dm)).reshape(-1)[0]))
 
@@ -283,18 +376,21 @@ class OCP:
         def make():
             x, u, p, dyn, lc, tc = self._sym
             fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
-            z = ca.vertcat(x, u)
-            H, g = ca.hessian(lc, z)
             nx = self.nx
             fj = ca.Function("fjac", [x, u, p], [fx, fu])
-            lh = ca.Function(
-                "lhess",
-                [x, u, p],
-                [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
-            )
+            if self.stage_cost_batch is None:
+                z = ca.vertcat(x, u)
+                H, g = ca.hessian(lc, z)
+                lh = ca.Function(
+                    "lhess",
+                    [x, u, p],
+                    [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
+                )
             Hh, gh = ca.hessian(tc, x)
             th = ca.Function("thess", [x, p], [tc, gh, Hh])
             T = self.horizon
+            if self.stage_cost_batch is not None:
+                return _map_shared_p(fj, T, 2), self._batch_functions()[1], th
             return _map_shared_p(fj, T, 2), _map_shared_p(lh, T, 2), th
 
         return self._mapped("derivative_functions", make)
