@@ -4,8 +4,10 @@ Usage::
 
     .venv/bin/python scripts/build_finger.py --out models/finger_data.npz --seed 0
 
-Steps (every random draw from ``--seed``): write the MJCF; record limit-to-limit excitation (free
-motion and in contact with each object), fit the NARX models on the first 75 % of each record (choosing the size and
+Steps (every random draw from ``--seed``): write the MJCF; run random exploratory trajectories
+(piecewise-constant inputs, ``T = 100`` from ``x0``) free and on each object; record limit-to-limit excitation (free
+motion and in contact with each object), fit the NARX models on the first 75 % of each record plus the even random
+trajectories (choosing the size and
 ridge weight by free-run validation inside it, ``select_narx``) and evaluate on the rest; run random exploratory trajectories (``T = 100`` from ``x0``) on each object,
 embed their descriptors on the object manifold (fitted on the even trajectories, the odd ones are
 held out for the separation check), and draw the GP training set: 100 samples per object out of all
@@ -39,19 +41,13 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
     rng = np.random.default_rng(seed)
     names = tuple(OBJECTS)
     t0 = time.time()
-    recs = [record_excitation(None, free_s, rng)]
-    recs += [record_excitation(o, contact_s, rng) for o in names]
-    fit_recs, test_recs = zip(*[split_record(r, 0.75) for r in recs], strict=True)
-    narx, selection = select_narx(fit_recs, seed=seed)
-    report = {
-        "all": evaluate_fit(narx, test_recs, horizon=T),
-        "free": evaluate_fit(narx, test_recs[:1], horizon=T),
-        "contact": evaluate_fit(narx, test_recs[1:], horizon=T),
-        "n_fit_samples": int(sum(r["us"].shape[0] for r in fit_recs)),
-        "selection": selection,
-    }
-    print(f"sysid done in {time.time() - t0:.1f} s")
-
+    rand_recs = []
+    # planner-like records (constant inputs held from x0) with the object removed, for the NARX
+    free_plant = FingerPlant(None)
+    for _ in range(n_traj):
+        us = random_inputs(T, rng)
+        xs, _, _ = free_plant.execute(lambda t, x, us=us: us[t], X0, T, None)
+        rand_recs.append({"xs": xs, "us": us})
     X, Y, lab, Phi, plab = [], [], [], [], []
     for i, o in enumerate(names):
         plant = FingerPlant(o)
@@ -62,7 +58,27 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
             Y.append(ys)
             lab.append(np.full(T + 1, i))
             Phi.append(descriptor(xs, ys))
+            rand_recs.append({"xs": xs, "us": us})
             plab.append(i)
+    recs = [record_excitation(None, free_s, rng)]
+    recs += [record_excitation(o, contact_s, rng) for o in names]
+    fit_recs, test_recs = zip(*[split_record(r, 0.75) for r in recs], strict=True)
+    # limit-to-limit switching ties u to q (u = limit - q); the random-input trajectories fill the
+    # planner's region (u held, q anywhere): even ones are fitted, odd ones held out
+    fit_recs = list(fit_recs) + rand_recs[0::2]
+    rand_test = rand_recs[1::2]
+    narx, selection = select_narx(fit_recs, seed=seed)
+    report = {
+        "all": evaluate_fit(narx, test_recs, horizon=T),
+        "free": evaluate_fit(narx, test_recs[:1], horizon=T),
+        "contact": evaluate_fit(narx, test_recs[1:], horizon=T),
+        "random_free": evaluate_fit(narx, rand_test[: n_traj // 2], horizon=T),
+        "random_contact": evaluate_fit(narx, rand_test[n_traj // 2 :], horizon=T),
+        "n_fit_samples": int(sum(r["us"].shape[0] for r in fit_recs)),
+        "selection": selection,
+    }
+    print(f"sysid done in {time.time() - t0:.1f} s")
+
     X, Y, lab = np.concatenate(X), np.concatenate(Y), np.concatenate(lab)
     Phi, plab = np.array(Phi), np.array(plab)
     train = np.arange(len(plab)) % 2 == 0
