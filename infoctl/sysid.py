@@ -11,7 +11,9 @@ Model (one per joint ``j``; the joints are treated as independent, as in the pap
     qdot_j[t+1] = a qdot_j + b u_j + c q_j + d + sum_k w_k tanh(V_k . s + c_k)          (H units)
     q_j[t+1]    = q_j + dt (gamma qdot_j[t+1] + (1 - gamma) qdot_j[t])
 
-The velocity equation is the paper's "linear part + one-layer sigmoid network" ARX with one lag; the
+The velocity equation is the paper's "linear part + one-layer sigmoid network" ARX with one lag
+(``c`` is held at 0 by default: a linear position term made free-runs diverge outside the recorded
+range, the bounded network carries the position dependence instead); the
 position update is a quadrature of the velocity whose weight ``gamma`` is fitted by linear least
 squares (the plant integrates at 1 kHz, so ``q[t+1] - q[t]`` is the mean velocity over the 10 ms,
 between the end-point values; ``gamma = 1`` would be the plain Euler rule ``q + dt qdot[t+1]``).
