@@ -12,6 +12,14 @@ Both come from one Cholesky factorisation of the joint covariance
 ``C_n S_n^{-1} (Y_n - M_n) = L21 (L11^{-1} (Y_n - M_n))`` and ``Sigma+ = L22 L22^T``, which is
 symmetric positive semi-definite by construction (positive definite when the factorisation
 succeeds), so round-off cannot make the posterior indefinite.
+
+Documented repair (the only jitter-like step): the noise-free part of the joint covariance,
+``J0 = J - diag(noise, 0)``, is positive semi-definite in exact arithmetic, but its epistemic
+terms ``alpha^2 kx - Tr((K + sigma^2 I)^{-1} Lambda)`` are differences of nearly equal numbers,
+so for a long, smooth trajectory round-off can leave ``J`` slightly indefinite. When the
+Cholesky factorisation fails, ``J0`` is replaced by its nearest positive semi-definite matrix
+in the Frobenius norm (eigenvalues clipped at 0) before the noise is added back; the size of the
+change is bounded by the clipped eigenvalues, which are at round-off level relative to ``J0``.
 """
 
 from __future__ import annotations
@@ -58,6 +66,21 @@ class GaussianBelief:
         return GaussianBelief(*update(gp, xs, ys, self.mean, self.cov, form=form))
 
 
+def _project_joint(J: np.ndarray, n: int, noise: np.ndarray) -> np.ndarray:
+    """J with its noise-free part projected on the positive semi-definite cone (see the module)."""
+    d = np.zeros(J.shape[0])
+    d[:n] = noise
+    J0 = J - np.diag(d)
+    w, V = np.linalg.eigh(J0)
+    if w.min() < -1e-6 * max(1.0, w.max()):
+        raise BeliefUpdateError(
+            f"joint covariance of theta and the observations is indefinite beyond round-off "
+            f"(eigenvalue {w.min():.3g}, largest {w.max():.3g})"
+        )
+    J0 = (V * np.maximum(w, 0.0)) @ V.T
+    return 0.5 * (J0 + J0.T) + np.diag(d)
+
+
 def update(gp: GaussianProcess, xs, ys, mu, Sigma, form: str = "exact") -> tuple[np.ndarray, np.ndarray]:
     """Trajectory belief update of ``MATH.md``.
 
@@ -86,12 +109,11 @@ def update(gp: GaussianProcess, xs, ys, mu, Sigma, form: str = "exact") -> tuple
     J[n:, :n] = Cn
     J[:n, n:] = Cn.T
     J[n:, n:] = Sigma
+    J = 0.5 * (J + J.T)
     try:
-        L = cholesky(0.5 * (J + J.T), lower=True)
+        L = cholesky(J, lower=True)
     except np.linalg.LinAlgError:
-        raise BeliefUpdateError(
-            "joint covariance of theta and the trajectory's observations is not positive definite"
-        ) from None
+        L = cholesky(_project_joint(J, n, np.tile(gp.noise_std**2, xs.shape[0])), lower=True)
     L11, L21, L22 = L[:n, :n], L[n:, :n], L[n:, n:]
     r = solve_triangular(L11, ys.reshape(-1) - M, lower=True)
     mu_new = mu + L21 @ r

@@ -167,11 +167,14 @@ class GaussianProcess:
         the other ``restarts - 1`` are drawn around it from ``numpy.random.default_rng(seed)``.
 
         Bounds (what keeps ``K + sigma^2 I`` well conditioned):
-        ``ell_d`` in [1e-2, 1e2] x (std of input d) (an input with zero spread, e.g. one object,
-        gets [1e-2, 1e2]); ``alpha`` in [1e-2, 1e2] x std(y_a);
+        ``ell_d`` in [1e-2, 1e1] x (std of input d) (an input with zero spread, e.g. one object,
+        gets [1e-2, 1e1]); ``alpha`` in [1e-2, 1e1] x std(y_a);
         ``sigma`` in [min_noise_ratio, 1] x std(y_a), so the signal-to-noise ratio
-        ``alpha/sigma`` is at most 1e2 / min_noise_ratio (1e5 by default) and the condition
-        number of ``K + sigma^2 I`` at most about ``1 + N alpha^2 / sigma^2``.
+        ``alpha/sigma`` is at most 1e1 / min_noise_ratio (1e4 by default) and the condition
+        number of ``K + sigma^2 I`` at most about ``1 + N alpha^2 / sigma^2``. The upper bounds
+        matter for the moments: an unbounded fit of a linear trend (the arm's f1 is linear in
+        qdot) runs to alpha ~ 100 std(y), and then the epistemic terms
+        ``alpha^2 - Tr((K + sigma^2 I)^{-1} Lambda)`` cancel catastrophically.
         """
         X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
         if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
@@ -194,7 +197,7 @@ class GaussianProcess:
             y = Y[:, a]
             ystd = float(y.std()) if y.std() > 0 else 1.0
             lo = np.r_[np.log(1e-2 * zscale), np.log(1e-2 * ystd), np.log(min_noise_ratio * ystd)]
-            hi = np.r_[np.log(1e2 * zscale), np.log(1e2 * ystd), np.log(ystd)]
+            hi = np.r_[np.log(1e1 * zscale), np.log(1e1 * ystd), np.log(ystd)]
             guess = np.r_[np.log(zscale), np.log(ystd), np.log(0.1 * ystd)]
             best = None
             for r in range(restarts):

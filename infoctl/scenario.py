@@ -222,7 +222,7 @@ def _arm_params(c: dict) -> ArmParams:
 
 
 def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
-    key = content_hash({k: c[k] for k in ("arm", "object", "training", "gp")} | {"v": 1})
+    key = content_hash({k: c[k] for k in ("arm", "object", "training", "gp")} | {"v": 2})
     f = cache_dir() / f"arm-gp-{key}.npz"
     if f.exists() and not refit:
         try:

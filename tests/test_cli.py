@@ -1,0 +1,192 @@
+"""The command line and the recognition loop on a reduced arm scenario (small grid, short horizon)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = ROOT / "models" / "arm.toml"
+
+SMALL = {
+    "grid = [15, 15]": "grid = [7, 7]",
+    "horizon = 100": "horizon = 30",
+    "dt = 0.01": "dt = 0.03",
+    "n_max = 10": "n_max = 3",
+    "restarts = 2": "restarts = 1",
+    "max_iter = 100": "max_iter = 40",
+}
+
+
+def small_text(**extra: str) -> str:
+    text = ARM.read_text()
+    for a, b in {**SMALL, **extra}.items():
+        assert a in text, a
+        text = text.replace(a, b)
+    return text
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture(scope="session")
+def small(tmp_path_factory, cache):
+    d = tmp_path_factory.mktemp("scen")
+    p = d / "arm_small.toml"
+    p.write_text(small_text())
+    return p
+
+
+def run(args, cache, cwd=None):
+    env = {"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)}
+    return subprocess.run(
+        [sys.executable, "-m", "infoctl.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+    )
+
+
+def strip_timing(o):
+    if isinstance(o, dict):
+        return {k: strip_timing(v) for k, v in o.items() if "time" not in k and k != "timings"}
+    if isinstance(o, list):
+        return [strip_timing(v) for v in o]
+    return o
+
+
+def test_recognize_end_to_end_and_deterministic(small, cache, tmp_path):
+    outs = []
+    for k in range(2):
+        f = tmp_path / f"ep{k}.json"
+        r = run(["recognize", small, "--object", "D=1", "--seed", "3", "--json", f, "--quiet"], cache)
+        assert r.returncode == 0, r.stderr
+        outs.append(json.loads(f.read_text()))
+        assert f.with_suffix(".npz").exists()
+    j = outs[0]
+    need = {
+        "object",
+        "recognized",
+        "correct",
+        "updates",
+        "belief",
+        "energy",
+        "max_abs_gain",
+        "planning_time_s",
+    }
+    assert need <= set(j)
+    means = [b["mean"][0] for b in j["belief"]]
+    stds = [b["std"][0] for b in j["belief"]]
+    # The prior is N(3, 5^2) and the truth D = 1: the belief moves toward 1 and shrinks.
+    assert abs(means[-1] - 1.0) < abs(means[0] - 1.0)
+    assert stds[-1] < 0.5 * stds[0]
+    assert all(b <= a + 1e-12 for a, b in zip(stds, stds[1:], strict=False))
+    assert j["config"]["planning"]["horizon"] == 30 and j["seed"] == 3 and "casadi" in j["versions"]
+    assert strip_timing(outs[0]) == strip_timing(outs[1])
+
+
+def test_plan_json_keys_and_bounds(small, cache):
+    r = run(["plan", small, "--solver", "ilqr", "--json", "-"], cache)
+    assert r.returncode == 0, r.stderr
+    j = json.loads(r.stdout)
+    need = {"solver", "status", "cost", "iterations", "wall_time_s", "u", "x", "mi", "energy", "max_abs_gain"}
+    assert need <= set(j)
+    u, x = np.array(j["u"]), np.array(j["x"])
+    assert u.shape == (30, 1) and x.shape == (31, 2) and len(j["mi"]) == 31
+    assert np.all(np.abs(u) <= 10.0)
+    assert np.all(np.abs(x[:, 0]) <= np.pi / 2 + 1e-3)
+    assert j["energy"] == pytest.approx(float(np.sum(u**2) * 0.03))
+
+
+def test_evaluate_rates_consistent(small, cache, tmp_path):
+    f = tmp_path / "ev.json"
+    args = ["evaluate", small, "--trials", "2", "--objects", "D=1", "--controllers", "pd-high", "open-loop"]
+    r = run([*args, "--n-max", "2", "--json", f, "--plot", tmp_path / "ev.png"], cache)
+    assert r.returncode == 0, r.stderr
+    j = json.loads(f.read_text())
+    for row in j["rows"]:
+        eps = [e for e in j["episodes"] if e["controller"] == row["controller"]]
+        assert len(eps) == 2 == row["trials"]
+        assert row["recognition_rate"] == pytest.approx(np.mean([e["correct"] for e in eps]))
+        assert row["energy_mean"] == pytest.approx(np.mean([e["energy"]["total"] for e in eps]))
+    assert (tmp_path / "ev.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_mi_map_shows_the_papers_shape(small, cache, tmp_path):
+    r = run(["mi-map", small, "--out", tmp_path, "--grid", "21"], cache)
+    assert r.returncode == 0, r.stderr
+    d = np.load(tmp_path / "mi_map.npz")
+    q, mi = d["q"], d["mi"]
+    assert mi.shape == (21, 21) and np.all(mi >= 0)
+    assert mi[np.abs(q) >= 1.3].mean() > 3 * mi[np.abs(q) <= 0.2].mean()
+    assert (tmp_path / "mi_map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_figures_arm(small, cache, tmp_path):
+    r = run(["figures", small, "--out", tmp_path, "--n-max", "2"], cache)
+    assert r.returncode == 0, r.stderr
+    for f in ("mi_map.png", "fig4.png", "fig4.pdf"):
+        data = (tmp_path / f).read_bytes()
+        assert data[:4] in (b"\x89PNG", b"%PDF") and len(data) > 5000
+
+
+BAD = [
+    ("horizon = 30", "horizon = 0", "planning.horizon: must be >= 1"),
+    ("horizon = 30", "horizon = 3.5", "planning.horizon: expected an integer"),
+    ("dt = 0.03", "dt = -0.01", "planning.dt: must be > 0"),
+    ("u_min = [-10.0]", "u_min = [20.0]", "u_min[0] = 20 > u_max[0] = 10"),
+    ("u_min = [-10.0]", "u_min = [-10.0, 1.0]", "planning.u_min: expected 1 values, got 2"),
+    ("prior_cov = [[25.0]]", "prior_cov = [[-1.0]]", "belief.prior_cov: not positive definite"),
+    ("x0 = [-1.5707963267948966, 0.0]", "x0 = [2.0, 0.0]", "planning.x0: x0[0] = 2 outside the state bounds"),
+    ("sensor_noise = [0.05, 0.05]", "sensor_noise = [0.0, 0.05]", "object.sensor_noise[0]: must be > 0"),
+    ("r = 0.01 ", "r = nan ", "planning.r: is NaN"),
+    ("mass = 0.5 ", "mass = 0.5\nmasss = 1.0 ", "arm.masss: unknown key"),
+    ("eps = 1e-4 ", "", "belief.eps: missing key"),
+    ('form = "exact"', 'form = "fancy"', "belief.form: expected one of exact, paper"),
+    ("n_max = 3", 'n_max = "three"', "belief.n_max: expected an integer"),
+    ("[arm]", "[arm", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("old,new,message", BAD, ids=[b[2][:40] for b in BAD])
+def test_bad_scenario_files(tmp_path, cache, old, new, message):
+    text = small_text()
+    assert old in text
+    p = tmp_path / "bad.toml"
+    p.write_text(text.replace(old, new, 1))
+    out = tmp_path / "out.json"
+    r = run(["plan", p, "--json", out], cache)
+    assert r.returncode == 2
+    assert message in r.stderr, r.stderr
+    assert r.stderr.startswith("error: ") and "Traceback" not in r.stderr
+    assert str(p) in r.stderr or "TOML" in r.stderr
+    assert not out.exists()
+
+
+def test_bad_command_lines(small, cache, tmp_path):
+    cases = [
+        (["recognize", small, "--object", "D=7"], "unknown object 'D=7' (known: D=1, D=3, D=5)"),
+        (["recognize", tmp_path / "nope.toml", "--object", "D=1"], "no such scenario file"),
+        (["recognize", small, "--object", "D=1", "--r", "-1"], "--r: must be a finite number >= 0"),
+        (["evaluate", small, "--trials", "0"], "--trials: must be >= 1"),
+    ]
+    for args, msg in cases:
+        r = run(args, cache)
+        assert r.returncode == 2, (args, r.stderr)
+        assert msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_existing_output_needs_force(small, cache, tmp_path):
+    f = tmp_path / "plan.json"
+    f.write_text("keep")
+    r = run(["plan", small, "--json", f], cache)
+    assert r.returncode == 2 and "exists (use --force" in r.stderr
+    assert f.read_text() == "keep"
