@@ -48,6 +48,35 @@ def _map_shared_p(fn: ca.Function, T: int, p_index: int) -> ca.Function:
     return fn.map(f"{fn.name()}_map", "serial", T, [p_index], [])
 
 
+def _map_used_p(fn: ca.Function, T: int) -> ca.Function:
+    """``fn(x, u, p)`` mapped over T steps, passed only the entries of p it depends on.
+
+    Mapping a Function with the full p (the belief factors, ~1e5 numbers) costs a copy of p per
+    time step even when the function (e.g. the dynamics) reads one entry. Expanded to SX, the
+    used entries are found and the map gets those alone; a function that does not expand falls
+    back to :func:`_map_shared_p`.
+    """
+    n_p = fn.size1_in(2)
+    try:
+        fs = fn.expand()
+    except RuntimeError:
+        return _map_shared_p(fn, T, 2)
+    xs, us, ps = (ca.SX.sym(n, fn.size1_in(i)) for i, n in enumerate(("x", "u", "p")))
+    outs = fs(xs, us, ps)
+    outs = list(outs) if isinstance(outs, list | tuple) else [outs]
+    dep_expr = ca.vertcat(*[ca.vec(o) for o in outs])
+    dep = sorted(set(ca.jacobian_sparsity(dep_expr, ps).get_col())) if n_p else []
+    if len(dep) > n_p // 2:
+        return _map_shared_p(fn, T, 2)
+    psub = ca.vertcat(*[ps[i] for i in dep]) if dep else ca.SX(0, 1)
+    small = ca.Function(f"{fn.name()}_small", [xs, us, psub], outs)
+    m = small.map(f"{fn.name()}_map", "serial", T, [2], [])
+    X, U, P = ca.MX.sym("X", fn.size1_in(0), T), ca.MX.sym("U", fn.size1_in(1), T), ca.MX.sym("p", n_p)
+    res = m(X, U, P[dep] if dep else ca.MX(0, 1))
+    res = list(res) if isinstance(res, list | tuple) else [res]
+    return ca.Function(f"{fn.name()}_map", [X, U, P], res)
+
+
 def _is_symbol_vector(s) -> bool:
     return isinstance(s, ca.SX | ca.MX) and s.is_column() and s.is_valid_input()
 
@@ -213,7 +242,7 @@ class OCP:
             raise TypeError(
                 f"stage_cost_batch: expected a callable (X, U, p) -> (1, T), got {type(builder).__name__}"
             )
-        for k in ("stage_cost_batch", "derivative_functions", "lmap"):
+        for k in ("stage_cost_batch", "derivative_functions", "lmap", "batch_functions", "shooting"):
             self._cache.pop(k, None)
         self._cache["stage_cost_batch"] = builder
 
@@ -390,8 +419,8 @@ class OCP:
             th = ca.Function("thess", [x, p], [tc, gh, Hh])
             T = self.horizon
             if self.stage_cost_batch is not None:
-                return _map_shared_p(fj, T, 2), self._batch_functions()[1], th
-            return _map_shared_p(fj, T, 2), _map_shared_p(lh, T, 2), th
+                return _map_used_p(fj, T), self._batch_functions()[1], th
+            return _map_used_p(fj, T), _map_shared_p(lh, T, 2), th
 
         return self._mapped("derivative_functions", make)
 

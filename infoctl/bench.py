@@ -1,0 +1,382 @@
+"""Benchmarks of the planning machinery (issue 6): ``run_bench``, ``format_bench``, ``plot_bench``.
+
+Measured in one run, every figure a median over repetitions, with ratios against baselines
+measured in the same run:
+
+1. MI value + gradient + Hessian per state: the fast whole-trajectory graph
+   (:meth:`InformationModel.mi_expr` on a (dx, T) matrix, derivatives by the OCP's block-diagonal
+   scheme) against the naive reference :mod:`infoctl.reference` (the formulas as written, Lambda
+   rebuilt per state), whose gradient and Hessian are central finite differences of the naive MI
+   (2 dx^2 + 1 evaluations per state; the naive code has no derivatives of its own).
+2. A whole iLQR plan and a whole IPOPT plan of Experiment 1, fast path against the per-stage path
+   (``Function.map`` of the per-state graph), with the real-time factor = plan time / (T dt).
+3. Scaling in T and N (a denser training grid of the arm, GP with the 675-point fit's fixed
+   hyper-parameters), and the peak resident memory (``resource.getrusage``).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import resource
+import statistics
+import time
+
+import casadi as ca
+import numpy as np
+
+from .information import information_model
+
+__all__ = [
+    "run_bench",
+    "format_bench",
+    "plot_bench",
+    "info_energy_stage_cost_batch",
+    "attach_trajectory_path",
+]
+
+
+def _median_time(fn, reps: int) -> float:
+    ts = []
+    for _ in range(max(1, reps)):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(statistics.median(ts))
+
+
+def _peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------------- the trajectory path
+def info_energy_stage_cost_batch(scenario):
+    """Whole-trajectory builder ``(X, U, p) -> (1, T)`` of the arm's info-energy running cost
+    (``scenario.py``: ``w exp(-rho I) + r u^T u + barriers``, ``p = [p_info; rho; r; p_dyn]``)."""
+    c = scenario.config["planning"]
+    model = scenario.problem.model
+    npi = model.n_params
+    lo = np.array([-np.inf, scenario.config["training"]["qdot_range"][0]])
+    hi = np.array([np.inf, scenario.config["training"]["qdot_range"][1]])
+    w, B, s = float(c["info_weight"]), float(c["barrier_weight"]), float(c["barrier_slope"])
+
+    def build(X, U, P):
+        row = w * ca.exp(-P[npi] * model.mi_expr(X, P[:npi])) + P[npi + 1] * ca.sum1(U**2)
+        for j in range(X.shape[0]):
+            if np.isfinite(hi[j]):
+                row = row + B * ca.exp(-s * (hi[j] - X[j, :]))
+            if np.isfinite(lo[j]):
+                row = row + B * ca.exp(-s * (X[j, :] - lo[j]))
+        return row
+
+    return build
+
+
+def attach_trajectory_path(scenario, check: bool = True) -> None:
+    """Give the scenario's planning OCP the whole-trajectory cost (unless it already has one),
+    checked against the per-stage cost on a rollout of the initial inputs."""
+    ocp = scenario.problem.ocp
+    if ocp.stage_cost_batch is not None:
+        return
+    if scenario.kind != "arm":
+        raise ValueError(f"no whole-trajectory cost for scenario kind {scenario.kind!r}")
+    ocp.set_stage_cost_batch(info_energy_stage_cost_batch(scenario))
+    if check:
+        o = scenario.plan_ocp(scenario.prior(), 0)
+        us = scenario.u_init()
+        xs = o.rollout(us)
+        T = o.horizon
+        ref = np.asarray(o.l.map("l_chk", "serial", T, [2], [])(xs[:T].T, us.T, o.p_dm)).reshape(-1)
+        got = o.costs(xs, us)[:T]
+        if not np.allclose(got, ref, rtol=1e-8, atol=1e-10):
+            _detach(scenario)
+            raise RuntimeError(
+                f"trajectory cost differs from the per-stage cost by {np.abs(got - ref).max():g}"
+            )
+
+
+def _detach(scenario) -> None:
+    c = scenario.problem.ocp._cache
+    for k in ("stage_cost_batch", "derivative_functions", "lmap", "batch_functions", "shooting"):
+        c.pop(k, None)
+
+
+def _with_horizon(scenario, T: int, gp=None):
+    cfg = copy.deepcopy(scenario.config)
+    cfg["planning"]["horizon"] = int(T)
+    return dataclasses.replace(scenario, config=cfg, _problem=None, gp=gp if gp is not None else scenario.gp)
+
+
+def _dense_gp(scenario, grid: int):
+    """The arm's GP on a denser (grid x grid) training grid, hyper-parameters of the 675 fit."""
+    from .dynamics import arm_training_data
+    from .gp import GaussianProcess
+    from .scenario import _arm_params
+
+    c = scenario.config
+    gp = scenario.gp
+    X, Th, Y = arm_training_data(
+        _arm_params(c),
+        c["object"]["database"],
+        [grid, grid],
+        c["training"]["q_range"],
+        c["training"]["qdot_range"],
+        c["object"]["sensor_noise"],
+        np.random.default_rng(0),
+    )
+    return GaussianProcess(X, Th, Y, gp.lengthscales, gp.signal_std, gp.noise_std)
+
+
+# ---------------------------------------------------------------------- MI per state
+def _mi_derivative_fn(model, T: int) -> ca.Function:
+    """(X (dx, T), p) -> (I (1, T), grad (dx, T), Hessian columns (dx, dx T)), fast path."""
+    X, p = ca.MX.sym("X", model.dx, T), ca.MX.sym("p", model.n_params)
+    I = model.mi_expr(X, p)
+    g = ca.gradient(ca.sum2(I), X)
+    cols = []
+    for j in range(model.dx):
+        seed = np.zeros((model.dx, T))
+        seed[j] = 1.0
+        cols.append(ca.jtimes(g, X, ca.DM(seed)))
+    return ca.Function("mi_derivs", [X, p], [I, g, ca.horzcat(*cols)])
+
+
+def naive_mi_derivatives(gp, x, mu, Sigma, h: float = 1e-4):
+    """Naive MI, gradient and Hessian at x by central differences of the naive formulas."""
+    from .reference import mutual_information_naive
+
+    x = np.asarray(x, float)
+    dx = x.size
+    f0 = mutual_information_naive(gp, x, mu, Sigma)
+    g, H = np.zeros(dx), np.zeros((dx, dx))
+    E = np.eye(dx) * h
+    fp = [mutual_information_naive(gp, x + E[i], mu, Sigma) for i in range(dx)]
+    fm = [mutual_information_naive(gp, x - E[i], mu, Sigma) for i in range(dx)]
+    for i in range(dx):
+        g[i] = (fp[i] - fm[i]) / (2 * h)
+        H[i, i] = (fp[i] - 2 * f0 + fm[i]) / h**2
+        for j in range(i + 1, dx):
+            fpp = mutual_information_naive(gp, x + E[i] + E[j], mu, Sigma)
+            fpm = mutual_information_naive(gp, x + E[i] - E[j], mu, Sigma)
+            fmp = mutual_information_naive(gp, x - E[i] + E[j], mu, Sigma)
+            fmm = mutual_information_naive(gp, x - E[i] - E[j], mu, Sigma)
+            H[i, j] = H[j, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
+    return f0, g, H
+
+
+def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -> dict:
+    model = information_model(scenario.gp)
+    b = scenario.prior()
+    p = ca.DM(model.pack(model.factors(b.mean, b.cov)))
+    ocp = scenario.plan_ocp(b, 0)
+    xs = ocp.rollout(scenario.u_init())[:T]
+    fast = _mi_derivative_fn(model, T)
+    fast(xs.T, p)
+    t_fast = _median_time(lambda: fast(xs.T, p), reps) / T
+    one = _mi_derivative_fn(model, 1)
+    one(xs[0], p)
+    t_one = _median_time(lambda: [one(x, p) for x in xs[:10]], reps) / 10
+    sel = xs[:: max(1, T // naive_states)][:naive_states]
+    t_naive = _median_time(
+        lambda: [naive_mi_derivatives(scenario.gp, x, b.mean, b.cov) for x in sel], naive_reps
+    ) / len(sel)
+    I, g, Hc = (np.asarray(a) for a in fast(xs.T, p))
+    f0, gn, Hn = naive_mi_derivatives(scenario.gp, xs[T // 2], b.mean, b.cov)
+    t = T // 2
+    Hf = np.column_stack([Hc[:, j * T + t] for j in range(model.dx)])
+    return {
+        "N": scenario.gp.N,
+        "T": T,
+        "fast_per_state_s": t_fast,
+        "fast_single_state_s": t_one,
+        "naive_per_state_s": t_naive,
+        "speedup": t_naive / t_fast,
+        "speedup_single_state": t_naive / t_one,
+        "naive_derivatives": "central finite differences of the naive MI (2 dx^2 + 1 evaluations)",
+        "check": {
+            "mi_abs_err": float(abs(I[0, t] - f0)),
+            "grad_rel_err": float(np.abs(g[:, t] - gn).max() / max(1e-12, np.abs(g[:, t]).max())),
+            "hess_rel_err": float(np.abs(Hf - Hn).max() / max(1e-12, np.abs(Hf).max())),
+        },
+    }
+
+
+# ---------------------------------------------------------------------- plans
+def _plan(scenario, solver: str, reps: int) -> dict:
+    from .ilqr import solve_ilqr
+    from .shooting import solve_ipopt
+
+    ocp = scenario.plan_ocp(scenario.prior(), 0)
+    u0 = scenario.u_init()
+    if solver == "ilqr":
+        run = lambda: solve_ilqr(ocp, u0)  # noqa: E731
+    else:
+        run = lambda: solve_ipopt(ocp, u0)  # noqa: E731
+    t0 = time.perf_counter()
+    sol = run()  # first solve includes building (and caching) the Functions / the NLP
+    first = time.perf_counter() - t0
+    times = [sol.wall_time_s]
+    for _ in range(reps - 1):
+        sol = run()
+        times.append(sol.wall_time_s)
+    t = float(statistics.median(times))
+    return {
+        "solver": solver,
+        "T": ocp.horizon,
+        "plan_s": t,
+        "first_call_s": first,
+        "rtf": t / (ocp.horizon * scenario.dt),
+        "iterations": sol.iterations,
+        "status": sol.status,
+        "cost": float(sol.cost),
+        "timings": {k: float(v) for k, v in sol.timings.items()},
+    }
+
+
+def _derivs_time(scenario, reps: int) -> dict:
+    ocp = scenario.plan_ocp(scenario.prior(), 0)
+    us = scenario.u_init()
+    xs = ocp.rollout(us)
+    ocp.derivatives(xs, us)
+    ocp.costs(xs, us)
+    return {
+        "derivatives_s": _median_time(lambda: ocp.derivatives(xs, us), reps),
+        "costs_s": _median_time(lambda: ocp.costs(xs, us), reps),
+    }
+
+
+def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scenario=None) -> dict:
+    """Run the benchmark; ``quick`` keeps it under a minute (fewer repetitions and sizes, no
+    per-stage baseline plans). Returns a JSON-ready dict (see :func:`format_bench`)."""
+    from . import scenario as scen
+
+    s = scenario if scenario is not None else scen.load(scenario_path)
+    reps = 3 if quick else 5
+    out: dict = {"quick": bool(quick), "scenario": str(s.path), "N": s.gp.N, "T": s.horizon, "dt": s.dt}
+    t_all = time.perf_counter()
+    T = s.horizon
+    out["mi"] = _bench_mi(s, T, reps, 1, 1 if quick else 5)
+    out["peak_mb_after_mi"] = _peak_mb()
+
+    # derivatives and costs over the trajectory: per-stage path vs trajectory path
+    _detach(s)
+    base = _derivs_time(s, 1 if quick else 3)
+    attach_trajectory_path(s)
+    fast = _derivs_time(s, reps)
+    out["trajectory"] = {
+        "per_stage": base,
+        "fast": fast,
+        "speedup_derivatives": base["derivatives_s"] / fast["derivatives_s"],
+        "speedup_costs": base["costs_s"] / fast["costs_s"],
+    }
+
+    plans = {}
+    # IPOPT's NLP always uses the per-stage running cost (shooting.py); quick mode skips it.
+    for solver in ("ilqr",) if quick else ("ilqr", "ipopt"):
+        plans[solver] = {"fast": _plan(s, solver, 1 if quick else 3)}
+    if not quick:
+        _detach(s)
+        for solver in ("ilqr",):
+            plans[solver]["per_stage"] = _plan(s, solver, 1)
+            plans[solver]["speedup"] = plans[solver]["per_stage"]["plan_s"] / plans[solver]["fast"]["plan_s"]
+        attach_trajectory_path(s)
+    out["plans"] = plans
+    out["peak_mb_after_plans"] = _peak_mb()
+
+    # scaling
+    scal = []
+    Ts = (50, 100) if quick else (50, 100, 200, 400)
+    for Tn in Ts:
+        sT = _with_horizon(s, Tn)
+        attach_trajectory_path(sT, check=False)
+        row = {"N": s.gp.N, "T": Tn, **_derivs_time(sT, reps)}
+        if not quick:
+            row["ilqr_plan_s"] = _plan(sT, "ilqr", 1)["plan_s"]
+        scal.append(row)
+    if not quick:
+        gp2 = _dense_gp(s, 26)  # 26 x 26 x 3 = 2028 training points
+        s2 = _with_horizon(s, T, gp=gp2)
+        attach_trajectory_path(s2, check=False)
+        row = {"N": gp2.N, "T": T, **_derivs_time(s2, reps)}
+        row["ilqr_plan_s"] = _plan(s2, "ilqr", 1)["plan_s"]
+        row["mi"] = _bench_mi(s2, T, reps, 1, 1)
+        scal.append(row)
+    out["scaling"] = scal
+    out["peak_mb"] = _peak_mb()
+    out["total_s"] = time.perf_counter() - t_all
+    return out
+
+
+def format_bench(result: dict) -> str:
+    """The benchmark result as a plain-text table."""
+    mi = result["mi"]
+    lines = [
+        f"infoctl bench ({'quick' if result['quick'] else 'full'}): {result['scenario']}, "
+        f"N = {result['N']}, T = {result['T']}, dt = {result['dt']}",
+        "",
+        f"{'MI + gradient + Hessian per state':<44}{'time':>12}{'vs naive':>12}",
+        f"{'  naive (reference, central FD)':<44}{mi['naive_per_state_s'] * 1e3:>10.2f}ms{1.0:>11.0f}x",
+        f"{'  fast, one state per call':<44}{mi['fast_single_state_s'] * 1e3:>10.3f}ms"
+        f"{mi['speedup_single_state']:>11.0f}x",
+        f"{'  fast, all T states per call':<44}{mi['fast_per_state_s'] * 1e3:>10.3f}ms{mi['speedup']:>11.0f}x",
+        "",
+    ]
+    tr = result["trajectory"]
+    lines += [
+        f"{'one trajectory (T = ' + str(result['T']) + ')':<44}{'per-stage':>12}{'fast':>12}{'ratio':>8}",
+        f"{'  ocp.derivatives':<44}{tr['per_stage']['derivatives_s'] * 1e3:>10.1f}ms"
+        f"{tr['fast']['derivatives_s'] * 1e3:>10.1f}ms{tr['speedup_derivatives']:>7.1f}x",
+        f"{'  ocp.costs':<44}{tr['per_stage']['costs_s'] * 1e3:>10.1f}ms"
+        f"{tr['fast']['costs_s'] * 1e3:>10.1f}ms{tr['speedup_costs']:>7.1f}x",
+        "",
+        f"{'plan':<20}{'time':>10}{'RTF':>8}{'iters':>7}{'status':>16}{'per-stage':>12}{'ratio':>8}",
+    ]
+    for solver, d in result["plans"].items():
+        f = d["fast"]
+        ps = d.get("per_stage")
+        lines.append(
+            f"{solver:<20}{f['plan_s']:>9.2f}s{f['rtf']:>8.2f}{f['iterations']:>7}{f['status']:>16}"
+            + (f"{ps['plan_s']:>11.1f}s{d['speedup']:>7.1f}x" if ps else f"{'-':>12}{'-':>8}")
+        )
+    lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}"]
+    for r in result["scaling"]:
+        plan = f"{r['ilqr_plan_s']:>10.2f}s" if "ilqr_plan_s" in r else f"{'-':>11}"
+        lines.append(
+            f"{'':<12}{r['N']:>6}{r['T']:>6}{r['derivatives_s'] * 1e3:>9.1f}ms{r['costs_s'] * 1e3:>9.1f}ms{plan}"
+        )
+    lines += ["", f"peak memory (max RSS): {result['peak_mb']:.0f} MB; bench time {result['total_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+def plot_bench(result: dict, path) -> None:
+    """Scaling plot (derivative and plan times against T and N) and the per-state bar chart."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    mi = result["mi"]
+    names = ["naive", "fast (1 state)", "fast (all T)"]
+    vals = [mi["naive_per_state_s"], mi["fast_single_state_s"], mi["fast_per_state_s"]]
+    axs[0].bar(names, np.array(vals) * 1e3)
+    axs[0].set_yscale("log")
+    axs[0].set_ylabel("MI + grad + Hessian per state (ms)")
+    N0 = result["N"]
+    rows = [r for r in result["scaling"] if r["N"] == N0]
+    Ts = [r["T"] for r in rows]
+    axs[1].plot(Ts, [r["derivatives_s"] for r in rows], "o-", label=f"derivatives, N={N0}")
+    axs[1].plot(Ts, [r["costs_s"] for r in rows], "s-", label=f"costs, N={N0}")
+    if all("ilqr_plan_s" in r for r in rows):
+        axs[1].plot(Ts, [r["ilqr_plan_s"] for r in rows], "^-", label=f"iLQR plan, N={N0}")
+    for r in result["scaling"]:
+        if r["N"] != N0:
+            axs[1].plot([r["T"]], [r["derivatives_s"]], "kx", label=f"derivatives, N={r['N']}")
+    axs[1].set_xlabel("T")
+    axs[1].set_ylabel("s")
+    axs[1].set_xscale("log")
+    axs[1].set_yscale("log")
+    axs[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

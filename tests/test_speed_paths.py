@@ -1,0 +1,189 @@
+"""Fast paths (per-output blocks, whole-trajectory MI, OCP trajectory derivatives) vs the naive
+reference and the per-stage path; the benchmark runs in quick mode (timings never asserted)."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from infoctl.gp import GaussianProcess
+from infoctl.information import information_model
+from infoctl.ocp import OCP
+from infoctl.reference import moments_naive, mutual_information_naive
+
+
+def small_gp(seed=0, dy=2, dtheta=1, G=12, L=3):
+    rng = np.random.default_rng(seed)
+    Xu = rng.uniform(-1, 1, (G, 2))
+    Tu = rng.uniform(-1, 1, (L, dtheta))
+    X = np.repeat(Xu, L, 0)
+    Th = np.tile(Tu, (G, 1))
+    Y = np.column_stack([np.sin(X[:, 0] + Th[:, 0]) + (a + 1) * X[:, 1] * Th[:, -1] for a in range(dy)])
+    ell = rng.uniform(0.6, 1.2, (dy, 2 + dtheta))
+    return GaussianProcess(X, Th, Y, ell, rng.uniform(0.8, 1.2, dy), rng.uniform(0.05, 0.1, dy))
+
+
+@pytest.mark.parametrize("seed,dy,dtheta", [(0, 2, 1), (1, 1, 2), (2, 3, 1)])
+def test_moments_and_mi_vs_naive(seed, dy, dtheta):
+    gp = small_gp(seed, dy, dtheta)
+    m = information_model(gp)
+    mu, Sig = np.full(dtheta, 0.1), np.diag(np.full(dtheta, 0.3))
+    p = m.pack(m.factors(mu, Sig))
+    rng = np.random.default_rng(seed)
+    xs = rng.uniform(-1, 1, (5, 2))
+    for x in xs:
+        mm, Phi, C, I = m.moments_fn(x, p)
+        mn, Pn, Cn = moments_naive(gp, x, mu, Sig)
+        np.testing.assert_allclose(np.ravel(mm), mn, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(Phi), Pn, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(C), Cn, rtol=1e-9, atol=1e-10)
+        assert abs(float(I) - mutual_information_naive(gp, x, mu, Sig)) < 1e-9
+    # the whole-trajectory form: one (1, T) row equals the per-state values
+    X = ca.MX.sym("X", 2, xs.shape[0])
+    P = ca.MX.sym("p", m.n_params)
+    row = ca.Function("r", [X, P], [m.mi_expr(X, P)])(xs.T, p)
+    per = [float(m.mi_fn(x, p)) for x in xs]
+    np.testing.assert_allclose(np.ravel(row), per, rtol=1e-12, atol=1e-13)
+
+
+def test_mi_gradient_hessian_vs_fd_of_naive():
+    from infoctl.bench import _mi_derivative_fn, naive_mi_derivatives
+
+    gp = small_gp(3)
+    m = information_model(gp)
+    mu, Sig = np.array([0.2]), np.array([[0.4]])
+    p = m.pack(m.factors(mu, Sig))
+    xs = np.array([[0.1, -0.3], [0.5, 0.2], [-0.4, 0.6]])
+    I, g, Hc = (np.asarray(a) for a in _mi_derivative_fn(m, 3)(xs.T, p))
+    for t, x in enumerate(xs):
+        f0, gn, Hn = naive_mi_derivatives(gp, x, mu, Sig, h=1e-4)
+        H = np.column_stack([Hc[:, j * 3 + t] for j in range(2)])
+        assert abs(I[0, t] - f0) < 1e-9
+        assert np.abs(g[:, t] - gn).max() < 1e-6 * max(1, np.abs(gn).max())
+        assert np.abs(H - Hn).max() < 1e-4 * max(1, np.abs(H).max())
+
+
+def _info_ocp(gp, T=6, batch=True):
+    m = information_model(gp)
+    npi = m.n_params
+    x, u = ca.MX.sym("x", 2), ca.MX.sym("u", 1)
+    p = ca.MX.sym("p", npi + 2)
+
+    def cost(X, U, P):
+        return (
+            ca.exp(-P[npi] * m.mi_expr(X, P[:npi]))
+            + P[npi + 1] * ca.sum1(U**2)
+            + 0.1 * X[0, :] ** 2 * X[1, :]
+        )
+
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * (u - ca.sin(x[0]) * p[npi + 1]))
+    pv = np.concatenate([m.pack(m.factors([0.1], [[0.3]])), [2.0, 0.5]])
+    return OCP(
+        x,
+        u,
+        f,
+        cost(x, u, p),
+        cost(x, ca.MX(0), p),
+        x0=[-0.5, 0.2],
+        horizon=T,
+        p=p,
+        p_value=pv,
+        stage_cost_batch=cost if batch else None,
+    )
+
+
+def test_trajectory_derivatives_equal_per_stage():
+    gp = small_gp(4)
+    a, b = _info_ocp(gp, batch=True), _info_ocp(gp, batch=False)
+    us = np.linspace(-1, 1, 6)[:, None]
+    xs = b.rollout(us)
+    da, db = a.derivatives(xs, us), b.derivatives(xs, us)
+    for k in db.__dict__:
+        np.testing.assert_allclose(
+            np.asarray(getattr(da, k)), np.asarray(getattr(db, k)), rtol=1e-10, atol=1e-11
+        )
+    np.testing.assert_allclose(a.costs(xs, us), b.costs(xs, us), rtol=1e-12)
+    # copies share the trajectory path
+    c = a.with_parameters(a.p_value * 1.0)
+    assert c.stage_cost_batch is a.stage_cost_batch
+
+
+def test_stage_cost_batch_must_be_separable():
+    x, u = ca.SX.sym("x", 1), ca.SX.sym("u", 1)
+    ocp = OCP(
+        x,
+        u,
+        x + u,
+        x**2 + u**2,
+        x**2,
+        x0=[1.0],
+        horizon=4,
+        stage_cost_batch=lambda X, U, P: X**2 + U**2 + ca.sum2(X),
+    )
+    with pytest.raises(ValueError, match="depend on X"):
+        ocp.derivatives(np.ones((5, 1)), np.ones((4, 1)))
+
+
+def test_sx_pendulum_trajectory_path():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+
+    def cost(X, U, P):
+        return 0.01 * U**2 + 0.1 * ca.sin(X[0, :]) ** 2 * X[1, :] ** 2
+
+    f = ca.vertcat(x[0] + 0.05 * x[1], x[1] + 0.05 * (-9.81 * ca.sin(x[0]) + u))
+    mk = lambda b: OCP(
+        x,
+        u,
+        f,
+        cost(x, u, None),
+        100 * ((x[0] - ca.pi) ** 2 + x[1] ** 2),
+        x0=[0.1, 0],  # noqa: E731
+        horizon=10,
+        u_min=[-5],
+        u_max=[5],
+        stage_cost_batch=cost if b else None,
+    )
+    a, b = mk(True), mk(False)
+    us = np.full((10, 1), 0.3)
+    xs = a.rollout(us)
+    da, db = a.derivatives(xs, us), b.derivatives(xs, us)
+    for k in db.__dict__:
+        np.testing.assert_allclose(
+            np.asarray(getattr(da, k)), np.asarray(getattr(db, k)), rtol=1e-12, atol=1e-13
+        )
+
+
+def test_bench_quick_tiny(tmp_path):
+    from infoctl import bench
+
+    gp = small_gp(5)
+    m = information_model(gp)
+    # run_bench needs a scenario file; its pieces are exercised here on the tiny GP
+    t = bench._mi_derivative_fn(m, 4)
+    assert t.n_out() == 3
+    res = {
+        "quick": True,
+        "scenario": "tiny",
+        "N": gp.N,
+        "T": 4,
+        "dt": 0.01,
+        "mi": {
+            "naive_per_state_s": 1.0,
+            "fast_single_state_s": 0.1,
+            "fast_per_state_s": 0.01,
+            "speedup": 100.0,
+            "speedup_single_state": 10.0,
+        },
+        "trajectory": {
+            "per_stage": {"derivatives_s": 1.0, "costs_s": 1.0},
+            "fast": {"derivatives_s": 0.5, "costs_s": 0.1},
+            "speedup_derivatives": 2.0,
+            "speedup_costs": 10.0,
+        },
+        "plans": {"ilqr": {"fast": {"plan_s": 1.0, "rtf": 1.0, "iterations": 3, "status": "converged"}}},
+        "scaling": [{"N": gp.N, "T": 4, "derivatives_s": 0.1, "costs_s": 0.01}],
+        "peak_mb": 10.0,
+        "total_s": 1.0,
+    }
+    assert "iLQR" in bench.format_bench(res)
+    bench.plot_bench(res, tmp_path / "b.png")
+    assert (tmp_path / "b.png").exists()
