@@ -86,6 +86,18 @@ class PlanningProblem:
                 barrier += barrier_weight * ca.exp(-barrier_slope * (x[j] - barrier_lo[j]))
         state_cost = info_weight * ca.exp(-rho * I) + barrier
         l = state_cost + r * ca.sumsqr(u)
+
+        def cost_row(X, U, P):
+            """(1, T) running costs of the columns of X (nx, T), U (nu, T): the same l, built on
+            the whole trajectory so that CasADi sees matrix-matrix products (infoctl.ocp)."""
+            row = info_weight * ca.exp(-P[npi] * model.mi_expr(X, P[:npi])) + P[npi + 1] * ca.sum1(U**2)
+            for j in range(nx):
+                if np.isfinite(barrier_hi[j]):
+                    row = row + barrier_weight * ca.exp(-barrier_slope * (barrier_hi[j] - X[j, :]))
+                if np.isfinite(barrier_lo[j]):
+                    row = row + barrier_weight * ca.exp(-barrier_slope * (X[j, :] - barrier_lo[j]))
+            return row
+
         self.ocp = OCP(
             x,
             u,
@@ -101,8 +113,11 @@ class PlanningProblem:
             p=p,
             p_value=np.zeros(p.numel()),
             name="info_energy",
+            stage_cost_batch=cost_row,
         )
-        self.mi_traj = model.mi_fn.map("mi_map", "serial", horizon + 1, [1], [])
+        Xs = ca.MX.sym("X", nx, horizon + 1)
+        pi = ca.MX.sym("p", npi)
+        self.mi_traj = ca.Function("mi_traj", [Xs, pi], [model.mi_expr(Xs[: model.dx, :], pi)])
 
     def rho(self, n: int) -> float:
         """rho(n) = rho0 exp(-rho_decay n^2)."""
@@ -114,7 +129,7 @@ class PlanningProblem:
 
     def mutual_information(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
         """I[theta, y | x_t] along xs (T+1, nx) for the parameters p: (T+1,)."""
-        return np.asarray(self.mi_traj(np.asarray(xs).T, p[: self.model.n_params])).reshape(-1)
+        return np.asarray(self.mi_traj(np.asarray(xs).T, ca.DM(p[: self.model.n_params]))).reshape(-1)
 
 
 @dataclass
