@@ -51,25 +51,9 @@ def _peak_mb() -> float:
 
 # ---------------------------------------------------------------------- the trajectory path
 def info_energy_stage_cost_batch(scenario):
-    """Whole-trajectory builder ``(X, U, p) -> (1, T)`` of the arm's info-energy running cost
-    (``scenario.py``: ``w exp(-rho I) + r u^T u + barriers``, ``p = [p_info; rho; r; p_dyn]``)."""
-    c = scenario.config["planning"]
-    model = scenario.problem.model
-    npi = model.n_params
-    lo = np.array([-np.inf, scenario.config["training"]["qdot_range"][0]])
-    hi = np.array([np.inf, scenario.config["training"]["qdot_range"][1]])
-    w, B, s = float(c["info_weight"]), float(c["barrier_weight"]), float(c["barrier_slope"])
-
-    def build(X, U, P):
-        row = w * ca.exp(-P[npi] * model.mi_expr(X, P[:npi])) + P[npi + 1] * ca.sum1(U**2)
-        for j in range(X.shape[0]):
-            if np.isfinite(hi[j]):
-                row = row + B * ca.exp(-s * (hi[j] - X[j, :]))
-            if np.isfinite(lo[j]):
-                row = row + B * ca.exp(-s * (X[j, :] - lo[j]))
-        return row
-
-    return build
+    """Whole-trajectory builder ``(X, U, p) -> (1, T)`` of the scenario's info-energy running
+    cost (built once, by :class:`infoctl.scenario.PlanningProblem`)."""
+    return scenario.problem.cost_row
 
 
 def attach_trajectory_path(scenario, check: bool = True) -> None:
@@ -78,8 +62,6 @@ def attach_trajectory_path(scenario, check: bool = True) -> None:
     ocp = scenario.problem.ocp
     if ocp.stage_cost_batch is not None:
         return
-    if scenario.kind != "arm":
-        raise ValueError(f"no whole-trajectory cost for scenario kind {scenario.kind!r}")
     ocp.set_stage_cost_batch(info_energy_stage_cost_batch(scenario))
     if check:
         o = scenario.plan_ocp(scenario.prior(), 0)

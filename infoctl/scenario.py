@@ -115,6 +115,7 @@ class PlanningProblem:
             name="info_energy",
             stage_cost_batch=cost_row,
         )
+        self.cost_row = cost_row
         Xs = ca.MX.sym("X", nx, horizon + 1)
         pi = ca.MX.sym("p", npi)
         self.mi_traj = ca.Function("mi_traj", [Xs, pi], [model.mi_expr(Xs[: model.dx, :], pi)])
