@@ -274,6 +274,7 @@ _DEFAULTS: dict[str, object] = {
     "al_decrease": 0.25,
     "al_max_outer": 20,
     "final_gains": True,
+    "gains": "plain",
 }
 
 #: Tassa's MATLAB option names, accepted as aliases.
@@ -302,6 +303,8 @@ def _options(given: dict) -> dict:
     if int(opt["max_iter"]) < 1:
         raise ValueError(f"max_iter: expected an integer >= 1, got {opt['max_iter']!r}")
     opt["max_iter"] = int(opt["max_iter"])
+    if opt["gains"] not in ("plain", "augmented"):
+        raise ValueError(f"gains: expected 'plain' or 'augmented', got {opt['gains']!r}")
     opt["alphas"] = tuple(float(a) for a in np.atleast_1d(np.asarray(opt["alphas"], dtype=float)))
     if not opt["alphas"] or min(opt["alphas"]) <= 0:
         raise ValueError(f"alphas: expected positive step sizes, got {opt['alphas']!r}")
@@ -619,13 +622,17 @@ class _ILQR:
 
     def final_gains(self) -> None:
         """Gains at the returned iterate when the last backward pass was at the previous one."""
-        if self.K_current or not self.opt["final_gains"]:
+        plain = self.opt["gains"] == "plain" and self.al is not None
+        if (self.K_current and not plain) or not self.opt["final_gains"]:
             return
         d = self.d if self.d is not None else self.derivatives(self.xs, self.us)
         if d is None:
             return
         self.d = d
-        da = self.augmented(d)
+        # "plain": the LQR policy of the OCP's own cost about the plan, without the AL penalty's
+        # curvature (which only enforces the state box during the solve and would otherwise make
+        # the gains stiff next to a bound); the same definition as IPOPT's gains.
+        da = d if plain else self.augmented(d)
         # Unregularised first: that is the local LQR policy of the plan (what IPOPT's gains use).
         base = max(self.lam, self.opt["lambda_min"])
         for reg in (0.0, *(base * 10.0**j for j in range(12))):
@@ -665,6 +672,8 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
     mu_al_max         1e10                    mu is not raised beyond this
     al_decrease       0.25                    "enough": violation <= al_decrease * previous violation
     al_max_outer      20                      AL outer iterations; then status ``"infeasible"``
+    gains             "plain"                 final K from the OCP's cost ("plain", the policy IPOPT's
+                                              gains also give) or with the AL terms ("augmented")
     final_gains       True                    when the last accepted step ended the solve, evaluate
                                               the derivatives once more and recompute K at the plan
     ================  ======================  ==========================================================
