@@ -45,6 +45,9 @@ class Field:
     default: Any = None
 
 
+#: Largest GP training set a scenario may ask for (the fit holds dz N x N matrices).
+MAX_TRAINING_POINTS = 5000
+
 _POS = {"low": 0.0, "strict": True}
 _NONNEG = {"low": 0.0}
 
@@ -146,6 +149,8 @@ def _check_number(where: str, v, f: Field, integer: bool) -> float:
         raise ConfigError(f"{where}: expected {'an integer' if integer else 'a number'}, got {v!r}")
     if integer and not (isinstance(v, int) or float(v).is_integer()):
         raise ConfigError(f"{where}: expected an integer, got {v!r}")
+    if isinstance(v, int) and not -(2**63) <= v < 2**63:
+        raise ConfigError(f"{where}: out of range, got {v!r}")
     if math.isnan(v):
         raise ConfigError(f"{where}: is NaN")
     if f.finite and math.isinf(v):
@@ -203,17 +208,20 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a table")
     kind = raw.get("kind")
-    if kind not in SCHEMAS:
+    if not isinstance(kind, str) or kind not in SCHEMAS:
         raise ConfigError(f"{source}: kind: expected one of {', '.join(SCHEMAS)}, got {kind!r}")
     schema = SCHEMAS[kind]
     known_top = {"kind", "name", "description", *schema}
     for k in raw:
         if k not in known_top:
             raise ConfigError(f"{source}: {k}: unknown key (known: {', '.join(sorted(known_top))})")
+    for k in ("name", "description"):
+        if k in raw and not isinstance(raw[k], str):
+            raise ConfigError(f"{source}: {k}: expected a string, got {raw[k]!r}")
     out: dict[str, Any] = {
         "kind": kind,
-        "name": str(raw.get("name", kind)),
-        "description": str(raw.get("description", "")),
+        "name": raw.get("name", kind),
+        "description": raw.get("description", ""),
     }
     for section, fields in schema.items():
         sec = raw.get(section)
@@ -274,6 +282,16 @@ def _cross_checks(c: dict, source: str) -> None:
         raise ConfigError(
             f"{source}: belief.prior_cov: not positive definite (eigenvalues {np.linalg.eigvalsh(S)})"
         )
+    grid = c.get("training", {}).get("grid")
+    if grid is not None and not all(float(g).is_integer() for g in grid):
+        raise ConfigError(f"{source}: training.grid: expected integers, got {list(grid)}")
+    if grid is not None:
+        n = int(grid[0]) * int(grid[1]) * len(c["object"]["database"])
+        if n > MAX_TRAINING_POINTS:
+            raise ConfigError(
+                f"{source}: training.grid: {int(grid[0])} x {int(grid[1])} x {len(c['object']['database'])} "
+                f"objects = {n} training points, more than the GP handles ({MAX_TRAINING_POINTS})"
+            )
     for k in ("q_range", "qdot_range"):
         rng = c.get("training", {}).get(k)
         if rng is not None and not rng[0] < rng[1]:
