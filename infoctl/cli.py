@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 2 bad input (scenario file, arguments, existing output without
 ``--force``), with one line ``error: ...`` on stderr and no traceback; 3 a solver result that is
-unusable (not finite, or no converged plan where one is required).
+unusable (a plan that is not finite; an episode that made no belief update, whose JSON is still
+written with its ``stop_reason``).
 """
 
 from __future__ import annotations
@@ -40,12 +41,36 @@ def _load(path, refit=False):
 def _provenance(sc, seed=None, extra=None) -> dict:
     from .results import versions
 
-    out = {"scenario": str(sc.path), "config": sc.resolved(), "versions": versions()}
+    out = {
+        "scenario": str(sc.path),
+        "config": sc.resolved(),
+        "versions": versions(),
+        "solver_options": _solver_options(sc),
+    }
     if seed is not None:
         out["seed"] = seed
     if extra:
         out |= extra
     return out
+
+
+def _solver_options(sc) -> dict:
+    """Every option of both solvers as a plan of this scenario uses them (defaults included)."""
+    import inspect
+
+    from .ilqr import _options
+    from .shooting import solve_ipopt
+
+    s = sc.config["solver"]
+    ipopt = {
+        k: v.default
+        for k, v in inspect.signature(solve_ipopt).parameters.items()
+        if v.kind is v.KEYWORD_ONLY and k != "warm_start"
+    }
+    return {
+        "ilqr": _options({"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"]}),
+        "ipopt": ipopt | {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]},
+    }
 
 
 def _say(msg: str) -> None:
@@ -54,12 +79,12 @@ def _say(msg: str) -> None:
 
 # ---------------------------------------------------------------------- commands
 def cmd_train(a) -> int:
+    from .results import check_writable
+
+    check_writable(a.out, a.force)
     sc = _load(a.scenario, refit=a.refit)
     gp = sc.gp
     if a.out:
-        from .results import check_writable
-
-        check_writable(a.out, a.force)
         gp.save(a.out)
     _say(f"GP: N = {gp.N}, dx = {gp.dx}, dtheta = {gp.dtheta}, dy = {gp.dy}")
     for k in range(gp.dy):
@@ -77,6 +102,9 @@ def cmd_mi_map(a) -> int:
     from .results import write_json, write_npz
 
     out = Path(a.out)
+    for f in (out / "mi_map.png", out / "mi_map.pdf", out / "mi_map.npz", out / "mi_map.json"):
+        if f.exists() and not a.force:
+            raise UsageError(f"{f}: exists (use --force to overwrite)")
     sc = _load(a.scenario)
     if sc.kind != "arm":
         raise UsageError(f"{sc.path}: mi-map draws the (q, qdot) map of the arm scenario")
@@ -91,9 +119,6 @@ def cmd_mi_map(a) -> int:
     Qg, Vg = np.meshgrid(q, qd, indexing="ij")
     pts = np.c_[Qg.ravel(), Vg.ravel()]
     mi = np.array([float(model.mi_fn(x, p)) for x in pts]).reshape(Qg.shape)
-    for f in (out / "mi_map.png", out / "mi_map.pdf", out / "mi_map.npz", out / "mi_map.json"):
-        if f.exists() and not a.force:
-            raise UsageError(f"{f}: exists (use --force to overwrite)")
     write_npz({"q": q, "qdot": qd, "mi": mi}, out / "mi_map.npz")
     plots.mi_map(q, qd, mi, out / "mi_map.png", pdf=True)
     near0 = mi[np.abs(q) <= 0.25].mean()
@@ -209,7 +234,7 @@ def cmd_compare(a) -> int:
     if a.plot:
         labels = ["q (rad)", "qdot (rad/s)"] if sc.kind == "arm" else None
         plots.compare_plot(sols, sc.dt, a.plot, labels)
-    return 0
+    return 0 if all(np.all(np.isfinite(s.u)) for s in sols.values()) else 3
 
 
 def episode_json(ep, sc) -> dict:
@@ -265,6 +290,10 @@ def cmd_recognize(a) -> int:
     from .results import check_writable, write_json, write_npz
 
     check_writable(a.json, a.force)
+    npz = None if a.json in (None, "-") else Path(a.json).with_suffix(".npz")
+    check_writable(npz, a.force)
+    fig = None if not a.plot else Path(a.plot) / f"episode_{a.controller}_{_safe(a.object)}.png"
+    check_writable(fig, a.force)
     sc = _load(a.scenario)
     name = a.object
     sc.object_index(name)
@@ -277,12 +306,20 @@ def cmd_recognize(a) -> int:
         f"after {ep.updates} updates ({ep.stop_reason}); energy {ep.energy:.4g}; max |K| {ep.max_abs_gain:.3g}; "
         f"planning {ep.planning_time_s:.1f} s"
     )
+    if npz is not None:  # the arrays first, the JSON last: no JSON without its .npz
+        write_npz(_episode_arrays(ep), npz)
     if a.json:
-        write_json(out, a.json)
-        if a.json != "-":
-            write_npz(_episode_arrays(ep), Path(a.json).with_suffix(".npz"))
+        try:
+            write_json(out, a.json)
+        except BaseException:
+            if npz is not None:
+                npz.unlink(missing_ok=True)
+            raise
     if a.plot:
-        plots.episode_plot(ep, sc, Path(a.plot) / f"episode_{ep.controller}_{_safe(ep.object)}.png")
+        plots.episode_plot(ep, sc, fig)
+    if ep.updates == 0:
+        _say(f"error: no belief update was made: {ep.stop_reason}")
+        return 3
     return 0
 
 
