@@ -183,6 +183,10 @@ class GaussianProcess:
             )
         if not isinstance(restarts, int) or restarts < 1:
             raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
+        if isinstance(min_noise_ratio, bool) or not isinstance(min_noise_ratio, int | float | np.floating):
+            raise TypeError(f"min_noise_ratio: expected a number, got {type(min_noise_ratio).__name__}")
+        if not 0 < min_noise_ratio < 1:
+            raise ValueError(f"min_noise_ratio: expected a number in (0, 1), got {min_noise_ratio!r}")
         Z = np.hstack([X, Theta])
         N, dz = Z.shape
         dy = Y.shape[1]
@@ -226,9 +230,12 @@ class GaussianProcess:
         """Write a versioned ``.npz`` (data and hyper-parameters) atomically."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.close(fd)
         try:
+            mask = os.umask(0o022)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 -> the mode of any new file
             with open(tmp, "wb") as fh:
                 np.savez(
                     fh,
