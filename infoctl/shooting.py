@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from infoctl.ilqr import backward_pass
-from infoctl.ocp import OCP, Solution
+from infoctl.ocp import OCP, Solution, _map_used_p
 
 __all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
 
@@ -131,14 +131,17 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     X = ca.MX.sym("X", nx, T + 1)
     U = ca.MX.sym("U", nu, T)
     P = ca.MX.sym("p", npar)
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    # The dynamics read few entries of p (the arm: one of ~2e5); the map gets only those.
+    F = _map_used_p(ocp.f, T)
+    gaps = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
     # Input 2 (p) is shared by all time steps (reduce_in) rather than repeated T times, which
     # matters when p holds big matrices; the running cost is summed inside the map (reduce_out).
-    F = ocp.f.map("f_map", "serial", T, [2], [])
     L = ocp.l.map("l_sum", "serial", T, [2], [0])
-    gaps = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
-    J = L(X[:, :T], U, P) + ocp.h(X[:, T], P)
-    w = ca.vertcat(ca.vec(X), ca.vec(U))
-    nlp = {"x": w, "p": P, "f": J, "g": gaps}
+    nlp_stage = {"x": w, "p": P, "f": L(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
+    # Without expansion: the objective from the trajectory-level cost row (matrix-matrix
+    # products) and the exact Hessian of the Lagrangian assembled from per-stage blocks.
+    nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
 
     callback = _LastIterate(w.numel(), gaps.numel(), npar)
     verbose = opts["verbose"]
@@ -158,6 +161,9 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "ipopt.bound_relax_factor": float(opts["bound_relax_factor"]),
         "ipopt.honor_original_bounds": "yes",
         "iteration_callback": callback,
+        # lam_p would be the gradient of the Lagrangian in p (the ~2e5 belief factors): a
+        # function CasADi would build and evaluate for an output nobody reads.
+        "calc_lam_p": False,
     }
     if opts["warm"]:
         # Multipliers are used only when IPOPT is told to; small pushes keep the warm start from
@@ -178,12 +184,15 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     solver = None
     if opts["expand"]:
         try:
-            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp, {**base, "expand": True})
+            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_stage, {**base, "expand": True})
             expanded = True
         except RuntimeError as e:  # MX nodes without an SX form (e.g. linear solves) do not expand
             expand_error = str(e).strip().splitlines()[-1]
     if solver is None:
-        solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp, {**base, "expand": False})
+        extra: dict[str, Any] = {"expand": False}
+        if opts["hessian"] == "exact":
+            extra["hess_lag"] = _hess_lag(ocp, F)
+        solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_traj, {**base, **extra})
 
     Xn, Un, Pn = ca.MX.sym("X", nx, T + 1), ca.MX.sym("U", nu, T), ca.MX.sym("p", npar)
     gap_fun = ca.Function("gaps", [Xn, Un, Pn], [Xn[:, 1:] - F(Xn[:, :T], Un, Pn)])
@@ -195,6 +204,84 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "expanded": expanded,
         "expand_error": expand_error,
     }
+
+
+def _hess_lag(ocp: OCP, F: ca.Function) -> ca.Function:
+    """The exact Hessian of the Lagrangian ``lam_f J + lam_g^T g`` of the transcription, as
+    ``nlpsol``'s ``hess_lag``: ``(x = w, p, lam_f, lam_g) -> upper triangle (nw, nw)`` (IPOPT's
+    interface asserts ``is_triu``).
+
+    The cost is separable over t and the gaps ``x_{t+1} - f(x_t, u_t)`` are linear in
+    ``x_{t+1}``, so the Hessian is block-diagonal in the stages: block t on (x_t, u_t) is
+    ``lam_f d2 l_t - sum_i lam_g[t, i] d2 f_i(x_t, u_t)``, and x_T gets ``lam_f d2 h``. The cost
+    blocks come from the OCP's trajectory derivative Function (``ocp.derivative_functions``,
+    the same lxx, luu, lux as iLQR's), the dynamics blocks from a map over t of the Hessian of
+    ``lam^T f`` (few parameters: only the entries of p the dynamics read are passed). CasADi's
+    own Hessian of the whole Lagrangian (colouring over the ~2e5-parameter graph) is avoided.
+    """
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    nz, nw = nx + nu, nx * (T + 1) + nu * T
+    xs, us, ps = ocp.symbols[:3]
+    Sym = type(xs)
+    # Second derivatives of -lam^T f (the gap is x_{t+1} - f) w.r.t. z = (x, u) at one stage,
+    # with lam passed next to u so that the map of (x, [u; lam], p) can drop the unused p.
+    z, lam = Sym.sym("z", nz), Sym.sym("lam", nx)
+    fz = ocp.f(z[:nx], z[nx:], ps)
+    Hd, _ = ca.hessian(-ca.dot(lam, fz), z)
+    xa, ula = Sym.sym("x", nx), Sym.sym("ul", nu + nx)
+    Hd = ca.Function("dyn_hess_z", [z, lam, ps], [Hd])(ca.vertcat(xa, ula[:nu]), ula[nu:], ps)
+    dh = ca.Function("dyn_hess", [xa, ula, ps], [Hd[:nx, :nx], Hd[nx:, nx:], Hd[nx:, :nx]])
+    DH = _map_used_p(dh, T)
+    _, cost_hess, term_hess = ocp.derivative_functions()
+
+    W, P = ca.MX.sym("w", nw), ca.MX.sym("p", ocp.np)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nx * T)
+    X = ca.reshape(W[: nx * (T + 1)], nx, T + 1)
+    U = ca.reshape(W[nx * (T + 1) :], nu, T)
+    Lg = ca.reshape(lam_g, nx, T)
+    c = cost_hess(X[:, :T], U, P)  # l, lx, lu, lxx (nx, nx T), luu (nu, nu T), lux (nu, nx T)
+    d = DH(X[:, :T], ca.vertcat(U, Lg), P)
+    hxx = term_hess(X[:, T], P)[2]
+    vals = ca.vertcat(
+        ca.vec(lam_f * c[3] + d[0]),
+        ca.vec(lam_f * c[4] + d[1]),
+        ca.vec(lam_f * c[5] + d[2]),
+        ca.vec(lam_f * hxx),
+    )
+    rows, cols, src = _hess_pattern(T, nx, nu)
+    sp = ca.Sparsity.triplet(nw, nw, rows.tolist(), cols.tolist())
+    return ca.Function(
+        "hess_lag",
+        [W, P, lam_f, lam_g],
+        [ca.MX(sp, vals[src.tolist()])],
+        ["x", "p", "lam_f", "lam_g"],
+        ["hess_gamma_x_x"],
+    )
+
+
+def _hess_pattern(T: int, nx: int, nu: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper-triangle entries (row, col in w) of the stage blocks, in column-major order, and
+    where each one sits in ``vals = [vec(Hxx); vec(Huu); vec(Hux); vec(Hxx_T)]`` of
+    :func:`_hess_lag` (Hxx (nx, nx T), Huu (nu, nu T), Hux (nu, nx T) stacked by t)."""
+    ox = nx * (T + 1)  # offset of u_0 in w
+    r, c, s = [], [], []
+    o_uu, o_ux = nx * nx * T, nx * nx * T + nu * nu * T
+    o_T = o_ux + nu * nx * T
+    for t in range(T):
+        for j in range(nx):
+            for i in range(j + 1):  # xx: (i, t nx + j) of Hxx
+                r.append(t * nx + i), c.append(t * nx + j), s.append((t * nx + j) * nx + i)
+        for j in range(nu):
+            for i in range(nx):  # x_t, u_t: (j, t nx + i) of Hux = d2 / du_j dx_i
+                r.append(t * nx + i), c.append(ox + t * nu + j), s.append(o_ux + (t * nx + i) * nu + j)
+            for i in range(j + 1):  # uu: (i, t nu + j) of Huu
+                r.append(ox + t * nu + i), c.append(ox + t * nu + j), s.append(o_uu + (t * nu + j) * nu + i)
+    for j in range(nx):
+        for i in range(j + 1):
+            r.append(T * nx + i), c.append(T * nx + j), s.append(o_T + j * nx + i)
+    rows, cols, src = np.array(r), np.array(c), np.array(s)
+    order = np.lexsort((rows, cols))  # column-major: the nonzero order of a CasADi Sparsity
+    return rows[order], cols[order], src[order]
 
 
 def _initial_guess(ocp: OCP, u_init, x_init) -> tuple[np.ndarray, np.ndarray]:
