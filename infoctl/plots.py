@@ -129,7 +129,7 @@ def _belief_axis(ax, episode, true_theta, j: int = 0, label="theta"):
 def fig4(episodes: dict, scenario, path, pdf=True):
     """Fig. 4: per controller (label -> Episode): torque at n = 0, arm motion, belief over n."""
     k = len(episodes)
-    fig, axes = plt.subplots(3, k, figsize=(3.6 * k, 9.5), squeeze=False)
+    fig, axes = plt.subplots(3, k, figsize=(3.8 * k, 11), squeeze=False, layout="constrained")
     length = float(scenario.config["arm"]["length"])
     dt = scenario.dt
     lc = None
@@ -140,7 +140,7 @@ def fig4(episodes: dict, scenario, path, pdf=True):
         axes[0, c].set_xlabel("t (s)")
         axes[0, c].set_ylabel("u (N m)")
         lc = _arm_plane(axes[1, c], rec.xs[:, 0], length, dt)
-        axes[1, c].set_title("arm motion (tip coloured by time)")
+        axes[1, c].set_title("arm motion, tip by time")
         true = scenario.thetas[scenario.object_index(ep.object), 0]
         _belief_axis(axes[2, c], ep, true, label="D (belief)")
         axes[2, c].set_title(f"belief, recognised {ep.recognized}")
