@@ -47,6 +47,11 @@ class Field:
 
 #: Largest GP training set a scenario may ask for (the fit holds dz N x N matrices).
 MAX_TRAINING_POINTS = 5000
+#: Training points allowed with the sparse GP (``gp.sparse_inducing > 0``):
+#: its memory is O(N M), not O(N^2).
+MAX_SPARSE_TRAINING_POINTS = 50000
+#: Largest number of inducing inputs of the sparse GP.
+MAX_INDUCING = 2000
 
 _POS = {"low": 0.0, "strict": True}
 _NONNEG = {"low": 0.0}
@@ -93,6 +98,17 @@ _COMMON = {
 SCHEMAS: dict[str, dict[str, dict[str, Field]]] = {
     "arm": {
         **_COMMON,
+        "gp": {
+            **_COMMON["gp"],
+            "sparse_inducing": Field(
+                "int",
+                "0: full GP; M > 0: sparse FITC GP with M inducing inputs (infoctl.sparse_gp)",
+                low=0,
+                high=MAX_INDUCING,
+                required=False,
+                default=0,
+            ),
+        },
         "arm": {
             "mass": Field("float", "link mass (kg), uniform rod", **_POS),
             "length": Field("float", "link length, joint to tip (m)", **_POS),
@@ -203,6 +219,12 @@ def _check(where: str, v, f: Field, length: int | None):
     raise AssertionError(f.kind)
 
 
+def _key(k) -> str:
+    """A key as the message shows it: bare if TOML would write it bare, else quoted."""
+    bare = isinstance(k, str) and k and all(c.isascii() and (c.isalnum() or c in "_-") for c in k)
+    return k if bare else repr(k)
+
+
 def validate(raw: dict, source: str = "<scenario>") -> dict:
     """Check a parsed scenario against its schema; returns sections of numpy-typed values."""
     if not isinstance(raw, dict):
@@ -214,7 +236,7 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
     known_top = {"kind", "name", "description", *schema}
     for k in raw:
         if k not in known_top:
-            raise ConfigError(f"{source}: {k}: unknown key (known: {', '.join(sorted(known_top))})")
+            raise ConfigError(f"{source}: {_key(k)}: unknown key (known: {', '.join(sorted(known_top))})")
     for k in ("name", "description"):
         if k in raw and not isinstance(raw[k], str):
             raise ConfigError(f"{source}: {k}: expected a string, got {raw[k]!r}")
@@ -231,7 +253,7 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
             raise ConfigError(f"{source}: {section}: expected a table, got {sec!r}")
         for k in sec:
             if k not in fields:
-                raise ConfigError(f"{source}: {section}.{k}: unknown key (known: {', '.join(fields)})")
+                raise ConfigError(f"{source}: {section}.{_key(k)}: unknown key (known: {', '.join(fields)})")
         out[section] = {}
     dims = _DIMS[kind]
     # Two passes: lengths may refer to other keys ("object.names").
@@ -284,19 +306,21 @@ def _cross_checks(c: dict, source: str) -> None:
         )
     grid = c.get("training", {}).get("grid")
     if grid is not None and not all(float(g).is_integer() for g in grid):
-        raise ConfigError(f"{source}: training.grid: expected integers, got {list(grid)}")
+        raise ConfigError(f"{source}: training.grid: expected integers, got {grid.tolist()}")
     if grid is not None:
         n = int(grid[0]) * int(grid[1]) * len(c["object"]["database"])
-        if n > MAX_TRAINING_POINTS:
+        sparse = c.get("gp", {}).get("sparse_inducing", 0) > 0
+        cap = MAX_SPARSE_TRAINING_POINTS if sparse else MAX_TRAINING_POINTS
+        if n > cap:
             raise ConfigError(
                 f"{source}: training.grid: {int(grid[0])} x {int(grid[1])} x {len(c['object']['database'])} "
-                f"objects = {n} training points, more than the GP handles ({MAX_TRAINING_POINTS})"
+                f"objects = {n} training points, more than the {'sparse ' if sparse else ''}GP handles ({cap})"
             )
     for k in ("q_range", "qdot_range"):
         rng = c.get("training", {}).get(k)
         if rng is not None and not rng[0] < rng[1]:
             raise ConfigError(
-                f"{source}: training.{k}: expected [low, high] with low < high, got {list(rng)}"
+                f"{source}: training.{k}: expected [low, high] with low < high, got {rng.tolist()}"
             )
 
 

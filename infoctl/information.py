@@ -148,6 +148,22 @@ class BeliefFactors:
     Vh: np.ndarray
 
 
+def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The inputs, weights and trace matrices the moments are built on: ``(X (N, dx), Theta
+    (N, dtheta), beta (dy, N), Kinv (dy, N, N))``.
+
+    A GP object with a ``moment_inputs()`` method provides them itself (the sparse FITC GP of
+    :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and ``Kmm^{-1} - Sigma^{-1}``);
+    the full GP gives its training inputs, ``beta`` and ``(K_a + sigma_a^2 I)^{-1}``.
+    """
+    provide = getattr(gp, "moment_inputs", None)
+    if provide is not None:
+        return provide()
+    N = gp.N
+    Kinv = np.stack([cho_solve((gp.L[a], True), np.eye(N)) for a in range(gp.dy)])
+    return gp.X, gp.Theta, gp.beta, Kinv
+
+
 class InformationModel:
     """Symbolic moments and MI of one GP, with belief factors as a parameter vector.
 
@@ -155,7 +171,9 @@ class InformationModel:
         gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
 
     Attributes:
-        G: distinct training x rows; L: distinct training thetas; n = dy G.
+        G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
+        :mod:`infoctl.sparse_gp`, the inducing inputs take the training inputs' place).
+        beta (dy, N), Kinv (dy, N, N): weights and trace matrices (``_moment_inputs``).
         n_params: length of the parameter vector ``p`` (:meth:`pack`).
         moments_fn: CasADi Function ``(x (dx,1), p) -> (m (dy,1), Phi (dy,dy), C (dtheta,dy), I)``.
         mi_fn: CasADi Function ``(x, p) -> I``.
@@ -164,16 +182,16 @@ class InformationModel:
     def __init__(self, gp: GaussianProcess) -> None:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
-        self.Xu, self.xi = np.unique(gp.X, axis=0, return_inverse=True)
-        self.Tu, self.ti = np.unique(gp.Theta, axis=0, return_inverse=True)
+        X, Theta, self.beta, self.Kinv = _moment_inputs(gp)
+        self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
+        self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
         self.G, self.L = self.Xu.shape[0], self.Tu.shape[0]
         self.n = self.dy * self.G
-        N = gp.N
+        N = X.shape[0]
         # (N, G) 0/1 map from training points to their distinct x rows.
         self._P = np.zeros((N, self.G))
         self._P[np.arange(N), self.xi] = 1.0
-        self.Kinv = np.stack([cho_solve((gp.L[a], True), np.eye(N)) for a in range(self.dy)])
         self.ellx = gp.lengthscales[:, : self.dx]
         self.ellt = gp.lengthscales[:, self.dx :]
         self.diag_const = gp.signal_std**2 + gp.noise_std**2
@@ -212,7 +230,8 @@ class InformationModel:
         We = np.zeros((n, n))
         v = np.zeros(n)
         V = np.zeros((n, dt))
-        bce = [gp.beta[a] * ce[a][ti] for a in range(dy)]  # beta_a o c_a e_a, (N,)
+        beta = self.beta
+        bce = [beta[a] * ce[a][ti] for a in range(dy)]  # beta_a o c_a e_a, (N,)
         for a in range(dy):
             sa = slice(a * G, (a + 1) * G)
             v[sa] = P.T @ bce[a]
@@ -223,7 +242,7 @@ class InformationModel:
                 sb = slice(b * G, (b + 1) * G)
                 Qs = self._Q(a, b, mu, Sigma, Ls)  # (L, L)
                 QN = Qs[np.ix_(ti, ti)]
-                blk = P.T @ ((gp.beta[a][:, None] * QN * gp.beta[b][None, :]) @ P)
+                blk = P.T @ ((beta[a][:, None] * QN * beta[b][None, :]) @ P)
                 blk -= np.outer(v[sa], v[sb])
                 Wm[sa, sb] = blk
                 Wm[sb, sa] = blk.T

@@ -27,6 +27,7 @@ from .dynamics import ArmParams, ArmPlant, arm_dynamics, arm_training_data
 from .gp import GaussianProcess
 from .information import InformationModel, information_model
 from .ocp import OCP
+from .sparse_gp import SparseGaussianProcess
 
 __all__ = ["Scenario", "PlanningProblem", "load", "cache_dir"]
 
@@ -238,11 +239,17 @@ def _arm_params(c: dict) -> ArmParams:
 
 
 def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
-    key = content_hash({k: c[k] for k in ("arm", "object", "training", "gp")} | {"v": 2})
-    f = cache_dir() / f"arm-gp-{key}.npz"
+    """The arm's GP: full, or the sparse FITC GP when ``gp.sparse_inducing`` = M > 0
+    (:meth:`SparseGaussianProcess.fit`: hyper-parameters from a full fit on at most 675 points)."""
+    n_inducing = int(c["gp"].get("sparse_inducing", 0))
+    # The full GP's key leaves out sparse_inducing = 0, so its cache entries stay valid.
+    gcfg = {k: v for k, v in c["gp"].items() if k != "sparse_inducing" or n_inducing > 0}
+    key = content_hash({k: c[k] for k in ("arm", "object", "training")} | {"gp": gcfg, "v": 2})
+    cls = SparseGaussianProcess if n_inducing > 0 else GaussianProcess
+    f = cache_dir() / f"arm-{'sgp' if n_inducing > 0 else 'gp'}-{key}.npz"
     if f.exists() and not refit:
         try:
-            return GaussianProcess.load(f)
+            return cls.load(f)
         except ValueError:
             pass  # a stale or broken cache entry is refitted below
     t, g = c["training"], c["gp"]
@@ -256,9 +263,14 @@ def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
         c["object"]["sensor_noise"],
         rng,
     )
-    gp = GaussianProcess.fit(
-        X, Th, Y, restarts=g["restarts"], seed=g["seed"], min_noise_ratio=g["min_noise_ratio"]
-    )
+    if n_inducing > 0:
+        gp = SparseGaussianProcess.fit(
+            X, Th, Y, n_inducing, restarts=g["restarts"], seed=g["seed"], min_noise_ratio=g["min_noise_ratio"]
+        )
+    else:
+        gp = GaussianProcess.fit(
+            X, Th, Y, restarts=g["restarts"], seed=g["seed"], min_noise_ratio=g["min_noise_ratio"]
+        )
     gp.save(f)
     return gp
 

@@ -1,0 +1,355 @@
+"""Sparse GP observation model: FITC with inducing inputs (as PILCO's gp1), one GP per output a.
+
+Notation as :mod:`infoctl.gp` (``MATH.md``), plus M inducing inputs ``Z_u = [X_u, Theta_u]``
+(a subset of the training inputs, :func:`select_inducing`), ``Kmm_a = k_a(Z_u, Z_u) + jitter I``
+(the only ridge: on the inducing matrix, :data:`DEFAULT_JITTER` = 1e-6 in output units^2, as PILCO
+gp1), ``Kmn_a = k_a(Z_u, Z)``, ``Qnn_a = Kmn_a^T Kmm_a^{-1} Kmn_a``.
+
+FITC (fully independent training conditional): the training targets are modelled as
+``y_a ~ N(0, Qnn_a + Lambda_a)`` with the diagonal ``Lambda_a = diag(Knn_a - Qnn_a) + sigma_a^2 I``.
+With ``Sigma_a = Kmm_a + Kmn_a Lambda_a^{-1} Knm_a`` (M x M):
+
+- ``beta_a = Sigma_a^{-1} Kmn_a Lambda_a^{-1} y_a`` (M,), predictive mean ``k_a(z, Z_u) beta_a``;
+- latent predictive variance ``alpha_a^2 - k_a(z, Z_u) R_a k_a(Z_u, z)`` with the trace matrix
+  ``R_a = Kmm_a^{-1} - Sigma_a^{-1}`` (the FITC prediction keeps the exact prior variance at the
+  test point, as PILCO gp1 does);
+- log marginal likelihood ``log N(y_a | 0, Qnn_a + Lambda_a)``.
+
+The same approximation serves training (``beta``, the likelihood) and prediction, and the moment
+formulas of :mod:`infoctl.information` are unchanged with ``Z_u`` in place of the training
+inputs, ``beta_a`` as above and ``R_a`` in place of ``(K_a + sigma_a^2 I)^{-1}``
+(:meth:`SparseGaussianProcess.moment_inputs`). With ``Z_u = Z`` (M = N) the model is the full GP
+up to O(jitter / sigma^2): ``Lambda = sigma^2 I`` and ``R = (K + sigma^2 I)^{-1}``.
+
+Numerics (Cholesky solves only, PILCO's scaling): ``Lm = chol(Kmm)``, ``V = Lm^{-1} Kmn``,
+``Vs = V Lambda^{-1/2}``, ``A = I + Vs Vs^T = La La^T``, so that ``Sigma = Lm A Lm^T``; then
+``beta = Lm^{-T} A^{-1} Vs Lambda^{-1/2} y``, ``R = Lm^{-T} (I - A^{-1}) Lm^{-1}`` and the
+predictive variance ``alpha^2 - |Lm^{-1} k|^2 + |La^{-1} Lm^{-1} k|^2``. One-off cost O(N M^2)
+per output, O(M^2) per prediction; no N x N matrix is ever formed.
+
+Hyper-parameters: :meth:`SparseGaussianProcess.fit` takes them from a full-GP fit
+(:meth:`infoctl.gp.GaussianProcess.fit`, maximum marginal likelihood) on a seeded random subset
+of at most ``n_fit`` training points (all of them when N <= n_fit); the FITC likelihood is not
+optimised (it is reported by :meth:`~SparseGaussianProcess.log_marginal_likelihood`).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+
+from .gp import GaussianProcess, _array, sqdist
+
+__all__ = ["SparseGaussianProcess", "select_inducing", "SPARSE_GP_FILE_VERSION", "DEFAULT_JITTER"]
+
+#: Version of the ``.npz`` layout written by :meth:`SparseGaussianProcess.save`.
+SPARSE_GP_FILE_VERSION = 1
+#: Ridge added to the diagonal of every ``Kmm_a`` (output units^2), as PILCO gp1.
+DEFAULT_JITTER = 1e-6
+
+
+def _farthest_points(P: np.ndarray, m: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of m rows of P chosen by farthest-point traversal (greedy k-center) from a
+    seeded random first row; ties go to the lowest index."""
+    n = P.shape[0]
+    idx = np.empty(m, dtype=int)
+    idx[0] = int(rng.integers(n))
+    d = np.sum((P - P[idx[0]]) ** 2, 1)
+    for k in range(1, m):
+        idx[k] = int(np.argmax(d))
+        d = np.minimum(d, np.sum((P - P[idx[k]]) ** 2, 1))
+    return idx
+
+
+def select_inducing(X, Theta, M: int, lengthscales, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """M inducing inputs ``(X_u (M', dx), Theta_u (M', dtheta))``, a subset of the distinct training inputs.
+
+    Rule (deterministic given ``seed``): distances are measured in inputs scaled by the smallest
+    length-scale of each input dimension over the outputs (``min_a ell_a``), and rows are picked by
+    farthest-point traversal (greedy k-center) from a first row drawn by
+    ``numpy.random.default_rng(seed)``.
+
+    - Product training sets (every distinct x row occurs with every one of the L distinct thetas,
+      as the arm's grids): ``M // L`` distinct x rows are picked and crossed with all L thetas,
+      so M' = L (M // L) and the inducing set keeps the block structure that
+      :mod:`infoctl.information` exploits (few distinct x rows).
+    - Otherwise: M rows of the distinct training inputs ``[x, theta]``.
+
+    M at least the number of distinct inputs returns all of them (in ``np.unique`` order).
+    """
+    X, Theta = _array("X", X, 2), _array("Theta", Theta, 2)
+    ell = _array("lengthscales", lengthscales, 2)
+    if not isinstance(M, int | np.integer) or M < 1:
+        raise ValueError(f"M: expected an integer >= 1, got {M!r}")
+    dx = X.shape[1]
+    scale = ell.min(0)
+    rng = np.random.default_rng(seed)
+    Xd, xi = np.unique(X, axis=0, return_inverse=True)
+    Td, ti = np.unique(Theta, axis=0, return_inverse=True)
+    G, L = Xd.shape[0], Td.shape[0]
+    pairs = np.unique(xi.reshape(-1) * L + ti.reshape(-1))
+    if pairs.size == G * L and M >= L:
+        mx = min(M // L, G)
+        sel = np.arange(G) if mx == G else np.sort(_farthest_points(Xd / scale[:dx], mx, rng))
+        return np.repeat(Xd[sel], L, axis=0), np.tile(Td, (sel.size, 1))
+    Zd = np.unique(np.hstack([X, Theta]), axis=0)
+    if M >= Zd.shape[0]:
+        sel = np.arange(Zd.shape[0])
+    else:
+        sel = np.sort(_farthest_points(Zd / scale, M, rng))
+    return Zd[sel, :dx], Zd[sel, dx:]
+
+
+class SparseGaussianProcess:
+    """FITC GPs, one per output, on inputs ``z = [x; theta]`` with inducing inputs ``Z_u``.
+
+    Args:
+        X, Theta, Y: training data as :class:`~infoctl.gp.GaussianProcess`.
+        lengthscales, signal_std, noise_std: hyper-parameters as there.
+        Xu: (M, dx), Thetau: (M, dtheta) inducing inputs (distinct rows; M <= N is usual, any M
+            works). jitter: ridge on ``Kmm`` (> 0).
+
+    Attributes:
+        the :class:`~infoctl.gp.GaussianProcess` ones (X, Theta, Y, Z, N, dx, dtheta, dy,
+        lengthscales, signal_std, noise_std) and Xu, Thetau, Zu, M, jitter; beta (dy, M);
+        R (dy, M, M) trace matrices ``Kmm^{-1} - Sigma^{-1}``; Lm, La (dy, M, M) Cholesky factors
+        of ``Kmm`` and ``A``; Lam (dy, N) the FITC diagonal ``Lambda``.
+    """
+
+    def __init__(
+        self, X, Theta, Y, lengthscales, signal_std, noise_std, Xu, Thetau, jitter: float = DEFAULT_JITTER
+    ) -> None:
+        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
+            raise ValueError(
+                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
+            )
+        if X.shape[0] < 1:
+            raise ValueError("X: no training data")
+        Xu, Thetau = _array("Xu", Xu, 2), _array("Thetau", Thetau, 2)
+        if Xu.shape[0] != Thetau.shape[0] or Xu.shape[1] != X.shape[1] or Thetau.shape[1] != Theta.shape[1]:
+            raise ValueError(
+                f"Xu, Thetau: expected (M, {X.shape[1]}) and (M, {Theta.shape[1]}), got {Xu.shape}, {Thetau.shape}"
+            )
+        if Xu.shape[0] < 1:
+            raise ValueError("Xu: no inducing inputs")
+        jitter = float(jitter)
+        if not np.isfinite(jitter) or jitter <= 0:
+            raise ValueError(f"jitter: must be a finite number > 0, got {jitter}")
+        self.X, self.Theta, self.Y = X, Theta, Y
+        self.N, self.dx = X.shape
+        self.dtheta, self.dy = Theta.shape[1], Y.shape[1]
+        self.Z = np.hstack([X, Theta])
+        dz = self.dx + self.dtheta
+        ell = _array("lengthscales", lengthscales, 2)
+        if ell.shape != (self.dy, dz):
+            raise ValueError(f"lengthscales: expected shape ({self.dy}, {dz}), got {ell.shape}")
+        sf = _array("signal_std", signal_std, 1).reshape(-1)
+        sn = _array("noise_std", noise_std, 1).reshape(-1)
+        for nm, a in (("signal_std", sf), ("noise_std", sn)):
+            if a.shape != (self.dy,):
+                raise ValueError(f"{nm}: expected shape ({self.dy},), got {a.shape}")
+        for nm, a in (("lengthscales", ell), ("signal_std", sf), ("noise_std", sn)):
+            if np.any(a <= 0):
+                raise ValueError(f"{nm}: must be > 0, got {a.min():g}")
+        self.lengthscales, self.signal_std, self.noise_std = ell, sf, sn
+        self.Xu, self.Thetau, self.jitter = Xu, Thetau, jitter
+        self.Zu = np.hstack([Xu, Thetau])
+        M = self.M = Xu.shape[0]
+        dy, N = self.dy, self.N
+        self.Lm = np.empty((dy, M, M))
+        self.La = np.empty((dy, M, M))
+        self.R = np.empty((dy, M, M))
+        self.beta = np.empty((dy, M))
+        self.Lam = np.empty((dy, N))
+        self._lml = np.empty(dy)
+        eye = np.eye(M)
+        for a in range(dy):
+            Kmm = self.kernel(a, self.Zu, self.Zu) + jitter * eye
+            try:
+                Lm = cholesky(Kmm, lower=True)
+            except np.linalg.LinAlgError as e:
+                raise ValueError(
+                    f"Kmm + jitter I of output {a} is not positive definite (jitter {jitter:g})"
+                ) from e
+            V = solve_triangular(Lm, self.kernel(a, self.Zu, self.Z), lower=True)  # (M, N)
+            lam = np.maximum(sf[a] ** 2 - np.sum(V**2, 0), 0.0) + sn[a] ** 2  # (N,)
+            Vs = V / np.sqrt(lam)
+            La = cholesky(eye + Vs @ Vs.T, lower=True)
+            ys = Y[:, a] / np.sqrt(lam)
+            w = solve_triangular(La, Vs @ ys, lower=True)  # La^{-1} Vs Lambda^{-1/2} y
+            self.beta[a] = solve_triangular(
+                Lm, solve_triangular(La, w, lower=True, trans="T"), lower=True, trans="T"
+            )
+            Li = solve_triangular(Lm, eye, lower=True)  # Lm^{-1}
+            B = solve_triangular(La, Li, lower=True)  # La^{-1} Lm^{-1}
+            Ra = Li.T @ Li - B.T @ B
+            self.R[a] = 0.5 * (Ra + Ra.T)
+            self.Lm[a], self.La[a], self.Lam[a] = Lm, La, lam
+            # log N(y | 0, Qnn + Lambda): logdet = sum log Lambda + logdet A (determinant lemma)
+            self._lml[a] = (
+                -0.5 * (ys @ ys - w @ w)
+                - 0.5 * np.sum(np.log(lam))
+                - np.sum(np.log(np.diag(La)))
+                - 0.5 * N * np.log(2 * np.pi)
+            )
+
+    # ------------------------------------------------------------------ kernel
+    def kernel(self, a: int, Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:
+        """k_a(Z1, Z2): (n, dz), (m, dz) -> (n, m)."""
+        ell = self.lengthscales[a]
+        return self.signal_std[a] ** 2 * np.exp(-0.5 * sqdist(Z1 / ell, Z2 / ell))
+
+    def moment_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What :class:`infoctl.information.InformationModel` needs: ``(X_u, Theta_u, beta, R)``,
+        the inducing inputs in place of the training inputs and ``R_a = Kmm_a^{-1} - Sigma_a^{-1}``
+        in place of ``(K_a + sigma_a^2 I)^{-1}``."""
+        return self.Xu, self.Thetau, self.beta, self.R
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, x, theta) -> tuple[np.ndarray, np.ndarray]:
+        """FITC latent predictive mean and variance at known (x, theta) (O(M^2) per point).
+
+        Args: x (dx,) or (n, dx); theta (dtheta,) or (n, dtheta).
+        Returns: mean, var: (dy,) each, or (n, dy) for a batch. ``var`` excludes the noise.
+        """
+        x = np.asarray(x, float)
+        theta = np.asarray(theta, float)
+        single = x.ndim == 1
+        x2, t2 = np.atleast_2d(x), np.atleast_2d(theta)
+        if x2.shape[1] != self.dx or t2.shape[1] != self.dtheta or x2.shape[0] != t2.shape[0]:
+            raise ValueError(
+                f"x, theta: expected (n, {self.dx}) and (n, {self.dtheta}), got {x.shape}, {theta.shape}"
+            )
+        z = np.hstack([x2, t2])
+        mean = np.empty((z.shape[0], self.dy))
+        var = np.empty((z.shape[0], self.dy))
+        for a in range(self.dy):
+            ks = self.kernel(a, self.Zu, z)  # (M, n)
+            mean[:, a] = ks.T @ self.beta[a]
+            v = solve_triangular(self.Lm[a], ks, lower=True)
+            w = solve_triangular(self.La[a], v, lower=True)
+            var[:, a] = np.maximum(self.signal_std[a] ** 2 - np.sum(v**2, 0) + np.sum(w**2, 0), 0.0)
+        return (mean[0], var[0]) if single else (mean, var)
+
+    def log_marginal_likelihood(self) -> np.ndarray:
+        """FITC log p(y_a | Z) = log N(y_a | 0, Qnn_a + Lambda_a) per output: (dy,)."""
+        return self._lml.copy()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_hyperparameters(
+        cls,
+        X,
+        Theta,
+        Y,
+        lengthscales,
+        signal_std,
+        noise_std,
+        n_inducing: int,
+        seed: int = 0,
+        jitter: float = DEFAULT_JITTER,
+    ) -> SparseGaussianProcess:
+        """FITC with given hyper-parameters and inducing inputs by :func:`select_inducing`."""
+        Xu, Tu = select_inducing(X, Theta, n_inducing, lengthscales, seed)
+        return cls(X, Theta, Y, lengthscales, signal_std, noise_std, Xu, Tu, jitter)
+
+    @classmethod
+    def fit(
+        cls,
+        X,
+        Theta,
+        Y,
+        n_inducing: int,
+        n_fit: int = 675,
+        restarts: int = 3,
+        seed: int = 0,
+        min_noise_ratio: float = 1e-3,
+        jitter: float = DEFAULT_JITTER,
+    ) -> SparseGaussianProcess:
+        """FITC whose hyper-parameters come from a full-GP fit on a subset.
+
+        The subset: all points when N <= n_fit, else ``n_fit`` rows drawn without replacement by
+        ``numpy.random.default_rng(seed)``; the fit is :meth:`GaussianProcess.fit` (same bounds,
+        ``restarts``, ``seed``, ``min_noise_ratio``). Inducing inputs: :func:`select_inducing`
+        with ``seed``.
+        """
+        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+        N = X.shape[0]
+        if N <= n_fit:
+            sub = np.arange(N)
+        else:
+            sub = np.sort(np.random.default_rng(seed).choice(N, n_fit, replace=False))
+        full = GaussianProcess.fit(
+            X[sub], Theta[sub], Y[sub], restarts=restarts, seed=seed, min_noise_ratio=min_noise_ratio
+        )
+        return cls.from_hyperparameters(
+            X, Theta, Y, full.lengthscales, full.signal_std, full.noise_std, n_inducing, seed, jitter
+        )
+
+    # ------------------------------------------------------------------ files
+    def save(self, path) -> None:
+        """Write a versioned ``.npz`` (data, hyper-parameters, inducing inputs, jitter) atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+        os.close(fd)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(
+                    fh,
+                    version=SPARSE_GP_FILE_VERSION,
+                    kind="infoctl.SparseGaussianProcess",
+                    X=self.X,
+                    Theta=self.Theta,
+                    Y=self.Y,
+                    lengthscales=self.lengthscales,
+                    signal_std=self.signal_std,
+                    noise_std=self.noise_std,
+                    Xu=self.Xu,
+                    Thetau=self.Thetau,
+                    jitter=self.jitter,
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def load(cls, path) -> SparseGaussianProcess:
+        """Read a file written by :meth:`save`; ValueError on another kind or version or a corrupt file."""
+        keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std", "Xu", "Thetau", "jitter")
+        try:
+            f = np.load(path, allow_pickle=False)
+        except (OSError, EOFError) as e:
+            raise ValueError(f"{path}: cannot read sparse GP file ({e})") from e
+        except Exception as e:
+            raise ValueError(f"{path}: corrupted sparse GP file ({type(e).__name__}: {e})") from e
+        if not isinstance(f, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path}: not an infoctl sparse GP file (not an .npz archive)")
+        try:
+            with f:
+                if "version" not in f or "kind" not in f or str(f["kind"]) != "infoctl.SparseGaussianProcess":
+                    raise ValueError(f"{path}: not an infoctl sparse GP file")
+                version = int(f["version"])
+                if version != SPARSE_GP_FILE_VERSION:
+                    raise ValueError(
+                        f"{path}: sparse GP file version {version}, this infoctl reads version "
+                        f"{SPARSE_GP_FILE_VERSION}"
+                    )
+                missing = [k for k in keys if k not in f]
+                if missing:
+                    raise ValueError(f"{path}: sparse GP file lacks {', '.join(missing)}")
+                arrays = {k: f[k] for k in keys}
+        except ValueError:
+            raise
+        except (OSError, EOFError, KeyError) as e:
+            raise ValueError(f"{path}: cannot read sparse GP file ({e})") from e
+        except Exception as e:
+            raise ValueError(f"{path}: corrupted sparse GP file ({type(e).__name__}: {e})") from e
+        arrays["jitter"] = float(arrays["jitter"])
+        return cls(**arrays)

@@ -1,0 +1,193 @@
+"""Sparse FITC GP (infoctl.sparse_gp): equal to the full GP with Z_u = Z, independent formulas,
+Monte Carlo moments, files, and the arm at N = 2028 against the full GP."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import random_belief, random_gp
+from scipy.stats import multivariate_normal
+
+from infoctl import information as inf
+from infoctl.sparse_gp import SparseGaussianProcess, select_inducing
+
+
+def _same_inputs(gp, jitter):
+    return SparseGaussianProcess(
+        gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, gp.X, gp.Theta, jitter=jitter
+    )
+
+
+@pytest.mark.parametrize("seed,structured", [(11, True), (12, False)])
+def test_inducing_equal_to_training_inputs_reproduce_full_gp(seed, structured):
+    # The deviation is O(jitter / sigma^2) (the ridge on Kmm only); with jitter 1e-8 it is ~1e-7.
+    gp = random_gp(seed, structured=structured, n_x=7 if structured else 6)
+    sg = _same_inputs(gp, 1e-8)
+    rng = np.random.default_rng(seed)
+    xs = rng.uniform(-1.5, 1.5, (6, gp.dx))
+    ts = rng.uniform(-1.0, 1.0, (6, gp.dtheta))
+    m1, v1 = gp.predict(xs, ts)
+    m2, v2 = sg.predict(xs, ts)
+    np.testing.assert_allclose(m2, m1, atol=1e-6)
+    np.testing.assert_allclose(v2, v1, atol=1e-6)
+    np.testing.assert_allclose(sg.log_marginal_likelihood(), gp.log_marginal_likelihood(), atol=1e-6)
+    np.testing.assert_allclose(sg.R, inf.information_model(gp).Kinv, atol=1e-5 * np.abs(sg.R).max())
+    mu, Sigma = random_belief(seed + 1)
+    for x in xs[:3]:
+        for a, b in zip(inf.moments(sg, x, mu, Sigma), inf.moments(gp, x, mu, Sigma), strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+        assert abs(inf.mutual_information(sg, x, mu, Sigma) - inf.mutual_information(gp, x, mu, Sigma)) < 1e-6
+    M1, C1, S1 = inf.trajectory_moments(gp, xs, mu, Sigma)
+    M2, C2, S2 = inf.trajectory_moments(sg, xs, mu, Sigma)
+    np.testing.assert_allclose(M2, M1, atol=1e-6)
+    np.testing.assert_allclose(C2, C1, atol=1e-6)
+    np.testing.assert_allclose(S2, S1, atol=1e-6)
+
+
+def _fitc_numpy(sg, a, zs):
+    """FITC as written: the exact GP with covariance Qnn + Lambda on the data, prior at the test."""
+    Z, Zu = sg.Z, sg.Zu
+    Kmm = sg.kernel(a, Zu, Zu) + sg.jitter * np.eye(sg.M)
+    Kmn = sg.kernel(a, Zu, Z)
+    Qnn = Kmn.T @ np.linalg.solve(Kmm, Kmn)
+    Lam = np.diag(np.diag(sg.kernel(a, Z, Z) - Qnn)) + sg.noise_std[a] ** 2 * np.eye(sg.N)
+    Cov = Qnn + Lam
+    Qsn = sg.kernel(a, zs, Zu) @ np.linalg.solve(Kmm, Kmn)
+    mean = Qsn @ np.linalg.solve(Cov, sg.Y[:, a])
+    var = sg.signal_std[a] ** 2 - np.sum(Qsn * np.linalg.solve(Cov, Qsn.T).T, 1)
+    lml = multivariate_normal(np.zeros(sg.N), Cov).logpdf(sg.Y[:, a])
+    return mean, var, lml
+
+
+def test_fitc_against_independent_formula():
+    gp = random_gp(5, n_x=6, n_theta=3)
+    Xu, Tu = select_inducing(gp.X, gp.Theta, 9, gp.lengthscales, seed=1)
+    assert Xu.shape == (9, gp.dx) and len(np.unique(Xu, axis=0)) == 3  # 3 x rows times 3 thetas
+    sg = SparseGaussianProcess(gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, Xu, Tu)
+    rng = np.random.default_rng(0)
+    xs, ts = rng.uniform(-1.5, 1.5, (5, gp.dx)), rng.uniform(-1.0, 1.0, (5, gp.dtheta))
+    mean, var = sg.predict(xs, ts)
+    lml = sg.log_marginal_likelihood()
+    for a in range(gp.dy):
+        m_ref, v_ref, l_ref = _fitc_numpy(sg, a, np.hstack([xs, ts]))
+        np.testing.assert_allclose(mean[:, a], m_ref, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(var[:, a], v_ref, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(lml[a], l_ref, rtol=1e-10)
+    # the scattered rule (no product structure)
+    g2 = random_gp(6, n_x=6, n_theta=4, structured=False)
+    Xu2, Tu2 = select_inducing(g2.X, g2.Theta, 7, g2.lengthscales, seed=2)
+    assert Xu2.shape == (7, g2.dx)
+    rows = {tuple(r) for r in g2.Z}
+    assert all(tuple(r) in rows for r in np.hstack([Xu2, Tu2]))
+    np.testing.assert_array_equal(select_inducing(g2.X, g2.Theta, 7, g2.lengthscales, seed=2)[0], Xu2)
+
+
+def test_sparse_moments_against_monte_carlo():
+    gp = random_gp(7, n_x=8, n_theta=4)
+    sg = SparseGaussianProcess.from_hyperparameters(
+        gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, 12, seed=0
+    )
+    mu, Sigma = random_belief(8)
+    x = np.array([0.3, -0.4])
+    m, Phi, C = inf.moments(sg, x, mu, Sigma)
+    rng = np.random.default_rng(0)
+    n = 40000
+    th = rng.multivariate_normal(mu, Sigma, n)
+    fm, fv = sg.predict(np.tile(x, (n, 1)), th)  # FITC posterior given theta
+    dev = fm - fm.mean(0)
+    mc = {
+        "m": (fm, fm.mean(0)),
+        "Phi": (
+            dev[:, :, None] * dev[:, None, :] + np.einsum("na,ab->nab", fv, np.eye(sg.dy)),
+            np.cov(fm.T, bias=True) + np.diag(fv.mean(0) + sg.noise_std**2),
+        ),
+        "C": ((th - th.mean(0))[:, :, None] * dev[:, None, :], None),
+    }
+    mc["C"] = (mc["C"][0], mc["C"][0].mean(0))
+    for name, got in (("m", m), ("Phi", Phi), ("C", C)):
+        samples, est = mc[name]
+        se = samples.std(0) / np.sqrt(n)
+        assert np.all(np.abs(got - est) < 4 * se + 1e-9), (name, got, est, se)
+    assert inf.mutual_information(sg, x, mu, Sigma) >= 0
+
+
+def test_save_load_roundtrip(tmp_path):
+    gp = random_gp(3)
+    sg = SparseGaussianProcess.from_hyperparameters(
+        gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, 8, seed=4, jitter=1e-7
+    )
+    f = tmp_path / "sgp.npz"
+    sg.save(f)
+    back = SparseGaussianProcess.load(f)
+    assert back.jitter == sg.jitter
+    np.testing.assert_array_equal(back.Zu, sg.Zu)
+    np.testing.assert_array_equal(back.beta, sg.beta)
+    gp.save(tmp_path / "full.npz")
+    with pytest.raises(ValueError, match="not an infoctl sparse GP file"):
+        SparseGaussianProcess.load(tmp_path / "full.npz")
+    (tmp_path / "bad.npz").write_bytes(b"garbage")
+    with pytest.raises(ValueError):
+        SparseGaussianProcess.load(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="jitter"):
+        SparseGaussianProcess(
+            gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, gp.X, gp.Theta, 0.0
+        )
+
+
+def test_arm_n2000_mi_close_to_full_gp():
+    from infoctl import scenario as scn
+    from infoctl.bench import _dense_gp
+
+    s = scn.load("models/arm.toml")
+    full = _dense_gp(s, 26)  # 26 x 26 x 3 = 2028 points, hyper-parameters of the 675 fit
+    sg = SparseGaussianProcess.from_hyperparameters(
+        full.X, full.Theta, full.Y, full.lengthscales, full.signal_std, full.noise_std, 300, seed=0
+    )
+    assert sg.M == 300 and sg.N == 2028
+    b = s.prior()
+    xs = s.plan_ocp(b, 0).rollout(s.u_init())
+
+    def mi(g):
+        m = inf.information_model(g)
+        p = ca.DM(m.pack(m.factors(b.mean, b.cov)))
+        X = ca.MX.sym("X", m.dx, xs.shape[0])
+        return np.asarray(ca.Function("f", [X], [m.mi_expr(X, p)])(xs.T)).reshape(-1)
+
+    I_full, I_sparse = mi(full), mi(sg)
+    assert abs(I_sparse.sum() - I_full.sum()) < 0.05 * I_full.sum()
+    big = I_full > 0.05 * I_full.max()
+    assert np.all(np.abs(I_sparse[big] - I_full[big]) < 0.05 * I_full[big])
+
+
+def test_scenario_selects_sparse_gp(tmp_path, monkeypatch):
+    from infoctl import scenario as scn
+    from infoctl.config import ConfigError, validate
+    from infoctl.gp import GaussianProcess
+
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
+    text = open("models/arm.toml").read().replace("grid = [15, 15]", "grid = [6, 6]")
+    f = tmp_path / "arm_sparse.toml"
+    f.write_text(text.replace("min_noise_ratio = 1e-3", "min_noise_ratio = 1e-3\nsparse_inducing = 30"))
+    s = scn.load(f)
+    assert isinstance(s.gp, SparseGaussianProcess) and s.gp.M == 30 and s.gp.N == 108
+    again = scn.load(f)  # from the cache (its own file name and key)
+    np.testing.assert_array_equal(again.gp.beta, s.gp.beta)
+    assert len(list((tmp_path / "cache").glob("arm-sgp-*.npz"))) == 1
+    ocp = s.plan_ocp(s.prior(), 0)
+    mi = s.problem.mutual_information(ocp.rollout(s.u_init()), ocp.p_value)
+    assert np.all(np.isfinite(mi)) and mi.max() > 0
+    f.write_text(text)
+    assert isinstance(scn.load(f).gp, GaussianProcess)  # default 0: the full GP
+    import tomllib
+
+    raw = tomllib.loads(text)
+    raw["gp"]["sparse_inducing"] = -1
+    with pytest.raises(ConfigError, match="sparse_inducing"):
+        validate(raw)
+    raw["gp"]["sparse_inducing"] = 300
+    raw["training"]["grid"] = [58, 58]  # 10092 points: too many for the full GP, fine for FITC
+    assert validate(raw)["gp"]["sparse_inducing"] == 300
+    raw["gp"]["sparse_inducing"] = 0
+    with pytest.raises(ConfigError, match="training points"):
+        validate(raw)
