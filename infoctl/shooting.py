@@ -132,13 +132,16 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     U = ca.MX.sym("U", nu, T)
     P = ca.MX.sym("p", npar)
     w = ca.vertcat(ca.vec(X), ca.vec(U))
-    # The dynamics read few entries of p (the arm: one of ~2e5); the map gets only those.
-    F = _map_used_p(ocp.f, T)
+    F = _dynamics_map(ocp)
     gaps = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
-    # Input 2 (p) is shared by all time steps (reduce_in) rather than repeated T times, which
-    # matters when p holds big matrices; the running cost is summed inside the map (reduce_out).
-    L = ocp.l.map("l_sum", "serial", T, [2], [0])
-    nlp_stage = {"x": w, "p": P, "f": L(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
+
+    def nlp_stage():
+        # Input 2 (p) is shared by all time steps (reduce_in) rather than repeated T times; the
+        # running cost is summed inside the map (reduce_out). Built only to be expanded: mapping
+        # an MX l with a ~2e5-entry p alone takes seconds.
+        L = ocp.l.map("l_sum", "serial", T, [2], [0])
+        return {"x": w, "p": P, "f": L(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
+
     # Without expansion: the objective from the trajectory-level cost row (matrix-matrix
     # products) and the exact Hessian of the Lagrangian assembled from per-stage blocks.
     nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
@@ -184,7 +187,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     solver = None
     if opts["expand"]:
         try:
-            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_stage, {**base, "expand": True})
+            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_stage(), {**base, "expand": True})
             expanded = True
         except RuntimeError as e:  # MX nodes without an SX form (e.g. linear solves) do not expand
             expand_error = str(e).strip().splitlines()[-1]
@@ -204,6 +207,13 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "expanded": expanded,
         "expand_error": expand_error,
     }
+
+
+def _dynamics_map(ocp: OCP) -> ca.Function:
+    """``F(X (nx, T), U (nu, T), p) -> (nx, T)`` next states, built once per problem. The
+    dynamics read few entries of p (the arm: one of ~2e5), and the map is passed only those:
+    a map with the whole p shared takes seconds to build for the belief factors."""
+    return ocp._mapped("shooting_fmap", lambda: _map_used_p(ocp.f, ocp.horizon))
 
 
 def _hess_lag(ocp: OCP, F: ca.Function) -> ca.Function:
@@ -315,7 +325,7 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
         bad = np.argwhere(~np.isfinite(arr))
         if bad.size:
             return f"initial guess: {name} is not finite at t={int(bad[0, 0])} (NaN or Inf)"
-    F = ocp._mapped("fmap", lambda: ocp.f.map("f_map", "serial", T, [2], []))
+    F = _dynamics_map(ocp)
     with np.errstate(all="ignore"):
         fx = np.asarray(F(xs[:T].T, us.T, ocp.p_dm)).T
         costs = ocp.costs(xs, us)
