@@ -300,10 +300,12 @@ def _cross_checks(c: dict, source: str) -> None:
     S = b["prior_cov"]
     if not np.allclose(S, S.T):
         raise ConfigError(f"{source}: belief.prior_cov: not symmetric")
-    if np.linalg.eigvalsh(0.5 * (S + S.T)).min() <= 0:
-        raise ConfigError(
-            f"{source}: belief.prior_cov: not positive definite (eigenvalues {np.linalg.eigvalsh(S)})"
-        )
+    with np.errstate(over="ignore", invalid="ignore"):
+        w = np.linalg.eigvalsh(0.5 * S + 0.5 * S.T)
+    # positive definite in floating point: a condition number below 1e12 (Cholesky of the prior
+    # and of every later belief must succeed)
+    if not np.all(np.isfinite(w)) or w.min() <= 1e-12 * w.max():
+        raise ConfigError(f"{source}: belief.prior_cov: not positive definite (eigenvalues {w})")
     grid = c.get("training", {}).get("grid")
     if grid is not None and not all(float(g).is_integer() for g in grid):
         raise ConfigError(f"{source}: training.grid: expected integers, got {grid.tolist()}")

@@ -181,7 +181,9 @@ class GaussianProcess:
             raise ValueError(
                 f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
             )
-        if not isinstance(restarts, int) or restarts < 1:
+        if X.shape[0] < 1:
+            raise ValueError("X: no training data")
+        if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
             raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
         if isinstance(min_noise_ratio, bool) or not isinstance(min_noise_ratio, int | float | np.floating):
             raise TypeError(f"min_noise_ratio: expected a number, got {type(min_noise_ratio).__name__}")
