@@ -153,6 +153,22 @@ BAD = [
     ('form = "exact"', 'form = "fancy"', "belief.form: expected one of exact, paper"),
     ("n_max = 3", 'n_max = "three"', "belief.n_max: expected an integer"),
     ("[arm]", "[arm", "not valid TOML"),
+    ('kind = "arm"', 'kind = "robot"', "kind: expected one of arm, finger, got 'robot'"),
+    ("grid = [7, 7]", "grid = [7.5, 7]", "training.grid: expected integers, got [7.5, 7.0]"),
+    ("horizon = 30", "horizon = 99999999999999999999", "planning.horizon: out of range"),
+    ("u_init = [3.0]", "u_init = 3.0", "planning.u_init: expected a list of numbers, got 3.0"),
+    (
+        "prior_cov = [[25.0]]",
+        "prior_cov = [[25.0, 0.0], [0.0, 25.0]]",
+        "belief.prior_cov: expected a 1 x 1 matrix",
+    ),
+    ('names = ["D=1", "D=3", "D=5"]', 'names = ["D=1", "D=3"]', "object.database: expected 2 values, got 3"),
+    (
+        "x_min = [-1.5707963267948966, -inf]",
+        "x_min = [-1.5707963267948966, nan]",
+        "planning.x_min[1]: is NaN",
+    ),
+    ("[controllers]", "[controllerz]", "controllerz: unknown key"),
 ]
 
 
@@ -177,6 +193,8 @@ def test_bad_command_lines(small, cache, tmp_path):
         (["recognize", tmp_path / "nope.toml", "--object", "D=1"], "no such scenario file"),
         (["recognize", small, "--object", "D=1", "--r", "-1"], "--r: must be a finite number >= 0"),
         (["evaluate", small, "--trials", "0"], "--trials: must be >= 1"),
+        (["plna", small], "invalid choice: 'plna'"),
+        (["plan", small, "--frobnicate"], "unrecognized arguments: --frobnicate"),
     ]
     for args, msg in cases:
         r = run(args, cache)
