@@ -11,7 +11,9 @@ measured in the same run:
 2. A whole iLQR plan and a whole IPOPT plan of Experiment 1, fast path against the per-stage path
    (``Function.map`` of the per-state graph), with the real-time factor = plan time / (T dt).
 3. Scaling in T and N (a denser training grid of the arm, GP with the 675-point fit's fixed
-   hyper-parameters), and the peak resident memory (``resource.getrusage``).
+   hyper-parameters), the sparse FITC GP (:mod:`infoctl.sparse_gp`, M = 300) at N = 2028 (MI
+   against the full GP along its plan) and N = 10092 (plan time against the N = 675 full plan;
+   no full GP at that size), and the peak resident memory (``resource.getrusage``).
 """
 
 from __future__ import annotations
@@ -89,8 +91,9 @@ def _with_horizon(scenario, T: int, gp=None):
     return dataclasses.replace(scenario, config=cfg, _problem=None, gp=gp if gp is not None else scenario.gp)
 
 
-def _dense_gp(scenario, grid: int):
-    """The arm's GP on a denser (grid x grid) training grid, hyper-parameters of the 675 fit."""
+def _dense_gp(scenario, grid: int, n_inducing: int = 0):
+    """The arm's GP on a denser (grid x grid) training grid, hyper-parameters of the 675 fit;
+    ``n_inducing`` > 0: the sparse FITC GP with that many inducing inputs (no N x N matrix)."""
     from .dynamics import arm_training_data
     from .gp import GaussianProcess
     from .scenario import _arm_params
@@ -106,7 +109,40 @@ def _dense_gp(scenario, grid: int):
         c["object"]["sensor_noise"],
         np.random.default_rng(0),
     )
+    if n_inducing > 0:
+        from .sparse_gp import SparseGaussianProcess
+
+        return SparseGaussianProcess.from_hyperparameters(
+            X, Th, Y, gp.lengthscales, gp.signal_std, gp.noise_std, n_inducing, seed=0
+        )
     return GaussianProcess(X, Th, Y, gp.lengthscales, gp.signal_std, gp.noise_std)
+
+
+def _sparse_scaling(s, s2, T: int, reps: int, plan675_s: float, n_inducing: int = 300) -> list[dict]:
+    """Sparse FITC rows of the scaling section: N = 2028 against the full GP s2 on the same data
+    (MI along the full GP's iLQR plan), and N = 10092 (58 x 58 x 3), whose full GP is not built."""
+    from .recognition import plan
+
+    rows = []
+    b = s.prior()
+    for grid in (26, 58):
+        sp = _dense_gp(s, grid, n_inducing)
+        ss = _with_horizon(s, T, gp=sp)
+        attach_trajectory_path(ss, check=False)
+        row = {"N": sp.N, "T": T, "gp": f"FITC M={sp.M}", **_derivs_time(ss, reps)}
+        row["ilqr_plan_s"] = _plan(ss, "ilqr", 1)["plan_s"]
+        row["plan_vs_full_675"] = row["ilqr_plan_s"] / plan675_s
+        if grid == 26:
+            xs = plan(s2, b, 0).x
+            If = s2.problem.mutual_information(xs, s2.plan_ocp(b, 0).p_value)
+            Is = ss.problem.mutual_information(xs, ss.plan_ocp(b, 0).p_value)
+            big = If > 0.05 * If.max()
+            row["mi_vs_full"] = {
+                "rel_sum": float(abs(Is.sum() - If.sum()) / If.sum()),
+                "max_rel_where_I_above_5pct_of_max": float((np.abs(Is - If)[big] / If[big]).max()),
+            }
+        rows.append(row)
+    return rows
 
 
 # ---------------------------------------------------------------------- MI per state
@@ -283,6 +319,7 @@ def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scena
         row["ilqr_plan_s"] = _plan(s2, "ilqr", 1)["plan_s"]
         row["mi"] = _bench_mi(s2, T, reps, 1, 1)
         scal.append(row)
+        scal += _sparse_scaling(s, s2, T, reps, plans["ilqr"]["fast"]["plan_s"])
     out["scaling"] = scal
     out["peak_mb"] = _peak_mb()
     out["total_s"] = time.perf_counter() - t_all
@@ -320,11 +357,17 @@ def format_bench(result: dict) -> str:
             f"{solver:<20}{f['plan_s']:>9.2f}s{f['rtf']:>8.2f}{f['iterations']:>7}{f['status']:>16}"
             + (f"{ps['plan_s']:>11.1f}s{d['speedup']:>7.1f}x" if ps else f"{'-':>12}{'-':>8}")
         )
-    lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}"]
+    lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}  GP"]
     for r in result["scaling"]:
         plan = f"{r['ilqr_plan_s']:>10.2f}s" if "ilqr_plan_s" in r else f"{'-':>11}"
+        note = r.get("gp", "full")
+        if "plan_vs_full_675" in r:
+            note += f", plan {r['plan_vs_full_675']:.2f}x the N = {result['N']} full plan"
+        if "mi_vs_full" in r:
+            note += f", MI vs full: {100 * r['mi_vs_full']['rel_sum']:.3f} % (sum)"
         lines.append(
             f"{'':<12}{r['N']:>6}{r['T']:>6}{r['derivatives_s'] * 1e3:>9.1f}ms{r['costs_s'] * 1e3:>9.1f}ms{plan}"
+            f"  {note}"
         )
     lines += ["", f"peak memory (max RSS): {result['peak_mb']:.0f} MB; bench time {result['total_s']:.1f} s"]
     return "\n".join(lines)
@@ -353,7 +396,13 @@ def plot_bench(result: dict, path) -> None:
         axs[1].plot(Ts, [r["ilqr_plan_s"] for r in rows], "^-", label=f"iLQR plan, N={N0}")
     for r in result["scaling"]:
         if r["N"] != N0:
-            axs[1].plot([r["T"]], [r["derivatives_s"]], "kx", label=f"derivatives, N={r['N']}")
+            sparse = "gp" in r and r["gp"] != "full"
+            axs[1].plot(
+                [r["T"]],
+                [r["derivatives_s"]],
+                "r+" if sparse else "kx",
+                label=f"derivatives, N={r['N']}" + (f" ({r['gp']})" if sparse else ""),
+            )
     axs[1].set_xlabel("T")
     axs[1].set_ylabel("s")
     axs[1].set_xscale("log")
