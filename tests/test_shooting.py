@@ -354,3 +354,66 @@ def test_bad_ipopt_option_fails_without_raising_or_caching():
     s = solve_ipopt(ocp, ipopt_options={"no_such_option": 1})
     assert s.status == "failed" and "building" in s.message and s.x.shape == (31, 2)
     assert len(ocp._cache.get("shooting", {})) == 0
+
+
+def _gp_info_ocp(batch: bool) -> OCP:
+    """A small GP-MI problem (MX, p = belief factors + one dynamics gain) with nu = 2, nonlinear
+    dynamics that read p, and optionally the trajectory-level cost row."""
+    from infoctl.gp import GaussianProcess
+    from infoctl.information import InformationModel
+
+    rng = np.random.default_rng(3)
+    n = 10
+    X = rng.uniform(-1, 1, (n, 2))
+    Th = rng.uniform(0, 1, (3, 2))[rng.integers(0, 3, n)]
+    Y = np.c_[np.sin(X[:, 0]) * Th[:, 0], X[:, 1] * Th[:, 1]] + 0.05 * rng.standard_normal((n, 2))
+    gp = GaussianProcess(X, Th, Y, np.full((2, 4), 0.7), np.ones(2), np.full(2, 0.05))
+    im = InformationModel(gp)
+    npi = im.n_params
+    x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u", 2), ca.MX.sym("p", npi + 1)
+    f = ca.vertcat(x[0] + 0.1 * ca.sin(x[1]) * u[0], x[1] + 0.1 * p[npi] * u[1] * u[0] - 0.05 * x[0] ** 2)
+
+    def row(Xr, Ur, P):
+        return -im.mi_expr(Xr, P[:npi]) + 0.1 * ca.sum1(Ur**2) + 0.2 * Xr[0, :] * Ur[1, :]
+
+    l = -im.mi_expr(x, p[:npi]) + 0.1 * ca.sumsqr(u) + 0.2 * x[0] * u[1]
+    pv = np.append(im.pack(im.factors([0.5, 0.5], np.diag([0.04, 0.03]))), 0.7)
+    return OCP(
+        x, u, f, l, -im.mi_expr(x, p[:npi]) + ca.sumsqr(x), [0.1, -0.2], 6, -1, 1, p=p, p_value=pv,
+        stage_cost_batch=row if batch else None,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("batch", [True, False])
+def test_supplied_hessian_of_the_lagrangian_equals_casadis(batch):
+    # The hand-assembled hess_lag (block-diagonal stage blocks) against CasADi's own Hessian of
+    # the Lagrangian of the same transcription, at a random point with random multipliers.
+    from infoctl.shooting import _dynamics_map, _hess_lag
+
+    ocp = _gp_info_ocp(batch)
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    X, U, P = ca.MX.sym("X", nx, T + 1), ca.MX.sym("U", nu, T), ca.MX.sym("p", ocp.np)
+    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    F = _dynamics_map(ocp)
+    g = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
+    J = ocp.l.map("l_sum", "serial", T, [2], [0])(X[:, :T], U, P) + ocp.h(X[:, T], P)
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", g.numel())
+    ref = ca.Function("ref", [w, P, lf, lg], [ca.hessian(lf * J + ca.dot(lg, g), w)[0]])
+    H = _hess_lag(ocp, F)
+    assert H.sparsity_out(0).is_triu() and H.size_out(0) == (w.numel(), w.numel())
+    rng = np.random.default_rng(0)
+    args = [0.5 * rng.standard_normal(w.numel()), ocp.p_value, 1.3, rng.standard_normal(g.numel())]
+    got = np.array(ca.densify(H(*args)))
+    want = np.triu(np.array(ca.densify(ref(*args))))
+    assert np.abs(want).max() > 1.0
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+
+
+def test_trajectory_cost_path_solves_like_the_expanded_per_stage_path():
+    batch, stage = _gp_info_ocp(True), _gp_info_ocp(False)
+    a, b = solve_ipopt(batch, expand=False), solve_ipopt(stage, expand=True)
+    assert a.status == b.status == "converged" and not a.info["expanded"] and b.info["expanded"]
+    assert a.cost == pytest.approx(b.cost, rel=1e-8)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+    lm = solve_ipopt(batch, expand=False, hessian="limited-memory")
+    assert lm.status == "converged" and lm.cost == pytest.approx(a.cost, rel=1e-6)
