@@ -32,7 +32,10 @@ STATUSES = ("converged", "max_iterations", "diverged", "infeasible", "failed")
 def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
     if value is None:
         return np.full(n, default)
-    arr = np.asarray(value, dtype=float).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected {n} numbers, got {value!r}") from None
     if arr.size == 1 and n > 1:
         arr = np.full(n, float(arr[0]))
     if arr.shape != (n,):
@@ -185,6 +188,21 @@ class OCP:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
                 raise TypeError(f"{arg}: expected a CasADi SX or MX column symbol, got {type(s).__name__}")
+        if type(u) is not type(x):
+            raise TypeError(
+                f"u: must be the same symbol type as x ({type(x).__name__}), got {type(u).__name__}"
+            )
+        for nm, e in (
+            ("dynamics", dynamics),
+            ("running_cost", running_cost),
+            ("terminal_cost", terminal_cost),
+        ):
+            if not isinstance(e, ca.SX | ca.MX | ca.DM | int | float | np.ndarray | list):
+                raise TypeError(f"{nm}: expected a CasADi expression in x and u, got {type(e).__name__}")
+            if isinstance(e, ca.SX | ca.MX) and type(e) is not type(x):
+                raise TypeError(
+                    f"{nm}: expected a {type(x).__name__} expression like x, got {type(e).__name__}"
+                )
         if p is None:
             p = type(x).sym("p", 0)
         elif not _is_symbol_vector(p):
@@ -339,7 +357,12 @@ class OCP:
     # ------------------------------------------------------------------ numerics
     def check_inputs(self, us, name: str = "u_init") -> np.ndarray:
         """Validate an input trajectory: returns (T, nu) float array or raises ValueError."""
-        arr = np.asarray(us, dtype=float)
+        try:
+            arr = np.asarray(us, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"{name}: expected a ({self.horizon}, {self.nu}) array of numbers, got {us!r:.60}"
+            ) from None
         if arr.ndim == 1 and self.nu == 1 and arr.shape[0] == self.horizon:
             arr = arr[:, None]
         if arr.ndim == 1 and arr.shape == (self.nu,):

@@ -549,9 +549,6 @@ _OCP = dict(
 )
 _ocp = OCP(**_OCP, u_min=[-1], u_max=[1])
 
-gap = pytest.mark.xfail(
-    strict=True, reason="the error does not name the argument (outside this file's fixes)"
-)
 
 API = [
     (
@@ -646,18 +643,15 @@ API = [
         r"x_min\[1\] = 1.0 > x_max\[1\] = 0.0",
     ),
     ("OCP u_min NaN", lambda: OCP(**_OCP, u_min=[np.nan]), ValueError, "u_min: contains NaN"),
-    pytest.param(
-        "OCP dynamics str", lambda: OCP(**_OCP | {"dynamics": "f"}), TypeError, "dynamics", marks=gap
-    ),
-    pytest.param("OCP x SX, u MX", lambda: OCP(**_OCP | {"u": ca.MX.sym("u")}), TypeError, "u:", marks=gap),
+    pytest.param("OCP dynamics str", lambda: OCP(**_OCP | {"dynamics": "f"}), TypeError, "dynamics"),
+    pytest.param("OCP x SX, u MX", lambda: OCP(**_OCP | {"u": ca.MX.sym("u")}), TypeError, "u:"),
     pytest.param(
         "OCP running cost str",
         lambda: OCP(**_OCP | {"running_cost": "l"}),
         TypeError,
         "running_cost",
-        marks=gap,
     ),
-    pytest.param("OCP x0 str", lambda: OCP(**_OCP | {"x0": "ab"}), TypeError, "x0", marks=gap),
+    pytest.param("OCP x0 str", lambda: OCP(**_OCP | {"x0": "ab"}), TypeError, "x0"),
     (
         "ilqr u_init (4, 1)",
         lambda: solve_ilqr(_ocp, np.zeros((4, 1))),
@@ -688,7 +682,7 @@ API = [
         TypeError,
         "solve_ilqr: unknown option 'maxiter'",
     ),
-    pytest.param("ilqr u_init str", lambda: solve_ilqr(_ocp, "abc"), TypeError, "u_init", marks=gap),
+    pytest.param("ilqr u_init str", lambda: solve_ilqr(_ocp, "abc"), TypeError, "u_init"),
     (
         "ipopt u_init (4, 1)",
         lambda: solve_ipopt(_ocp, np.zeros((4, 1))),
