@@ -18,6 +18,14 @@ the NLP parameter of ``casadi.nlpsol``, and ``x0`` and the bounds enter only thr
 bounds, so one solver object serves every :meth:`OCP.with_parameters` / :meth:`OCP.with_x0` copy
 of a problem: it is built once per set of options and cached in ``ocp._cache["shooting"]``.
 
+Without expansion (MX models with big parameters, e.g. the GP belief factors) the objective is
+the OCP's trajectory-level cost row when it has one (``OCP.stage_cost_batch``: matrix-matrix
+products over all t) and the exact Hessian of the Lagrangian is supplied to ``nlpsol``
+(``hess_lag``), assembled from the per-stage blocks the OCP's derivative Functions compute (the
+cost is separable in t and each gap is linear in x_{t+1}, so the Hessian is block-diagonal in the
+stages). CasADi's own exact Hessian of that graph took minutes and gigabytes to build for
+Experiment 1 (T = 100, ~2e5 parameters); the assembled one takes about a second.
+
 Feedback gains ``K`` (T, nu, nx) are those of the LQR of the linearisation about the returned
 optimum, from :func:`infoctl.ilqr.backward_pass` (the same box-clamped backward pass iLQR uses:
 rows of inputs that sit on a bound are zero), so both solvers' policies mean the same thing.
