@@ -409,5 +409,6 @@ def plot_bench(result: dict, path) -> None:
     axs[1].set_yscale("log")
     axs[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    from .plots import save
+
+    save(fig, path)

@@ -16,6 +16,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
+from .results import _umask  # noqa: E402
+
 __all__ = ["save", "mi_map", "compare_plot", "plan_plot", "fig4", "episode_plot", "evaluate_plot"]
 
 
@@ -31,6 +33,7 @@ def save(fig, path, pdf: bool = False) -> list[Path]:
         os.close(fd)
         try:
             fig.savefig(tmp, format=fmt, dpi=120, bbox_inches="tight")
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; results are for sharing
             os.replace(tmp, p)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
