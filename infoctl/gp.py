@@ -259,34 +259,43 @@ class GaussianProcess:
     def load(cls, path) -> GaussianProcess:
         """Read a file written by :meth:`save`; ValueError on another version or a corrupt file."""
         keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std")
-        try:
-            f = np.load(path, allow_pickle=False)
-        except (OSError, EOFError) as e:
-            raise ValueError(f"{path}: cannot read GP file ({e})") from e
-        except Exception as e:  # a damaged header makes numpy take it for a pickle (its ValueError)
-            raise ValueError(f"{path}: corrupted GP file ({type(e).__name__}: {e})") from e
-        if not isinstance(f, np.lib.npyio.NpzFile):
-            raise ValueError(f"{path}: not an infoctl GP file (a single array, not an .npz archive)")
-        try:
-            with f:
-                if "version" not in f or "kind" not in f or str(f["kind"]) != "infoctl.GaussianProcess":
-                    raise ValueError(f"{path}: not an infoctl GP file")
-                version = int(f["version"])
-                if version != GP_FILE_VERSION:
-                    raise ValueError(
-                        f"{path}: GP file version {version}, this infoctl reads version {GP_FILE_VERSION}"
-                    )
-                missing = [k for k in keys if k not in f]
-                if missing:
-                    raise ValueError(f"{path}: GP file lacks {', '.join(missing)}")
-                arrays = {k: f[k] for k in keys}
-        except ValueError:
-            raise
-        except (OSError, EOFError, KeyError) as e:
-            raise ValueError(f"{path}: cannot read GP file ({e})") from e
-        except Exception as e:  # zipfile.BadZipFile and friends from a corrupted file
-            raise ValueError(f"{path}: corrupted GP file ({type(e).__name__}: {e})") from e
+        arrays = read_versioned_npz(path, "infoctl.GaussianProcess", GP_FILE_VERSION, keys, "GP")
         return cls(**arrays)
+
+
+def read_versioned_npz(path, kind: str, version: int, keys, label: str) -> dict[str, np.ndarray]:
+    """The arrays ``keys`` of an ``.npz`` written with ``kind`` and ``version`` entries.
+
+    Every way the file can be wrong (missing, not an archive, another kind or version, a key
+    missing, truncated or corrupted) is a ValueError naming the path and the problem.
+    """
+    try:
+        f = np.load(path, allow_pickle=False)
+    except (OSError, EOFError) as e:
+        raise ValueError(f"{path}: cannot read {label} file ({e})") from e
+    except Exception as e:  # a damaged header makes numpy take it for a pickle (its ValueError)
+        raise ValueError(f"{path}: corrupted {label} file ({type(e).__name__}: {e})") from e
+    if not isinstance(f, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not an infoctl {label} file (a single array, not an .npz archive)")
+    try:
+        with f:
+            if "version" not in f or "kind" not in f or str(f["kind"]) != kind:
+                raise ValueError(f"{path}: not an infoctl {label} file")
+            found = int(f["version"])
+            if found != version:
+                raise ValueError(
+                    f"{path}: {label} file version {found}, this infoctl reads version {version}"
+                )
+            missing = [k for k in keys if k not in f]
+            if missing:
+                raise ValueError(f"{path}: {label} file lacks {', '.join(missing)}")
+            return {k: f[k] for k in keys}
+    except ValueError:
+        raise
+    except (OSError, EOFError, KeyError) as e:
+        raise ValueError(f"{path}: cannot read {label} file ({e})") from e
+    except Exception as e:  # zipfile.BadZipFile and friends from a corrupted file
+        raise ValueError(f"{path}: corrupted {label} file ({type(e).__name__}: {e})") from e
 
 
 def _neg_lml_and_grad(params: np.ndarray, D2: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from .gp import GaussianProcess, _array, sqdist
+from .gp import GaussianProcess, _array, read_versioned_npz, sqdist
 
 __all__ = ["SparseGaussianProcess", "select_inducing", "SPARSE_GP_FILE_VERSION", "DEFAULT_JITTER"]
 
@@ -323,33 +323,8 @@ class SparseGaussianProcess:
     def load(cls, path) -> SparseGaussianProcess:
         """Read a file written by :meth:`save`; ValueError on another kind or version or a corrupt file."""
         keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std", "Xu", "Thetau", "jitter")
-        try:
-            f = np.load(path, allow_pickle=False)
-        except (OSError, EOFError) as e:
-            raise ValueError(f"{path}: cannot read sparse GP file ({e})") from e
-        except Exception as e:
-            raise ValueError(f"{path}: corrupted sparse GP file ({type(e).__name__}: {e})") from e
-        if not isinstance(f, np.lib.npyio.NpzFile):
-            raise ValueError(f"{path}: not an infoctl sparse GP file (not an .npz archive)")
-        try:
-            with f:
-                if "version" not in f or "kind" not in f or str(f["kind"]) != "infoctl.SparseGaussianProcess":
-                    raise ValueError(f"{path}: not an infoctl sparse GP file")
-                version = int(f["version"])
-                if version != SPARSE_GP_FILE_VERSION:
-                    raise ValueError(
-                        f"{path}: sparse GP file version {version}, this infoctl reads version "
-                        f"{SPARSE_GP_FILE_VERSION}"
-                    )
-                missing = [k for k in keys if k not in f]
-                if missing:
-                    raise ValueError(f"{path}: sparse GP file lacks {', '.join(missing)}")
-                arrays = {k: f[k] for k in keys}
-        except ValueError:
-            raise
-        except (OSError, EOFError, KeyError) as e:
-            raise ValueError(f"{path}: cannot read sparse GP file ({e})") from e
-        except Exception as e:
-            raise ValueError(f"{path}: corrupted sparse GP file ({type(e).__name__}: {e})") from e
+        arrays = read_versioned_npz(
+            path, "infoctl.SparseGaussianProcess", SPARSE_GP_FILE_VERSION, keys, "sparse GP"
+        )
         arrays["jitter"] = float(arrays["jitter"])
         return cls(**arrays)
