@@ -222,6 +222,33 @@ def _to_json(o):
     return o
 
 
+def planning_problem(
+    s: Scenario, dynamics, n_dyn: int, nx: int, nu: int, barrier_lo, barrier_hi
+) -> PlanningProblem:
+    """The info-energy problem of a scenario from its ``planning`` section and its dynamics."""
+    p = s.config["planning"]
+    return PlanningProblem(
+        information_model(s.gp),
+        dynamics,
+        n_dyn=n_dyn,
+        nx=nx,
+        nu=nu,
+        x0=p["x0"],
+        horizon=p["horizon"],
+        u_min=p["u_min"],
+        u_max=p["u_max"],
+        x_min=p["x_min"],
+        x_max=p["x_max"],
+        barrier_lo=barrier_lo,
+        barrier_hi=barrier_hi,
+        info_weight=p["info_weight"],
+        barrier_weight=p["barrier_weight"],
+        barrier_slope=p["barrier_slope"],
+        rho0=p["rho0"],
+        rho_decay=p["rho_decay"],
+    )
+
+
 # ---------------------------------------------------------------------- the arm (Experiment 1)
 def _arm_params(c: dict) -> ArmParams:
     a, o, p = c["arm"], c["object"], c["planning"]
@@ -280,25 +307,14 @@ def _arm_problem(s: Scenario) -> PlanningProblem:
     p = c["planning"]
     params = _arm_params(c)
     qd = c["training"]["qdot_range"]
-    return PlanningProblem(
-        information_model(s.gp),
+    return planning_problem(
+        s,
         lambda x, u, pd: arm_dynamics(params, x, u, pd[0], p["dt"]),
         n_dyn=1,
         nx=2,
         nu=1,
-        x0=p["x0"],
-        horizon=p["horizon"],
-        u_min=p["u_min"],
-        u_max=p["u_max"],
-        x_min=p["x_min"],
-        x_max=p["x_max"],
         barrier_lo=np.array([-np.inf, qd[0]]),
         barrier_hi=np.array([np.inf, qd[1]]),
-        info_weight=p["info_weight"],
-        barrier_weight=p["barrier_weight"],
-        barrier_slope=p["barrier_slope"],
-        rho0=p["rho0"],
-        rho_decay=p["rho_decay"],
     )
 
 
