@@ -17,8 +17,8 @@ What comes from where
   (a rebuilt artefact or other GP settings refit; ``refit=True`` always refits).
 - The planning OCP (:class:`~infoctl.scenario.PlanningProblem`): dynamics = the NARX model in
   CasADi (nx = 4, nu = 2, no dynamics parameters, ``p_dyn`` empty); the exponential barriers sit at
-  the state range of the GP training data, ``min``/``max`` of ``X`` per column, on all four states
-  (MATH.md, Experiment 2); hard bounds, cost constants and x0 from ``[planning]``.
+  the plant's physical bounds, the joint limits and the top speed (:func:`barrier_positions`;
+  MATH.md puts all four at the training-data range, see there why not); hard bounds, cost constants and x0 from ``[planning]``.
 - The plant: :class:`~infoctl.finger.FingerPlant` on the named object, with
   ``noise_std = [finger].sensor_noise``.
 """
@@ -41,7 +41,7 @@ from .information import information_model
 from .scenario import PlanningProblem, Scenario, cache_dir, register
 from .sysid import NarxModel
 
-__all__ = ["finger_figures", "plan_motion", "tip_positions", "REGENERATE"]
+__all__ = ["TOP_SPEED", "barrier_positions", "finger_figures", "plan_motion", "tip_positions", "REGENERATE"]
 
 REGENERATE = ".venv/bin/python scripts/build_finger.py --out {path} --seed 0"
 _GP_CACHE_VERSION = 1
@@ -127,13 +127,39 @@ def _finger_gp(c: dict, art: dict, refit: bool) -> GaussianProcess:
     return gp
 
 
+#: The plant's top joint speed (rad/s): actuator torque limit 0.4 N m over the joint damping
+#: 1 N m s/rad (infoctl.finger); where the velocity barriers sit.
+TOP_SPEED = 0.4
+
+
+def barrier_positions(c: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Where the exponential barriers sit (lo, hi), each (4,): at the plant's physical state
+    bounds, the joint limits for the angles (``[planning].x_min``/``x_max``) and the top speed
+    ``+-TOP_SPEED`` for the velocities.
+
+    Deviation from MATH.md, which puts every barrier at the range of the GP training data: the
+    contact with the object confines the training angles to a few hundredths of a rad (q3 in
+    [0.25, 0.34], qdot3 in [-0.15, 0.25] rad/s), and a slope-10 barrier pair over such a range is
+    a bowl that costs about 2 per step everywhere (more than the information term can win back)
+    instead of a wall at the edges. At the physical bounds the same slope-10 barriers are walls
+    (at x0 they cost 0.07 for q3, 0.06 for q4 and 0.04 per velocity). Outside the training data
+    the GP's mean loses its theta dependence, so the information term itself keeps the plan
+    where the GP has data.
+    """
+    p = c["planning"]
+    lo = np.array([p["x_min"][0], -TOP_SPEED, p["x_min"][2], -TOP_SPEED], float)
+    hi = np.array([p["x_max"][0], TOP_SPEED, p["x_max"][2], TOP_SPEED], float)
+    return lo, hi
+
+
 def _finger_load(c: dict, path: Path, refit: bool) -> dict:
     art = _read_artefact(c, path)
     gp = _finger_gp(c, art, refit)
+    lo, hi = barrier_positions(c)
     extras = {
         "narx": art["narx"],
-        "barrier_lo": art["X"].min(axis=0),
-        "barrier_hi": art["X"].max(axis=0),
+        "barrier_lo": lo,
+        "barrier_hi": hi,
         "data_file": art["file"],
         "data_sha256": art["sha256"],
         "most_similar": art["most_similar"],

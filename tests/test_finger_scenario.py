@@ -60,9 +60,9 @@ def test_scenario_loads(small):
     assert sc.names == ["tumbler", "sponge", "papercup", "bumpycup"]
     assert sc.thetas.shape == (4, 2)
     assert sc.gp.X.shape == (40, 4) and sc.gp.Y.shape == (40, 3)
-    X = sc.gp.X
-    np.testing.assert_allclose(sc.extras["barrier_lo"], X.min(0))
-    np.testing.assert_allclose(sc.extras["barrier_hi"], X.max(0))
+    # barriers at the physical bounds: joint limits and the top speed (torque limit / damping)
+    np.testing.assert_allclose(sc.extras["barrier_lo"], [0.0, -0.4, -np.pi / 9, -0.4])
+    np.testing.assert_allclose(sc.extras["barrier_hi"], [np.pi / 2, 0.4, np.pi / 9, 0.4])
     np.testing.assert_allclose(sc.config["planning"]["x0"], [np.pi / 12, 0, 0, 0])
     assert sc.prior().mean.shape == (2,)
     assert sc.dynamics_parameters(sc.prior()).shape == (0,)
@@ -97,7 +97,7 @@ def test_planning_ocp_shapes(small):
     ocp = sc.plan_ocp(sc.prior(), 0)
     assert ocp.nx == 4 and ocp.nu == 2 and ocp.horizon == 10
     assert prob.n_dyn == 0
-    assert prob.rho(0) == prob.rho(5) == 30.0
+    assert prob.rho(0) == prob.rho(5) == sc.config["planning"]["rho0"] == 5.0
     p = prob.parameters(sc.prior(), 0, 0.1, sc.dynamics_parameters(sc.prior()))
     assert p.shape == (prob.model.n_params + 2,)
     assert sc.u_init().shape == (10, 2)
