@@ -62,9 +62,14 @@ over the tip's contacts. With ``Fn = F_z`` (normal: the push axis), ``Ft = |(F_x
 - ``K = <Fn> / (1000 <d> + 0.5)`` (N/mm): stiffness proxy, force per mm of indentation; the 0.5 mm
   offset (the order of the skin's own indentation) keeps it finite at first touch. Soft objects
   give small K, rigid ones large.
-- ``R = <Ft> / (<Fn> + 0.05)`` (-): tangential-to-normal ratio; while rubbing it approaches the
-  friction coefficient, ridges raise it (the tilted contact normal on a ridge's flank) and make it
-  fluctuate. The 0.05 N offset makes it vanish smoothly at first touch.
+- ``R = <Ft s> / (<Fn> + 0.05)`` (-): tangential-to-normal ratio while sliding, ``s = 1`` when the
+  tip centre's horizontal speed exceeds ``V_SLIDE = 2`` mm/s (about |qdot4| > 0.02 rad/s) and 0
+  otherwise; while rubbing it approaches the friction coefficient, ridges raise it (the tilted
+  contact normal on a ridge's flank) and make it fluctuate. The gate: a sticking tip's tangential
+  force is held by static friction and is whatever the past motion left (seen: R 0.2 +- 0.07 on
+  the tumbler, 0.5 +- 0.24 on the sponge at rest), a memory of the history rather than a function
+  of the current state, which the GP ``y = g(x, theta)`` can only treat as noise. The 0.05 N
+  offset makes R vanish smoothly at first touch.
 
 All three are exactly 0 without contact. Measurement noise ``y = y_true + N(0, diag(noise_std^2))``
 with ``noise_std = (0.02 N, 0.02 N/mm, 0.01)`` by default, drawn from the passed
@@ -93,6 +98,7 @@ __all__ = [
     "X0",
     "DT",
     "NOISE_STD",
+    "V_SLIDE",
     "Q_MIN",
     "Q_MAX",
     "U_MAX",
@@ -107,6 +113,8 @@ Q_MIN = np.array([0.0, -np.pi / 9])
 Q_MAX = np.array([np.pi / 2, np.pi / 9])
 U_MAX = Q_MAX - Q_MIN
 NOISE_STD = (0.02, 0.02, 0.01)
+#: Tip speed (m/s) above which the tip counts as sliding for R (see the module docstring).
+V_SLIDE = 0.002
 #: Offsets that keep K and R finite at first touch (see the module docstring).
 PEN_OFFSET_MM = 0.5
 FN_OFFSET = 0.05
@@ -256,6 +264,8 @@ class FingerPlant:
         self._vadr = np.array([m.joint("FFJ3").dofadr[0], m.joint("FFJ4").dofadr[0]])
         self._act = np.array([m.actuator("FFJ3").id, m.actuator("FFJ4").id])
         self._tip = m.geom("tip").id
+        self._tip_site = m.site("tip").id
+        self._v6 = np.zeros(6)
         for g in range(m.ngeom):
             name = m.geom(g).name
             owner = name.split("_")[0]
@@ -307,6 +317,11 @@ class FingerPlant:
             pen = max(pen, -c.dist)
         return F, pen
 
+    def _tip_speed(self) -> float:
+        """Horizontal speed (m/s) of the fingertip centre over the (fixed) object."""
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tip_site, self._v6, 0)
+        return float(np.hypot(self._v6[3], self._v6[4]))
+
     @staticmethod
     def features(window: np.ndarray) -> np.ndarray:
         """Noise-free features [P, K, R] (3,) from a window (n, 3) of per-step [Fn, Ft, d]."""
@@ -326,7 +341,7 @@ class FingerPlant:
         for k in range(N_SUB):
             mujoco.mj_step(self.model, d)
             F, pen = self._tip_force()
-            w[k] = F[2], np.hypot(F[0], F[1]), pen
+            w[k] = F[2], np.hypot(F[0], F[1]) * (self._tip_speed() > V_SLIDE), pen
         return self.features(w)
 
     def _noisy(self, y: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:

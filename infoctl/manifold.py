@@ -4,8 +4,9 @@ Method (Fisher discriminant embedding of action-conditioned feature statistics)
 ------------------------------------------------------------------------------
 1. Each random exploratory trajectory ``(xs (T+1, 4), ys (T+1, 3))`` on one object is summarised by a
    descriptor ``phi`` (6,) of its in-contact samples (``P > 0.1`` N), conditioned on the action:
-   ``[mean P, mean K, mean R, mean K while pushing (qdot3 > 0.02), mean R while rubbing
-   (weighted by |qdot4|), std R]`` (see :func:`descriptor`). Pushing reveals stiffness (K),
+   ``[mean P, mean K, mean R while sliding, mean K while pushing (qdot3 > 0.02), mean R while
+   rubbing (weighted by |qdot4|), std R while sliding]`` (see :func:`descriptor`; "sliding":
+   ``R > 0.03``, three noise std, since R is 0 while the tip sticks). Pushing reveals stiffness (K),
    rubbing friction and ridges (R and its fluctuation).
 2. The descriptors are standardised and projected on the two leading Fisher (LDA) discriminant
    directions, the generalised eigenvectors of ``S_b v = lambda (S_w + eps I) v`` (between- and
@@ -29,6 +30,8 @@ from scipy.linalg import eigh
 __all__ = ["Manifold", "descriptor", "fit_manifold", "most_similar_pair", "CONTACT_P"]
 
 CONTACT_P = 0.1
+#: R above this (3 noise std of R) counts as a sliding sample.
+SLIDING_R = 0.03
 
 
 def descriptor(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -43,9 +46,11 @@ def descriptor(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     P, K, R = ys[c].T
     push = c & (xs[:, 1] > 0.02)
     k_push = ys[push, 1].mean() if np.any(push) else K.mean()
+    # R is 0 while the tip sticks (infoctl.finger): its statistics are over the sliding samples
+    Rs = R[R > SLIDING_R] if np.any(R > SLIDING_R) else R
     wr = np.abs(xs[c, 3])
     r_rub = (wr @ R) / wr.sum() if wr.sum() > 0 else R.mean()
-    return np.array([P.mean(), K.mean(), R.mean(), k_push, r_rub, R.std()])
+    return np.array([P.mean(), K.mean(), Rs.mean(), k_push, r_rub, Rs.std()])
 
 
 @dataclass

@@ -11,7 +11,7 @@ trajectories (choosing the size and
 ridge weight by free-run validation inside it, ``select_narx``) and evaluate on the rest; run random exploratory trajectories (``T = 100`` from ``x0``) on each object,
 embed their descriptors on the object manifold (fitted on the even trajectories, the odd ones are
 held out for the separation check), and draw the GP training set: 100 samples per object out of all
-recorded samples. Keys of the npz are listed in ``KEYS``.
+recorded samples, every second one mirrored in y (``mirror_training_set``). Keys of the npz are listed in ``KEYS``.
 """
 
 from __future__ import annotations
@@ -35,6 +35,29 @@ KEYS = (
     "manifold_mean, manifold_scale (6,), manifold_W (6, 2), manifold_shift (2,), manifold_factor",
     "traj_embed (n, 2) held-out per-trajectory embeddings, traj_label (n,)",
 )
+
+
+def mirror_training_set(
+    X: np.ndarray, Y: np.ndarray, lab: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drawn GP training samples ``X`` (N, 4), ``Y`` (N, 3), ``lab`` (N,) with every second
+    sample of each object mirrored, ``(q4, qdot4) -> (-q4, -qdot4)`` (``Y`` unchanged).
+
+    The plant is exactly symmetric under y -> -y (the finger, the objects and the ridges, which
+    sit at k * pitch for k = -n..n): mirroring leaves P, K, R unchanged (checked: constant
+    u = [0.2, +-0.3] gives identical features), so a mirrored sample is a valid measurement of the
+    plant. A finite random draw is not symmetric (seed 0: the bumpy cup's mean R is 0.17 rubbing
+    towards +y and 0.30 towards -y), and the GP turns that into an MI that prefers one rubbing
+    direction. Mirroring every second sample makes each direction's samples a mix of both draws.
+    Mirrored *copies* would make the set exactly symmetric but repeat each noise realisation, and
+    the GP then fits the noise away (seen: K's noise std at its floor, 0.001).
+    """
+    flip = np.zeros(len(lab), bool)
+    for i in np.unique(lab):
+        flip[np.flatnonzero(lab == i)[1::2]] = True
+    X = X.copy()
+    X[flip] *= np.array([1.0, 1.0, -1.0, -1.0])
+    return X, Y.copy(), lab.copy()
 
 
 def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: int, T: int = 100) -> dict:
@@ -87,9 +110,8 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
     Z = man.embed(Phi[~train])
     print(f"tactile data done in {time.time() - t0:.1f} s ({len(X)} samples)")
 
-    pick = np.concatenate(
-        [rng.choice(np.flatnonzero(lab == i), n_per_obj, replace=False) for i in range(len(names))]
-    )
+    picks = [rng.choice(np.flatnonzero(lab == i), n_per_obj, replace=False) for i in range(len(names))]
+    pick = np.concatenate(picks)
     stats = {}
     for i, o in enumerate(names):
         Yi = Y[lab == i]
@@ -102,11 +124,12 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
         }
     stats["state_min"] = X.min(axis=0).round(4).tolist()
     stats["state_max"] = X.max(axis=0).round(4).tolist()
+    Xg, Yg, lg = mirror_training_set(X[pick], Y[pick], lab[pick])
     out = {
-        "X": X[pick],
-        "Theta": man.thetas[lab[pick]],
-        "Y": Y[pick],
-        "obj_index": lab[pick],
+        "X": Xg,
+        "Theta": man.thetas[lg],
+        "Y": Yg,
+        "obj_index": lg,
         "names": np.array(names),
         "thetas": man.thetas,
         "most_similar": np.array([a, b]),

@@ -152,3 +152,19 @@ def test_artefact_keys_and_shapes(data):
     assert str(data["mujoco_version"]) == mujoco.__version__
     assert int(data["seed"]) == 0
     assert DATA.stat().st_size < 1_000_000
+
+
+def test_rubbing_ratio_is_zero_while_the_tip_sticks():
+    # pushing without rubbing: contact force but no sliding, so R = 0 on the stiff objects (the
+    # gate of infoctl.finger); on the compliant ones flexing slides the tip a little along x
+    for o in OBJECTS:
+        _, _, ys = FingerPlant(o).execute(const([0.2, 0.0]), X0, 60, None)
+        _, _, y_rub = FingerPlant(o).execute(const([0.2, 0.3]), X0, 60, None)
+        assert np.all(ys[20:, 0] > 0.5), o
+        assert ys[20:, 2].mean() < 0.1 * y_rub[20:, 2].mean(), o
+        if o in ("tumbler", "bumpycup"):
+            np.testing.assert_array_equal(ys[20:, 2], 0.0)
+    # rubbing one way or the other gives the same features (the plant is mirror-symmetric in y)
+    _, _, y_pos = FingerPlant("bumpycup").execute(const([0.2, 0.3]), X0, 60, None)
+    _, _, y_neg = FingerPlant("bumpycup").execute(const([0.2, -0.3]), X0, 60, None)
+    np.testing.assert_allclose(y_pos, y_neg, atol=1e-6)
