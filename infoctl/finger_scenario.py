@@ -291,16 +291,22 @@ def _fig8(rec, obj: str, sc: Scenario, path: Path):
     ax[0].plot(tips[:, 0], tips[:, 2], "k:", lw=0.8)
     ax[1].plot(tips[:, 0], tips[:, 1], "k:", lw=0.8)
     ax[0].axhline(z_top, color="tab:brown", lw=1.5, label="object top (at x0)")
-    ax[0].set_title("side view (x-z): FFJ3 pushes down")
     ax[0].set_xlabel("x (m)")
     ax[0].set_ylabel("z (m)")
-    ax[1].set_title("top view (x-y): FFJ4 rubs sideways")
     ax[1].set_xlabel("x (m)")
     ax[1].set_ylabel("y (m)")
-    for a in ax[:2]:
-        a.plot(*([knuckle[0], knuckle[2]] if a is ax[0] else [knuckle[0], knuckle[1]]), "ks", ms=6)
+    # the motion is millimetres on a 95 mm finger: zoom both views on the tip (same scale on both
+    # axes, 12 mm around the tip's path), the link runs in from the knuckle off the view
+    half = 0.012 + 0.5 * max(float(np.ptp(tips[:, i])) for i in range(3))
+    for a, (i, k) in ((ax[0], (0, 2)), (ax[1], (0, 1))):
+        c = 0.5 * (tips[:, [i, k]].min(0) + tips[:, [i, k]].max(0))
+        a.set_xlim(c[0] - half, c[0] + half)
+        a.set_ylim(c[1] - half, c[1] + half)
         a.set_aspect("equal")
-    ax[0].legend(fontsize=7, loc="lower left")
+        a.ticklabel_format(useOffset=False)
+    ax[0].set_title("side view (x-z, zoom on the tip): FFJ3 pushes down")
+    ax[1].set_title("top view (x-y, zoom on the tip): FFJ4 rubs sideways")
+    ax[0].legend(fontsize=7, loc="upper right")
     d = 1e3 * (tips - tips[0])
     t_all = np.arange(T + 1) * dt
     for i, lab in enumerate(("x (along the finger)", "y (rubbing)", "z (pushing)")):
@@ -363,6 +369,7 @@ def _fig6(sc: Scenario, path: Path):
 
 def _belief_fig(episodes: dict, sc: Scenario, path: Path):
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     from . import plots
 
@@ -372,7 +379,11 @@ def _belief_fig(episodes: dict, sc: Scenario, path: Path):
         true = sc.thetas[sc.object_index(name)]
         for j in range(2):
             plots._belief_axis(axes[j, c], ep, true[j], j, label=f"theta[{j}] (belief)")
-        axes[0, c].set_title(f"{name}: recognised {ep.recognized}\n({ep.updates} updates)")
+        axes[0, c].set_title(
+            f"{name}: recognised {ep.recognized}\n({ep.updates} update{'s' if ep.updates != 1 else ''})"
+        )
+        for j in range(2):
+            axes[j, c].xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Belief convergence per object (mean +- 1 std; cyan: true theta)")
     fig.tight_layout()
