@@ -37,8 +37,7 @@ from .belief import GaussianBelief
 from .config import ConfigError, content_hash
 from .finger import FingerPlant
 from .gp import GaussianProcess
-from .information import information_model
-from .scenario import PlanningProblem, Scenario, cache_dir, register
+from .scenario import PlanningProblem, Scenario, cache_dir, planning_problem, register
 from .sysid import NarxModel
 
 __all__ = ["TOP_SPEED", "barrier_positions", "finger_figures", "plan_motion", "tip_positions", "REGENERATE"]
@@ -170,27 +169,15 @@ def _finger_load(c: dict, path: Path, refit: bool) -> dict:
 
 
 def _finger_problem(s: Scenario) -> PlanningProblem:
-    p = s.config["planning"]
     narx: NarxModel = s.extras["narx"]
-    return PlanningProblem(
-        information_model(s.gp),
+    return planning_problem(
+        s,
         lambda x, u, pd: narx.casadi(x, u),
         n_dyn=0,
         nx=4,
         nu=2,
-        x0=p["x0"],
-        horizon=p["horizon"],
-        u_min=p["u_min"],
-        u_max=p["u_max"],
-        x_min=p["x_min"],
-        x_max=p["x_max"],
         barrier_lo=s.extras["barrier_lo"],
         barrier_hi=s.extras["barrier_hi"],
-        info_weight=p["info_weight"],
-        barrier_weight=p["barrier_weight"],
-        barrier_slope=p["barrier_slope"],
-        rho0=p["rho0"],
-        rho_decay=p["rho_decay"],
     )
 
 
