@@ -18,10 +18,6 @@ duplicates act as repeated noisy measurements of the same point.
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 from scipy.optimize import minimize
@@ -230,30 +226,21 @@ class GaussianProcess:
     # ------------------------------------------------------------------ files
     def save(self, path) -> None:
         """Write a versioned ``.npz`` (data and hyper-parameters) atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        os.close(fd)
-        try:
-            mask = os.umask(0o022)
-            os.umask(mask)
-            os.chmod(tmp, 0o666 & ~mask)  # mkstemp's 0600 -> the mode of any new file
-            with open(tmp, "wb") as fh:
-                np.savez(
-                    fh,
-                    version=GP_FILE_VERSION,
-                    kind="infoctl.GaussianProcess",
-                    X=self.X,
-                    Theta=self.Theta,
-                    Y=self.Y,
-                    lengthscales=self.lengthscales,
-                    signal_std=self.signal_std,
-                    noise_std=self.noise_std,
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        from .results import write_npz
+
+        write_npz(
+            {
+                "version": GP_FILE_VERSION,
+                "kind": "infoctl.GaussianProcess",
+                "X": self.X,
+                "Theta": self.Theta,
+                "Y": self.Y,
+                "lengthscales": self.lengthscales,
+                "signal_std": self.signal_std,
+                "noise_std": self.noise_std,
+            },
+            path,
+        )
 
     @classmethod
     def load(cls, path) -> GaussianProcess:

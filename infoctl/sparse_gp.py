@@ -35,10 +35,6 @@ optimised (it is reported by :meth:`~SparseGaussianProcess.log_marginal_likeliho
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
@@ -294,30 +290,24 @@ class SparseGaussianProcess:
     # ------------------------------------------------------------------ files
     def save(self, path) -> None:
         """Write a versioned ``.npz`` (data, hyper-parameters, inducing inputs, jitter) atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(
-                    fh,
-                    version=SPARSE_GP_FILE_VERSION,
-                    kind="infoctl.SparseGaussianProcess",
-                    X=self.X,
-                    Theta=self.Theta,
-                    Y=self.Y,
-                    lengthscales=self.lengthscales,
-                    signal_std=self.signal_std,
-                    noise_std=self.noise_std,
-                    Xu=self.Xu,
-                    Thetau=self.Thetau,
-                    jitter=self.jitter,
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        from .results import write_npz
+
+        write_npz(
+            {
+                "version": SPARSE_GP_FILE_VERSION,
+                "kind": "infoctl.SparseGaussianProcess",
+                "X": self.X,
+                "Theta": self.Theta,
+                "Y": self.Y,
+                "lengthscales": self.lengthscales,
+                "signal_std": self.signal_std,
+                "noise_std": self.noise_std,
+                "Xu": self.Xu,
+                "Thetau": self.Thetau,
+                "jitter": self.jitter,
+            },
+            path,
+        )
 
     @classmethod
     def load(cls, path) -> SparseGaussianProcess:
