@@ -474,7 +474,7 @@ def cmd_bench(a) -> int:
         from .bench import format_bench, plot_bench, run_bench
     except ImportError as e:
         raise UsageError(f"bench is not available in this build ({e})") from None
-    res = run_bench(quick=a.quick)
+    res = run_bench(quick=a.quick, scenario_path=a.scenario)
     print(format_bench(res), file=sys.stderr if a.json == "-" else sys.stdout)
     if a.json:
         write_json(res, a.json)
@@ -613,6 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
         "infoctl bench --quick --json results/bench.json --plot results/bench.png",
     )
     sp.add_argument("--quick", action="store_true", help="a run of under a minute")
+    sp.add_argument(
+        "--scenario", default="models/arm.toml", help="arm scenario file (default models/arm.toml)"
+    )
     sp.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
     sp.add_argument("--plot", help="write the scaling figure (PNG) to FILE")
     force(sp)

@@ -208,3 +208,16 @@ def test_existing_output_needs_force(small, cache, tmp_path):
     r = run(["plan", small, "--json", f], cache)
     assert r.returncode == 2 and "exists (use --force" in r.stderr
     assert f.read_text() == "keep"
+
+
+def test_bench_quick_runs_on_a_small_scenario(small, cache, tmp_path):
+    f, png = tmp_path / "bench.json", tmp_path / "bench.png"
+    r = run(["bench", "--quick", "--scenario", small, "--json", f, "--plot", png], cache)
+    assert r.returncode == 0, r.stderr
+    j = json.loads(f.read_text())
+    assert j["quick"] is True and j["N"] == 7 * 7 * 3 and j["T"] == 30
+    # The fast paths are measured against the naive reference in the same run (ratios, not times).
+    assert {"mi", "trajectory", "plans", "scaling", "peak_mb"} <= set(j)
+    assert j["plans"]["ilqr"]["fast"]["status"] == "converged"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "vs naive" in r.stdout
