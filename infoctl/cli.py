@@ -59,17 +59,17 @@ def _solver_options(sc) -> dict:
     import inspect
 
     from .ilqr import _options
+    from .recognition import solver_options
     from .shooting import solve_ipopt
 
-    s = sc.config["solver"]
     ipopt = {
         k: v.default
         for k, v in inspect.signature(solve_ipopt).parameters.items()
         if v.kind is v.KEYWORD_ONLY and k != "warm_start"
     }
     return {
-        "ilqr": _options({"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"]}),
-        "ipopt": ipopt | {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]},
+        "ilqr": _options(solver_options(sc, "ilqr")),
+        "ipopt": ipopt | solver_options(sc, "ipopt"),
     }
 
 

@@ -86,6 +86,14 @@ _COMMON = {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
         "ilqr_tol_fun": Field("float", "iLQR stop on relative cost change", **_POS),
+        "ilqr_mu_al": Field(
+            "float",
+            "initial penalty of iLQR's augmented-Lagrangian state-bound loop",
+            low=0.0,
+            strict=True,
+            required=False,
+            default=1.0,
+        ),
         "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
     },
     "gp": {

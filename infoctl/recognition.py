@@ -108,12 +108,18 @@ def plan(
     if solver not in SOLVERS:
         raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
     ocp = scenario.plan_ocp(belief, n, r)
+    opts = solver_options(scenario, solver) | options
+    if solver == "ilqr":
+        return solve_ilqr(ocp, scenario.u_init(), **opts)
+    return solve_ipopt(ocp, u_init=scenario.u_init(), **opts)
+
+
+def solver_options(scenario: Scenario, solver: str) -> dict:
+    """The options a plan of this scenario passes to ``solver`` (from the ``[solver]`` section)."""
     s = scenario.config["solver"]
     if solver == "ilqr":
-        opts = {"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"]} | options
-        return solve_ilqr(ocp, scenario.u_init(), **opts)
-    opts = {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]} | options
-    return solve_ipopt(ocp, u_init=scenario.u_init(), **opts)
+        return {"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"], "mu_al_init": s["ilqr_mu_al"]}
+    return {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]}
 
 
 def _pd_policy(scenario: Scenario, which: str) -> tuple[Callable, float]:
