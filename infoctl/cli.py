@@ -73,6 +73,22 @@ def _solver_options(sc) -> dict:
     }
 
 
+def _timing_free(a, obj):
+    """With ``--no-timings``: the result without its wall-clock fields (``timings``, ``*time_s``,
+    ``*time_s_mean``), the only ones that differ between two runs of the same scenario and seed."""
+    if not getattr(a, "no_timings", False):
+        return obj
+    if isinstance(obj, dict):
+        return {
+            k: _timing_free(a, v)
+            for k, v in obj.items()
+            if not (k == "timings" or k.endswith("time_s") or k.endswith("time_s_mean"))
+        }
+    if isinstance(obj, list):
+        return [_timing_free(a, v) for v in obj]
+    return obj
+
+
 def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
@@ -183,7 +199,7 @@ def cmd_plan(a) -> int:
         f"{sol.wall_time_s:.2f} s; energy {out['energy']:.4g}; MI sum {out['mi_sum']:.4g}; max |K| {out['max_abs_gain']:.3g}"
     )
     if a.json:
-        write_json(out, a.json)
+        write_json(_timing_free(a, out), a.json)
     if a.plot:
         plots.plan_plot(sol, np.array(out["mi"]), sc.dt, a.plot)
     return 0 if np.all(np.isfinite(sol.u)) else 3
@@ -230,7 +246,7 @@ def cmd_compare(a) -> int:
         "max_abs_u_difference": du,
     }
     if a.json:
-        write_json(out | _provenance(sc), a.json)
+        write_json(_timing_free(a, out | _provenance(sc)), a.json)
     if a.plot:
         labels = ["q (rad)", "qdot (rad/s)"] if sc.kind == "arm" else None
         plots.compare_plot(sols, sc.dt, a.plot, labels)
@@ -310,7 +326,7 @@ def cmd_recognize(a) -> int:
         write_npz(_episode_arrays(ep), npz)
     if a.json:
         try:
-            write_json(out, a.json)
+            write_json(_timing_free(a, out), a.json)
         except BaseException:
             if npz is not None:
                 npz.unlink(missing_ok=True)
@@ -424,7 +440,7 @@ def cmd_evaluate(a) -> int:
     print(table, file=sys.stderr if a.json == "-" else sys.stdout)
     out = {"rows": rows, "episodes": results, "trials": a.trials, "seed": a.seed} | _provenance(sc, a.seed)
     if a.json:
-        write_json(out, a.json)
+        write_json(_timing_free(a, out), a.json)
     if a.plot:
         plots.evaluate_plot(rows, a.plot)
     return 0
@@ -506,6 +522,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     def force(sp):
         sp.add_argument("--force", action="store_true", help="overwrite existing output files")
+        if sp.prog.split()[-1] in ("plan", "compare", "recognize", "evaluate"):
+            sp.add_argument(
+                "--no-timings",
+                action="store_true",
+                help="leave the wall-clock fields out of the JSON (then equal seeds give identical files)",
+            )
 
     sp = add(
         "train",

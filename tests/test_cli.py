@@ -221,3 +221,25 @@ def test_bench_quick_runs_on_a_small_scenario(small, cache, tmp_path):
     assert j["plans"]["ilqr"]["fast"]["status"] == "converged"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "vs naive" in r.stdout
+
+
+def test_no_timings_gives_bit_identical_json(small, cache, tmp_path):
+    files = [tmp_path / f"e{k}.json" for k in range(2)]
+    for f in files:
+        args = [
+            "recognize",
+            small,
+            "--object",
+            "D=3",
+            "--seed",
+            "5",
+            "--n-max",
+            "2",
+            "--quiet",
+            "--no-timings",
+        ]
+        r = run([*args, "--json", f], cache)
+        assert r.returncode == 0, r.stderr
+    a, b = (f.read_bytes() for f in files)
+    assert a == b
+    assert b"time_s" not in a and b"timings" not in a
