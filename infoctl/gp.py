@@ -43,6 +43,17 @@ def _array(name: str, value, ndim: int) -> np.ndarray:
     return arr
 
 
+def query_points(x, theta, dx: int, dtheta: int) -> tuple[np.ndarray, bool]:
+    """Prediction points ``z = [x, theta]`` (n, dx + dtheta) from x (dx,) or (n, dx) and theta
+    (dtheta,) or (n, dtheta), and whether a single point was given."""
+    x = np.asarray(x, float)
+    theta = np.asarray(theta, float)
+    x2, t2 = np.atleast_2d(x), np.atleast_2d(theta)
+    if x2.shape[1] != dx or t2.shape[1] != dtheta or x2.shape[0] != t2.shape[0]:
+        raise ValueError(f"x, theta: expected (n, {dx}) and (n, {dtheta}), got {x.shape}, {theta.shape}")
+    return np.hstack([x2, t2]), x.ndim == 1
+
+
 def sqdist(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Squared Euclidean distances between rows: A (n, d), B (m, d) -> (n, m), clipped at 0."""
     d = np.sum(A**2, 1)[:, None] + np.sum(B**2, 1)[None, :] - 2.0 * A @ B.T
@@ -115,15 +126,7 @@ class GaussianProcess:
         Args: x (dx,) or (n, dx); theta (dtheta,) or (n, dtheta).
         Returns: mean, var: (dy,) each, or (n, dy) for a batch. ``var`` excludes the noise.
         """
-        x = np.asarray(x, float)
-        theta = np.asarray(theta, float)
-        single = x.ndim == 1
-        x2, t2 = np.atleast_2d(x), np.atleast_2d(theta)
-        if x2.shape[1] != self.dx or t2.shape[1] != self.dtheta or x2.shape[0] != t2.shape[0]:
-            raise ValueError(
-                f"x, theta: expected (n, {self.dx}) and (n, {self.dtheta}), got {x.shape}, {theta.shape}"
-            )
-        z = np.hstack([x2, t2])
+        z, single = query_points(x, theta, self.dx, self.dtheta)
         mean = np.empty((z.shape[0], self.dy))
         var = np.empty((z.shape[0], self.dy))
         for a in range(self.dy):

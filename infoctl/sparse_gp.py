@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from .gp import GaussianProcess, _array, read_versioned_npz, sqdist
+from .gp import GaussianProcess, _array, query_points, read_versioned_npz, sqdist
 
 __all__ = ["SparseGaussianProcess", "select_inducing", "SPARSE_GP_FILE_VERSION", "DEFAULT_JITTER"]
 
@@ -213,15 +213,7 @@ class SparseGaussianProcess:
         Args: x (dx,) or (n, dx); theta (dtheta,) or (n, dtheta).
         Returns: mean, var: (dy,) each, or (n, dy) for a batch. ``var`` excludes the noise.
         """
-        x = np.asarray(x, float)
-        theta = np.asarray(theta, float)
-        single = x.ndim == 1
-        x2, t2 = np.atleast_2d(x), np.atleast_2d(theta)
-        if x2.shape[1] != self.dx or t2.shape[1] != self.dtheta or x2.shape[0] != t2.shape[0]:
-            raise ValueError(
-                f"x, theta: expected (n, {self.dx}) and (n, {self.dtheta}), got {x.shape}, {theta.shape}"
-            )
-        z = np.hstack([x2, t2])
+        z, single = query_points(x, theta, self.dx, self.dtheta)
         mean = np.empty((z.shape[0], self.dy))
         var = np.empty((z.shape[0], self.dy))
         for a in range(self.dy):
