@@ -77,20 +77,12 @@ class PlanningProblem:
         u = ca.MX.sym("u", nu)
         npi = model.n_params
         p = ca.MX.sym("p", npi + 2 + n_dyn)
-        p_info, rho, r, p_dyn = p[:npi], p[npi], p[npi + 1], p[npi + 2 :]
-        I = model.mi_expr(x, p_info)
-        barrier = 0
-        for j in range(nx):
-            if np.isfinite(barrier_hi[j]):
-                barrier += barrier_weight * ca.exp(-barrier_slope * (barrier_hi[j] - x[j]))
-            if np.isfinite(barrier_lo[j]):
-                barrier += barrier_weight * ca.exp(-barrier_slope * (x[j] - barrier_lo[j]))
-        state_cost = info_weight * ca.exp(-rho * I) + barrier
-        l = state_cost + r * ca.sumsqr(u)
+        p_dyn = p[npi + 2 :]
 
         def cost_row(X, U, P):
-            """(1, T) running costs of the columns of X (nx, T), U (nu, T): the same l, built on
-            the whole trajectory so that CasADi sees matrix-matrix products (infoctl.ocp)."""
+            """(1, T) running costs l(x_t, u_t) of the columns of X (nx, T), U (nu, T); with
+            T = 1 it is the stage cost itself, so the per-stage and the whole-trajectory paths of
+            infoctl.ocp share one expression."""
             row = info_weight * ca.exp(-P[npi] * model.mi_expr(X, P[:npi])) + P[npi + 1] * ca.sum1(U**2)
             for j in range(nx):
                 if np.isfinite(barrier_hi[j]):
@@ -99,6 +91,8 @@ class PlanningProblem:
                     row = row + barrier_weight * ca.exp(-barrier_slope * (X[j, :] - barrier_lo[j]))
             return row
 
+        l = cost_row(x, u, p)
+        state_cost = cost_row(x, ca.MX.zeros(nu), p)  # h(x) = l(x, 0)
         self.ocp = OCP(
             x,
             u,
