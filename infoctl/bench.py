@@ -222,14 +222,17 @@ def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -
 # ---------------------------------------------------------------------- plans
 def _plan(scenario, solver: str, reps: int) -> dict:
     from .ilqr import solve_ilqr
+    from .recognition import solver_options
     from .shooting import solve_ipopt
 
+    # The scenario's own solver options (as `infoctl plan` and the recognition loop use them).
     ocp = scenario.plan_ocp(scenario.prior(), 0)
     u0 = scenario.u_init()
+    opts = solver_options(scenario, solver)
     if solver == "ilqr":
-        run = lambda: solve_ilqr(ocp, u0)  # noqa: E731
+        run = lambda: solve_ilqr(ocp, u0, **opts)  # noqa: E731
     else:
-        run = lambda: solve_ipopt(ocp, u0)  # noqa: E731
+        run = lambda: solve_ipopt(ocp, u0, **opts)  # noqa: E731
     t0 = time.perf_counter()
     sol = run()  # first solve includes building (and caching) the Functions / the NLP
     first = time.perf_counter() - t0
