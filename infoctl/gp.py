@@ -43,6 +43,35 @@ def _array(name: str, value, ndim: int) -> np.ndarray:
     return arr
 
 
+def set_data(gp, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
+    """Validate training data and hyper-parameters and set them on ``gp`` (full or sparse GP):
+    X, Theta, Y, Z, N, dx, dtheta, dy, lengthscales (dy, dz), signal_std (dy,), noise_std (dy,)."""
+    X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+    if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
+        raise ValueError(
+            f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
+        )
+    if X.shape[0] < 1:
+        raise ValueError("X: no training data")
+    gp.X, gp.Theta, gp.Y = X, Theta, Y
+    gp.N, gp.dx = X.shape
+    gp.dtheta, gp.dy = Theta.shape[1], Y.shape[1]
+    gp.Z = np.hstack([X, Theta])
+    dz = gp.dx + gp.dtheta
+    ell = _array("lengthscales", lengthscales, 2)
+    if ell.shape != (gp.dy, dz):
+        raise ValueError(f"lengthscales: expected shape ({gp.dy}, {dz}), got {ell.shape}")
+    sf = _array("signal_std", signal_std, 1).reshape(-1)
+    sn = _array("noise_std", noise_std, 1).reshape(-1)
+    for nm, a in (("signal_std", sf), ("noise_std", sn)):
+        if a.shape != (gp.dy,):
+            raise ValueError(f"{nm}: expected shape ({gp.dy},), got {a.shape}")
+    for nm, a in (("lengthscales", ell), ("signal_std", sf), ("noise_std", sn)):
+        if np.any(a <= 0):
+            raise ValueError(f"{nm}: must be > 0, got {a.min():g}")
+    gp.lengthscales, gp.signal_std, gp.noise_std = ell, sf, sn
+
+
 def query_points(x, theta, dx: int, dtheta: int) -> tuple[np.ndarray, bool]:
     """Prediction points ``z = [x, theta]`` (n, dx + dtheta) from x (dx,) or (n, dx) and theta
     (dtheta,) or (n, dtheta), and whether a single point was given."""
@@ -75,32 +104,8 @@ class GaussianProcess:
     """
 
     def __init__(self, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
-        X = _array("X", X, 2)
-        Theta = _array("Theta", Theta, 2)
-        Y = _array("Y", Y, 2)
-        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
-            raise ValueError(
-                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
-            )
-        if X.shape[0] < 1:
-            raise ValueError("X: no training data")
-        self.X, self.Theta, self.Y = X, Theta, Y
-        self.N, self.dx = X.shape
-        self.dtheta, self.dy = Theta.shape[1], Y.shape[1]
-        self.Z = np.hstack([X, Theta])
-        dz = self.dx + self.dtheta
-        ell = _array("lengthscales", lengthscales, 2)
-        if ell.shape != (self.dy, dz):
-            raise ValueError(f"lengthscales: expected shape ({self.dy}, {dz}), got {ell.shape}")
-        sf = _array("signal_std", signal_std, 1).reshape(-1)
-        sn = _array("noise_std", noise_std, 1).reshape(-1)
-        for nm, a in (("signal_std", sf), ("noise_std", sn)):
-            if a.shape != (self.dy,):
-                raise ValueError(f"{nm}: expected shape ({self.dy},), got {a.shape}")
-        for nm, a in (("lengthscales", ell), ("signal_std", sf), ("noise_std", sn)):
-            if np.any(a <= 0):
-                raise ValueError(f"{nm}: must be > 0, got {a.min():g}")
-        self.lengthscales, self.signal_std, self.noise_std = ell, sf, sn
+        set_data(self, X, Theta, Y, lengthscales, signal_std, noise_std)
+        sn = self.noise_std
         self.L = np.empty((self.dy, self.N, self.N))
         self.beta = np.empty((self.dy, self.N))
         for a in range(self.dy):
@@ -111,7 +116,7 @@ class GaussianProcess:
                 raise ValueError(
                     f"K + noise_std^2 I of output {a} is not positive definite (noise_std {sn[a]:g})"
                 ) from e
-            self.beta[a] = cho_solve((self.L[a], True), Y[:, a])
+            self.beta[a] = cho_solve((self.L[a], True), self.Y[:, a])
 
     # ------------------------------------------------------------------ kernel
     def kernel(self, a: int, Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:

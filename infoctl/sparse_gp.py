@@ -38,7 +38,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from .gp import GaussianProcess, _array, query_points, read_versioned_npz, sqdist
+from .gp import GaussianProcess, _array, query_points, read_versioned_npz, set_data, sqdist
 
 __all__ = ["SparseGaussianProcess", "select_inducing", "SPARSE_GP_FILE_VERSION", "DEFAULT_JITTER"]
 
@@ -119,13 +119,8 @@ class SparseGaussianProcess:
     def __init__(
         self, X, Theta, Y, lengthscales, signal_std, noise_std, Xu, Thetau, jitter: float = DEFAULT_JITTER
     ) -> None:
-        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
-        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
-            raise ValueError(
-                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
-            )
-        if X.shape[0] < 1:
-            raise ValueError("X: no training data")
+        set_data(self, X, Theta, Y, lengthscales, signal_std, noise_std)
+        X, Theta, Y, sf, sn = self.X, self.Theta, self.Y, self.signal_std, self.noise_std
         Xu, Thetau = _array("Xu", Xu, 2), _array("Thetau", Thetau, 2)
         if Xu.shape[0] != Thetau.shape[0] or Xu.shape[1] != X.shape[1] or Thetau.shape[1] != Theta.shape[1]:
             raise ValueError(
@@ -136,23 +131,6 @@ class SparseGaussianProcess:
         jitter = float(jitter)
         if not np.isfinite(jitter) or jitter <= 0:
             raise ValueError(f"jitter: must be a finite number > 0, got {jitter}")
-        self.X, self.Theta, self.Y = X, Theta, Y
-        self.N, self.dx = X.shape
-        self.dtheta, self.dy = Theta.shape[1], Y.shape[1]
-        self.Z = np.hstack([X, Theta])
-        dz = self.dx + self.dtheta
-        ell = _array("lengthscales", lengthscales, 2)
-        if ell.shape != (self.dy, dz):
-            raise ValueError(f"lengthscales: expected shape ({self.dy}, {dz}), got {ell.shape}")
-        sf = _array("signal_std", signal_std, 1).reshape(-1)
-        sn = _array("noise_std", noise_std, 1).reshape(-1)
-        for nm, a in (("signal_std", sf), ("noise_std", sn)):
-            if a.shape != (self.dy,):
-                raise ValueError(f"{nm}: expected shape ({self.dy},), got {a.shape}")
-        for nm, a in (("lengthscales", ell), ("signal_std", sf), ("noise_std", sn)):
-            if np.any(a <= 0):
-                raise ValueError(f"{nm}: must be > 0, got {a.min():g}")
-        self.lengthscales, self.signal_std, self.noise_std = ell, sf, sn
         self.Xu, self.Thetau, self.jitter = Xu, Thetau, jitter
         self.Zu = np.hstack([Xu, Thetau])
         M = self.M = Xu.shape[0]
