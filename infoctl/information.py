@@ -44,6 +44,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 
+from . import blas
 from .gp import GaussianProcess
 
 __all__ = [
@@ -319,7 +320,7 @@ class InformationModel:
         for a in range(dy):
             for b in range(a, dy):
                 Wab = W[a * G : (a + 1) * G, b * G : (b + 1) * G]
-                ph = ca.sum1(K[a] * ca.mtimes(Wab, K[b]))
+                ph = ca.sum1(K[a] * blas.mtimes(Wab, K[b]))
                 if a == b:
                     ph = ph + float(self.diag_const[a])
                 Phi[a][b] = Phi[b][a] = ph

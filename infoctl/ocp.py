@@ -23,6 +23,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from . import blas
+
 __all__ = ["OCP", "Solution", "Derivatives", "STATUSES"]
 
 #: Statuses a solver may report. ``converged`` is the only one that certifies optimality.
@@ -297,19 +299,22 @@ class OCP:
             nz = nx + nu
             Zs = type(x).sym("Z", nz, T)
             rowz = self._batch_expr(Zs[:nx, :], Zs[nx:, :], p)
-            rows, cols = ca.jacobian_sparsity(rowz.T, Zs).get_triplet()
+            with blas.native():  # callbacks hide their structure from the sparsity analysis
+                rown = self._batch_expr(Zs[:nx, :], Zs[nx:, :], p)
+            rows, cols = ca.jacobian_sparsity(rown.T, Zs).get_triplet()
             if any(c // nz != r for r, c in zip(rows, cols, strict=True)):
                 raise ValueError(
                     "stage_cost_batch: column t of the cost must depend on X[:, t], U[:, t] only"
                 )
             total = ca.sum2(rowz)
             g = ca.gradient(total, Zs)  # (nz, T): per-stage gradients
-            cols_h = []
-            for j in range(nz):
-                seed = np.zeros((nz, T))
-                seed[j, :] = 1.0
-                cols_h.append(ca.jtimes(g, Zs, ca.DM(seed)))  # (nz, T): column j of every block
-            Hs = ca.horzcat(*cols_h)  # (nz, nz T), column j T + t = H_t[:, j]
+            # Seed j is 1 on row j of every stage, structurally 0 elsewhere: a u direction then
+            # never enters the part of the cost that depends on x only (the MI), and the nz
+            # directions go in one forward sweep (one product per BLAS-backed mtimes).
+            seeds = ca.horzcat(
+                *[ca.DM(ca.Sparsity.triplet(nz, T, [j] * T, list(range(T))), 1.0) for j in range(nz)]
+            )
+            Hs = ca.jtimes(g, Zs, seeds)  # (nz, nz T), column j T + t = H_t[:, j]
 
             # to the stacked layout of the mapped Functions: block t at columns t c .. (t+1) c
             def blk(r0, r1, c0, c1):

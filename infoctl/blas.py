@@ -1,0 +1,143 @@
+"""Dense matrix products by BLAS inside CasADi graphs, with exact derivatives of every order.
+
+CasADi evaluates ``mtimes`` of dense MX matrices with its own sparse loops (measured about
+1.5 GFlop/s here), and the MI graph of :mod:`infoctl.information` spends nearly all of its time in
+the products ``W_ab Kx`` of the (G, G) belief blocks with the (G, T) kernel matrix of a whole
+trajectory. :func:`mtimes` computes such a product ``Y = A B`` (``A (m, k)``, ``B (k, n)``, both
+dense) as a CasADi :class:`~casadi.Callback` that calls numpy's BLAS.
+
+Derivatives stay symbolic and exact: the product is bilinear, so its forward sensitivity
+``dY = dA B + A dB`` and its adjoints ``Abar = Ybar B^T``, ``Bbar = A^T Ybar`` are again products.
+The terms with the (large) operand ``A`` go through the same callback (``A dB``, ``A^T Ybar``);
+the terms with ``dA`` / ``Ybar B^T`` use CasADi's ``mtimes``. The derivative Functions are
+inlined at their call site (``always_inline``), so when ``A`` is a parameter of the graph (its seed
+is structurally zero, as for ``W`` when the solvers differentiate with respect to x and u) the
+``dA B`` term vanishes from the graph, and an adjoint ``Abar`` that no output uses is never
+evaluated. Forward-over-reverse (the Hessians of :mod:`infoctl.ocp`) then runs entirely on BLAS
+products. Several forward directions are one product ``A [dB_1, ..., dB_nfwd]``.
+
+Callbacks are kept alive in a module-level cache keyed by shape and transposition, since CasADi
+holds only a weak reference to a Python callback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["mtimes", "native", "MIN_FLOPS"]
+
+#: Products smaller than this (m k n multiply-adds) stay CasADi's own ``mtimes``: below it the
+#: Python call overhead (a few microseconds) exceeds what BLAS saves.
+MIN_FLOPS = 20_000
+
+_CACHE: dict[tuple[int, int, int, bool], _Product] = {}
+_STATE = {"native": False}
+
+
+@contextmanager
+def native() -> Iterator[None]:
+    """Build graphs with CasADi's own ``mtimes`` inside this block.
+
+    A callback is opaque to CasADi's sparsity analysis (it reports every output as depending on
+    every input), so structure checks (which column depends on which) are made on the same
+    expression built natively."""
+    old = _STATE["native"]
+    _STATE["native"] = True
+    try:
+        yield
+    finally:
+        _STATE["native"] = old
+
+
+class _Product(ca.Callback):
+    """``Y = op(A) B`` with ``op(A) = A`` or ``A^T``; A stored (ra, ca_), B (k, n), both dense."""
+
+    def __init__(self, ra: int, ca_: int, n: int, trans: bool) -> None:
+        ca.Callback.__init__(self)
+        self.ra, self.ca_, self.n, self.trans = ra, ca_, n, trans
+        self.m, self.k = (ca_, ra) if trans else (ra, ca_)
+        self.construct(f"blas_{'t' if trans else 'n'}_{ra}x{ca_}x{n}", {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.ra, self.ca_) if i == 0 else ca.Sparsity.dense(self.k, self.n)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.m, self.n)
+
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg, res) -> int:
+        # CasADi buffers are column-major: read them as Fortran-ordered arrays.
+        A = np.frombuffer(arg[0], dtype=np.float64).reshape(self.ra, self.ca_, order="F")
+        B = np.frombuffer(arg[1], dtype=np.float64).reshape(self.k, self.n, order="F")
+        Y = np.frombuffer(res[0], dtype=np.float64).reshape(self.m, self.n, order="F")
+        np.matmul(A.T if self.trans else A, B, out=Y)
+        return 0
+
+    def has_forward(self, nfwd: int) -> bool:
+        return True
+
+    def get_forward(self, nfwd, name, inames, onames, opts):
+        A = ca.MX.sym("A", self.ra, self.ca_)
+        B = ca.MX.sym("B", self.k, self.n)
+        Y = ca.MX.sym("Y", self.m, self.n)
+        dA = ca.MX.sym("dA", self.ra, self.ca_ * nfwd)
+        dB = ca.MX.sym("dB", self.k, self.n * nfwd)
+        big = _call(A, dB, self.trans)  # op(A) [dB_1 ... dB_nfwd]: one product
+        small = [ca.mtimes(d.T if self.trans else d, B) for d in ca.horzsplit(dA, self.ca_) if d.numel() > 0]
+        dY = big + ca.horzcat(*small) if small else big
+        return ca.Function(name, [A, B, Y, dA, dB], [dY], inames, onames, {**opts, "always_inline": True})
+
+    def has_reverse(self, nadj: int) -> bool:
+        return True
+
+    def get_reverse(self, nadj, name, inames, onames, opts):
+        A = ca.MX.sym("A", self.ra, self.ca_)
+        B = ca.MX.sym("B", self.k, self.n)
+        Y = ca.MX.sym("Y", self.m, self.n)
+        Yb = ca.MX.sym("Yb", self.m, self.n * nadj)
+        Bb = _call(A, Yb, not self.trans)  # op(A)^T [Ybar_1 ... Ybar_nadj]
+        Ab = []
+        for yb in ca.horzsplit(Yb, self.n):
+            g = ca.mtimes(yb, B.T)  # d/d op(A)
+            Ab.append(g.T if self.trans else g)
+        return ca.Function(
+            name, [A, B, Y, Yb], [ca.horzcat(*Ab), Bb], inames, onames, {**opts, "always_inline": True}
+        )
+
+
+def _call(A, B, trans: bool):
+    ra, ca_ = A.shape
+    n = B.shape[1]
+    key = (ra, ca_, n, trans)
+    cb = _CACHE.get(key)
+    if cb is None:
+        cb = _CACHE[key] = _Product(ra, ca_, n, trans)
+    return cb(A, B)
+
+
+def mtimes(A, B):
+    """``A B`` for MX ``A (m, k)``, ``B (k, n)``: by BLAS when both are dense and the product is
+    at least :data:`MIN_FLOPS` multiply-adds, otherwise ``casadi.mtimes``. Numeric inputs (DM,
+    numpy) and SX go to ``casadi.mtimes`` unchanged."""
+    if not (isinstance(A, ca.MX) or isinstance(B, ca.MX)) or isinstance(A, ca.SX) or isinstance(B, ca.SX):
+        return ca.mtimes(A, B)
+    A, B = ca.MX(A), ca.MX(B)
+    m, k = A.shape
+    k2, n = B.shape
+    if k != k2:
+        raise ValueError(f"mtimes: inner dimensions differ, A is {A.shape}, B is {B.shape}")
+    if _STATE["native"] or m * k * n < MIN_FLOPS or not (A.is_dense() and B.is_dense()):
+        return ca.mtimes(A, B)
+    return _call(A, B, False)
