@@ -18,17 +18,31 @@ products. Several forward directions are one product ``A [dB_1, ..., dB_nfwd]``.
 
 Callbacks are kept alive in a module-level cache keyed by shape and transposition, since CasADi
 holds only a weak reference to a Python callback.
+
+Threads. The products run on :data:`THREADS` BLAS threads (default 1; numpy's OpenBLAS is set for
+the duration of each product and restored). On this 2-core machine, shared with other work, a
+2-thread OpenBLAS product of (225, 225) x (225, 100) took 15-25 ms instead of 0.25 ms whenever the
+other core was busy (its threads spin-wait for each other), making ``OCP.derivatives`` of
+Experiment 1 200 ms instead of 10 ms; on the idle machine one thread measured 9.6 ms against
+8.7 ms for two. Results may differ in the last bits between thread counts (the plan
+cost of Experiment 1 moved by 1e-10 relative).
 """
 
 from __future__ import annotations
 
+import ctypes
+import glob
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["mtimes", "native", "MIN_FLOPS"]
+__all__ = ["mtimes", "native", "MIN_FLOPS", "THREADS", "set_threads"]
+
+#: BLAS threads of the callback products (None: leave numpy's OpenBLAS as it is).
+THREADS: int | None = 1
 
 #: Products smaller than this (m k n multiply-adds) stay CasADi's own ``mtimes``: below it the
 #: Python call overhead (a few microseconds) exceeds what BLAS saves.
@@ -51,6 +65,36 @@ def native() -> Iterator[None]:
         yield
     finally:
         _STATE["native"] = old
+
+
+def _openblas_threads():
+    """(get, set) of the thread count of numpy's bundled OpenBLAS, or None when not found."""
+    root = os.path.dirname(os.path.dirname(np.__file__))
+    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", "lib*openblas*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for suffix in ("64_", "_64_", ""):
+            pre = "scipy_openblas" if suffix else "openblas"
+            get = getattr(lib, f"{pre}_get_num_threads{suffix}", None)
+            put = getattr(lib, f"{pre}_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                get.restype, get.argtypes = ctypes.c_int, []
+                put.restype, put.argtypes = None, [ctypes.c_int]
+                return get, put
+    return None
+
+
+_THREAD_API = _openblas_threads()
+
+
+def set_threads(n: int | None) -> None:
+    """BLAS threads of the callback products from now on (None: numpy's own setting)."""
+    global THREADS
+    if n is not None and int(n) < 1:
+        raise ValueError(f"set_threads: expected an integer >= 1 or None, got {n!r}")
+    THREADS = None if n is None else int(n)
 
 
 class _Product(ca.Callback):
@@ -82,7 +126,18 @@ class _Product(ca.Callback):
         A = np.frombuffer(arg[0], dtype=np.float64).reshape(self.ra, self.ca_, order="F")
         B = np.frombuffer(arg[1], dtype=np.float64).reshape(self.k, self.n, order="F")
         Y = np.frombuffer(res[0], dtype=np.float64).reshape(self.m, self.n, order="F")
-        np.matmul(A.T if self.trans else A, B, out=Y)
+        api = _THREAD_API if THREADS is not None else None
+        if api is None:
+            np.matmul(A.T if self.trans else A, B, out=Y)
+            return 0
+        old = api[0]()
+        if old != THREADS:
+            api[1](THREADS)
+        try:
+            np.matmul(A.T if self.trans else A, B, out=Y)
+        finally:
+            if old != THREADS:
+                api[1](old)
         return 0
 
     def has_forward(self, nfwd: int) -> bool:

@@ -294,10 +294,13 @@ class InformationModel:
         """
         T = x.shape[1]
         d2 = 0
+        ones = ca.DM.ones(self.G, 1)
         for j in range(self.dx):
             col = ca.DM(self.Xu[:, j] / self.ellx[a, j])
             row = x[j, :] / float(self.ellx[a, j])
-            diff = (ca.repmat(col, 1, T) - ca.repmat(row, self.G, 1)) if T > 1 else col - row
+            # The row spread over G rows as the outer product ones (G, 1) row (1, T): one node,
+            # bit-identical values. MX ``repmat`` of a row makes G nodes (and G adds in reverse).
+            diff = (ca.repmat(col, 1, T) - ca.mtimes(ones, row)) if T > 1 else col - row
             d2 = d2 + diff**2
         return ca.exp(-0.5 * d2)
 
