@@ -156,6 +156,155 @@ def boxqp(
     return BoxQPResult(x, status, free, chol, it)
 
 
+_BACKWARD_FNS: dict[tuple[int, int, int], ca.Function] = {}
+
+
+def _backward_function(nx: int, nu: int, T: int) -> ca.Function:
+    """The common case of :func:`backward_pass` as one compiled CasADi Function (cached per shape).
+
+    ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
+    the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
+    lx, lu, lxx, luu, lux, u, k_warm) with ``C`` the repeated (reg, use k_warm, u_min, u_max).
+    ``V`` (nV = nx + nx^2 + 3 + nu) holds Vx, vec(Vxx), dV, a failure count and the k of the
+    stage just done (the box-QP's warm start without k_warm). Failures are the stages that need
+    :func:`boxqp` beyond what is done here: with nu > 1 every stage where ``Quu + reg I`` is not
+    positive definite (LAPACK's Cholesky test, pivots > 0) or the Newton step leaves the box.
+    With nu = 1 the box-QP is done here exactly: a positive curvature gives the clipped Newton
+    step (no feedback where it clips), a curvature <= 0 succeeds only when the clamped warm start
+    sits at a bound with the gradient pushing outward (Tassa's "all clamped"), else it fails.
+    With a count of 0 the result is that of :func:`backward_pass` (the same operations in
+    compiled form); otherwise the caller runs the Python recursion.
+    """
+    key = (nx, nu, T)
+    fn = _BACKWARD_FNS.get(key)
+    if fn is not None:
+        return fn
+    SX = ca.SX
+    nV = nx + nx * nx + 3 + nu
+    V = SX.sym("V", nV)
+    Vx, Vxx = V[:nx], ca.reshape(V[nx : nx + nx * nx], nx, nx)
+    dV0, dV1, bad = V[nx + nx * nx], V[nx + nx * nx + 1], V[nx + nx * nx + 2]
+    k_prev = V[nx + nx * nx + 3 :]
+    sizes = [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx, nu, nu]
+    D = SX.sym("D", sum(sizes))
+    parts, o = [], 0
+    for n in sizes:
+        parts.append(D[o : o + n])
+        o += n
+    fx, fu = ca.reshape(parts[0], nx, nx), ca.reshape(parts[1], nx, nu)
+    lx, lu = parts[2], parts[3]
+    lxx, luu, lux = ca.reshape(parts[4], nx, nx), ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
+    u, kw = parts[7], parts[8]
+    C = SX.sym("C", 2 + 2 * nu)
+    reg, use_warm, lo, hi = C[0], C[1], C[2 : 2 + nu], C[2 + nu :]
+    VxxFx = ca.mtimes(Vxx, fx)
+    Qx = lx + ca.mtimes(fx.T, Vx)
+    Qxx = lxx + ca.mtimes(fx.T, VxxFx)
+    Qu = lu + ca.mtimes(fu.T, Vx)
+    Qux = lux + ca.mtimes(fu.T, VxxFx)
+    Quu = luu + ca.mtimes(ca.mtimes(fu.T, Vxx), fu)
+    QuuF = Quu + reg * SX.eye(nu)
+    rhs = ca.horzcat(Qu, Qux)
+    if nu == 1:
+        q = QuuF[0, 0]
+        pd = q > 0
+        sol = -rhs / q
+        kt = sol[:, 0]
+        unew = u + kt
+        inside = ca.logic_and(unew > lo, unew < hi)
+        kt = ca.if_else(inside, kt, ca.fmin(ca.fmax(kt, lo - u), hi - u))
+        # curvature <= 0: boxqp's first iteration from the clamped warm start
+        xw = ca.fmin(ca.fmax(ca.if_else(use_warm, kw, k_prev), lo - u), hi - u)
+        gw = Qu + q * xw
+        clamped = ca.logic_or(ca.logic_and(xw == lo - u, gw > 0), ca.logic_and(xw == hi - u, gw < 0))
+        fail = ca.logic_and(ca.logic_not(pd), ca.logic_not(clamped))
+        kt = ca.if_else(pd, kt, xw)
+        Kt = ca.if_else(ca.logic_and(pd, inside), sol[:, 1:], SX.zeros(1, nx))
+    else:
+        # Cholesky QuuF = L L^T (pivots > 0 is LAPACK's test), then the two triangular solves.
+        L = [[None] * nu for _ in range(nu)]
+        fail = 0
+        for j in range(nu):
+            dj = QuuF[j, j]
+            for m in range(j):
+                dj = dj - L[j][m] ** 2
+            fail = fail + (dj <= 0)
+            L[j][j] = ca.sqrt(dj)
+            for i in range(j + 1, nu):
+                sij = QuuF[i, j]
+                for m in range(j):
+                    sij = sij - L[i][m] * L[j][m]
+                L[i][j] = sij / L[j][j]
+        y = [None] * nu
+        for i in range(nu):
+            r = rhs[i, :]
+            for m in range(i):
+                r = r - L[i][m] * y[m]
+            y[i] = r / L[i][i]
+        z = [None] * nu
+        for i in reversed(range(nu)):
+            r = y[i]
+            for m in range(i + 1, nu):
+                r = r - L[m][i] * z[m]
+            z[i] = r / L[i][i]
+        sol = -ca.vertcat(*z)
+        kt = sol[:, 0]
+        unew = u + kt
+        outside = 0
+        for i in range(nu):
+            outside = outside + ca.logic_not(ca.logic_and(unew[i] > lo[i], unew[i] < hi[i]))
+        fail = fail + outside
+        Kt = sol[:, 1:]
+    Quuk = ca.mtimes(Quu, kt)
+    dV0n = dV0 + ca.dot(kt, Qu)
+    dV1n = dV1 + 0.5 * ca.dot(kt, Quuk)
+    Vxn = Qx + ca.mtimes(Kt.T, Quuk + Qu) + ca.mtimes(Qux.T, kt)
+    Vxxn = Qxx + ca.mtimes(Kt.T, ca.mtimes(Quu, Kt) + Qux) + ca.mtimes(Qux.T, Kt)
+    Vxxn = 0.5 * (Vxxn + Vxxn.T)
+    Vn = ca.vertcat(Vxn, ca.vec(Vxxn), dV0n, dV1n, bad + fail, kt)
+    step = ca.Function("ilqr_backward_step", [V, D, C], [Vn, kt, ca.vec(Kt)])
+    fn = step.mapaccum("ilqr_backward", T)
+    _BACKWARD_FNS[key] = fn
+    return fn
+
+
+def _backward_fast(
+    d: Derivatives,
+    us: np.ndarray,
+    u_min: np.ndarray,
+    u_max: np.ndarray,
+    reg: float,
+    k_warm: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """:func:`backward_pass` by :func:`_backward_function`; None when a stage needs the box-QP
+    (or anything is not finite), for the caller to run the Python recursion."""
+    T, nu = us.shape
+    nx = d.hx.shape[0]
+    fn = _backward_function(nx, nu, T)
+
+    def cols(a):  # (T, r, c) -> (r c, T), column-major blocks, last stage first
+        return a[::-1].transpose(0, 2, 1).reshape(T, -1).T
+
+    D = np.concatenate(
+        [
+            cols(d.fx), cols(d.fu), d.lx[::-1].T, d.lu[::-1].T, cols(d.lxx), cols(d.luu), cols(d.lux),
+            us[::-1].T, np.zeros((nu, T)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1].T,
+        ]
+    )  # fmt: skip
+    C = np.repeat(np.concatenate([[reg, k_warm is not None], u_min, u_max])[:, None], T, axis=1)
+    V0 = np.concatenate([d.hx, np.asarray(d.hxx, dtype=float).ravel("F"), np.zeros(3 + nu)])
+    Vs, ks, Ks = fn(V0, D, C)
+    Vlast = np.asarray(Vs[:, -1]).reshape(-1)
+    if Vlast[nx + nx * nx + 2] != 0.0:
+        return None
+    k = np.asarray(ks).T[::-1].copy()
+    K = np.asarray(Ks).T.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
+    dV = Vlast[nx + nx * nx : nx + nx * nx + 2].copy()
+    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
+        return None
+    return k, K, dV
+
+
 def backward_pass(
     d: Derivatives,
     us: np.ndarray,
@@ -163,6 +312,7 @@ def backward_pass(
     u_max: np.ndarray,
     reg: float = 0.0,
     k_warm: np.ndarray | None = None,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Control-limited Riccati recursion of iLQR along a trajectory.
 
@@ -176,6 +326,10 @@ def backward_pass(
             is updated with the unregularised ``Quu``.
         k_warm: (T, nu) warm start of the box-QP at each stage (e.g. the previous iteration's ``k``);
             default: the step just computed for stage t+1 (zeros at T-1).
+        compiled: first try the recursion as one compiled CasADi Function
+            (:func:`_backward_function`, about 10 times faster than the Python loop); it covers
+            every stage with nu = 1 and, with nu > 1, passes where no stage needs the box-QP;
+            otherwise (or with ``compiled=False``) the Python recursion below runs.
 
     Returns:
         ``(k (T, nu), K (T, nu, nx), dV (2,))``, with the rows of ``K[t]`` of inputs clamped at a bound set
@@ -187,6 +341,11 @@ def backward_pass(
     nx = d.hx.shape[0]
     u_min = np.broadcast_to(np.asarray(u_min, dtype=float), (nu,))
     u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (nu,))
+    if compiled:
+        with np.errstate(all="ignore"):
+            res = _backward_fast(d, us, u_min, u_max, reg, k_warm)
+        if res is not None:
+            return res
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
     k = np.zeros((T, nu))
     K = np.zeros((T, nu, nx))
@@ -273,6 +432,8 @@ _DEFAULTS: dict[str, object] = {
     "mu_al_max": 1e10,
     "al_decrease": 0.25,
     "al_max_outer": 20,
+    "al_tol_init": 1.0,
+    "al_tol_factor": 1.0,
     "final_gains": True,
     "gains": "plain",
 }
@@ -534,9 +695,13 @@ class _ILQR:
         self.history.append(self.J)
         return True
 
-    def inner(self) -> str:
-        """iLQR on J (+ the AL term) from the current iterate; returns a status."""
+    def inner(self, tol_grad: float | None = None, tol_fun: float | None = None) -> str:
+        """iLQR on J (+ the AL term) from the current iterate; returns a status.
+
+        ``tol_grad``, ``tol_fun``: the stopping tolerances of this solve (default: the options')."""
         opt = self.opt
+        tol_grad = float(opt["tol_grad"] if tol_grad is None else tol_grad)
+        tol_fun = float(opt["tol_fun"] if tol_fun is None else tol_fun)
         while self.iterations < opt["max_iter"]:
             self.iterations += 1
             if self.d is None:
@@ -567,17 +732,17 @@ class _ILQR:
             k, K, dV = res
             self.k, self.K, self.K_current = k, K, True
             gnorm = self.gnorm(k)
-            if gnorm < opt["tol_grad"] and self.lam >= opt["lambda_grad"]:
+            if gnorm < tol_grad and self.lam >= opt["lambda_grad"]:
                 # A large lambda also makes k small, so Tassa's test needs lambda < lambda_grad; at a
                 # stationary point that would leave only failing line searches until "diverged",
                 # so the step is checked once more without regularisation.
                 res0 = self.backward(da, 0.0)
-                if res0 is not None and self.gnorm(res0[0]) < opt["tol_grad"]:
+                if res0 is not None and self.gnorm(res0[0]) < tol_grad:
                     k, K, dV = res0
                     self.k, self.K = k, K
                     gnorm = self.gnorm(k)
                     self.lam = 0.0
-            if gnorm < opt["tol_grad"] and self.lam < opt["lambda_grad"]:
+            if gnorm < tol_grad and self.lam < opt["lambda_grad"]:
                 self.decrease()
                 self.message = f"gradient criterion {gnorm:.3g} < tol_grad"
                 return "converged"
@@ -610,7 +775,7 @@ class _ILQR:
             self.xs, self.us, self.J, self.J_al = xs, us, J_new, J_al_new
             self.d, self.K_current = None, False
             self.history.append(J_new)
-            if dcost < opt["tol_fun"]:
+            if dcost < tol_fun:
                 self.message = f"cost change {dcost:.3g} < tol_fun"
                 return "converged"
         self.message = f"max_iter = {opt['max_iter']} iterations reached"
@@ -672,6 +837,11 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
     mu_al_max         1e10                    mu is not raised beyond this
     al_decrease       0.25                    "enough": violation <= al_decrease * previous violation
     al_max_outer      20                      AL outer iterations; then status ``"infeasible"``
+    al_tol_init       1.0                     inner tolerances of the first AL outer iteration:
+                                              tol_grad and tol_fun times al_tol_init (>= 1)
+    al_tol_factor     1.0                     ... multiplied by this after each outer iteration
+                                              (< 1: loose early, tight at the end; the solve only
+                                              stops on an inner solve at tol_grad, tol_fun)
     gains             "plain"                 final K from the OCP's cost ("plain", the policy IPOPT's
                                               gains also give) or with the AL terms ("augmented")
     final_gains       True                    when the last accepted step ended the solve, evaluate
@@ -767,18 +937,27 @@ def _outer_loop(s: _ILQR, info: dict) -> str:
     info.update(al_history=history)
     prev_violation = math.inf
     status = "infeasible"
+    # Inner tolerances: tol_grad and tol_fun times ``scale``, which starts at al_tol_init and is
+    # multiplied by al_tol_factor after each outer iteration until it reaches 1.
+    scale = max(1.0, float(opt["al_tol_init"]))
     for outer in range(1, int(opt["al_max_outer"]) + 1):
         info["outer_iterations"] = outer
-        status = s.inner()
+        status = s.inner(opt["tol_grad"] * scale, opt["tol_fun"] * scale)
         violation = _state_violation(s.ocp, s.xs)
         history.append(violation)
         info["mu_al"] = s.al.mu
         if status != "converged":
             s.message = f"AL outer iteration {outer}: {s.message}"
             return status
-        if violation <= opt["state_tol"]:
+        if violation <= opt["state_tol"] and scale == 1.0:
             s.message = f"{s.message}; state bounds met to {violation:.2g} after {outer} AL iteration(s)"
             return "converged"
+        scale = max(1.0, scale * float(opt["al_tol_factor"]))
+        if violation <= opt["state_tol"]:
+            # Feasible at a loose tolerance: finish the inner solve at the tight one, with the
+            # same multipliers (the stop is then the same test as without the schedule).
+            scale = 1.0
+            continue
         s.al.update(s.xs)
         if violation > opt["al_decrease"] * prev_violation:
             s.al.mu = min(s.al.mu * opt["mu_al_factor"], opt["mu_al_max"])

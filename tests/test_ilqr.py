@@ -165,6 +165,51 @@ def test_backward_pass_public_helper():
     assert backward_pass(d, us, ocp.u_min, ocp.u_max, reg=1e6) is not None
 
 
+def _random_derivatives(rng, T, nx, nu, curvature):
+    from infoctl.ocp import Derivatives
+
+    def sym(n, scale):
+        M = rng.standard_normal((T, n, n))
+        return scale * (M + M.transpose(0, 2, 1)) / 2
+
+    return Derivatives(
+        fx=np.eye(nx) + 0.2 * rng.standard_normal((T, nx, nx)),
+        fu=0.5 * rng.standard_normal((T, nx, nu)),
+        l=np.zeros(T),
+        lx=rng.standard_normal((T, nx)),
+        lu=rng.standard_normal((T, nu)),
+        lxx=sym(nx, 0.5) + 2.0 * np.eye(nx),
+        luu=sym(nu, 0.3) + curvature * np.eye(nu),
+        lux=0.3 * rng.standard_normal((T, nu, nx)),
+        h=0.0,
+        hx=rng.standard_normal(nx),
+        hxx=np.eye(nx),
+    )
+
+
+@pytest.mark.parametrize("nu", [1, 2])
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_backward_pass_equals_the_python_recursion(nu, seed):
+    """The compiled recursion (one CasADi Function) against the Python loop with its box-QP:
+    the same steps, gains and expected decrease, and the same failures, with and without bounds,
+    indefinite Quu (nu = 1: the box-QP's all-clamped case) and warm starts."""
+    rng = np.random.default_rng(seed)
+    T, nx = 25, 3
+    for curvature in (1.5, 0.2, -0.5):
+        d = _random_derivatives(rng, T, nx, nu, curvature)
+        us = rng.uniform(-1, 1, (T, nu))
+        for lo, hi in ((-np.inf, np.inf), (-1.2, 1.2), (-0.3, 0.8)):
+            u_min, u_max = np.full(nu, lo), np.full(nu, hi)
+            for reg in (0.0, 0.05, 2.0):
+                for warm in (None, rng.uniform(-2, 2, (T, nu))):
+                    ref = backward_pass(d, us, u_min, u_max, reg, warm, compiled=False)
+                    got = backward_pass(d, us, u_min, u_max, reg, warm)
+                    assert (ref is None) == (got is None)
+                    if ref is not None:
+                        for a, b in zip(got, ref, strict=True):
+                            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1, np.abs(b).max()))
+
+
 # ------------------------------------------------------------------------------------ input bounds
 
 
