@@ -33,20 +33,35 @@ Objects
 -------
 All four objects are in the file at the same place; :class:`FingerPlant` enables the collisions of
 the selected one only (the others are disabled and drawn transparent). Contacts use elliptic
-friction cones (so the normal stiffness does not depend on the friction coefficient),
-``solimp = (0.5, 0.5, 0.001)`` (constant impedance: a linear spring) and direct
-``solref = (-k, -b)``; the object geoms have ``priority = 1`` so their parameters, not the
-fingertip's, define each contact. The effective normal stiffness at the fingertip (N/m; measured
-at a static 2.3 N push, it includes the fingertip skin's compliance) is about ``20.5 * k``.
+friction cones (so the normal stiffness does not depend on the friction coefficient), direct
+``solref = (-k, -b)`` and a constant impedance ``solimp = (0.05, 0.05, 0.001)``; the object geoms
+have ``priority = 1`` so their parameters, not the fingertip's, define each contact.
 
-=========  ===============================  ==========  ===========  =======  ==========
-object     shape (top at the tip at x0)     solref k    solref b     mu       k_eff N/m
-=========  ===============================  ==========  ===========  =======  ==========
-tumbler    capsule r=35 mm along y, smooth  146         6            0.25     ~3000
-sponge     box 60 x 120 x 40 mm             7.3         8 (damped)   1.0      ~150
-papercup   capsule r=40 mm along y          34          1 (springy)  0.5      ~700
-bumpycup   capsule r=35 mm, 20 ridges       98          6            0.25     ~2000
-=========  ===============================  ==========  ===========  =======  ==========
+Why this impedance: a MuJoCo soft contact's acceleration is the mix ``a1 = (1 - d) a0 + d a_ref``
+of the unconstrained acceleration ``a0`` (which carries the actuator torque) and the reference
+``a_ref = -b v - k r`` (penetration r, its rate v), so the fraction d of the contact force
+follows the applied torque rather than the state. With ``d = 0.5`` (a first version) half of it
+did: at a given state the pressure depended on the input, and the GP ``y = g(x, theta)`` fitted
+0.67-0.70 N of noise on P (sensor noise: 0.02 N). With ``d = 0.05`` the force is, to 95 %, the
+spring-damper reaction to the indentation and its rate, a function of the state. The fingertip
+is soft, like the BioTac's elastomer skin over fluid: ``k`` is set for a stiffness felt at the tip
+(skin in series with the object, chosen) of about 800 (tumbler), 130 (sponge), 400 (paper cup) and
+650 N/m per contact (bumpy cup), ``k = k_eff d (1 - d) / 5.125 * 6`` (the factor measured), and
+``b = 2 zeta sqrt(k)`` with damping ratios zeta = 1, 3 (damped), 0.3 (springy), 1.
+
+=========  ===============================  =========  =========  =====
+object     shape (top at the tip at x0)     solref k   solref b   mu
+=========  ===============================  =========  =========  =====
+tumbler    capsule r=35 mm along y, smooth  44.5       13.3       0.25
+sponge     box 60 x 120 x 40 mm             7.23       16.1       1.0
+papercup   capsule r=40 mm along y          22.2       2.83       0.5
+bumpycup   capsule r=35 mm, 20 ridges       36.1       12.0       0.25
+=========  ===============================  =========  =========  =====
+
+Measured with constant ``u = [0.2, 0]`` for 1 s from ``x0`` (noise-free): q3 advances by 0.043
+(tumbler), 0.069 (sponge, still creeping), 0.084 (paper cup) and 0.025 rad (bumpy cup, whose tip
+rests on two or three ridges at once, each a contact of its own) at P = 2.09, 1.46, 1.91 and
+2.19 N: an indentation of 2-8 mm, 0.02-0.09 rad of q3, over which P rises smoothly.
 
 The bumpy cup's ridges are capsules of radius 1.5 mm along x (across the rubbing direction), every
 5 mm in y, whose tops are at the tip at x0 and stand 1 mm above the cup's surface.
@@ -59,9 +74,10 @@ over the tip's contacts. With ``Fn = F_z`` (normal: the push axis), ``Ft = |(F_x
 (tangential) and means over the 10 physics steps of one control step (``<.>``):
 
 - ``P = <Fn>`` (N): pressure.
-- ``K = <Fn> / (1000 <d> + 0.5)`` (N/mm): stiffness proxy, force per mm of indentation; the 0.5 mm
-  offset (the order of the skin's own indentation) keeps it finite at first touch. Soft objects
-  give small K, rigid ones large.
+- ``K = <Fn> / (1000 <d> + 2)`` (N/mm): stiffness proxy, force per mm of indentation; the 2 mm
+  offset keeps it finite at first touch and makes it rise smoothly over the first millimetres
+  of indentation (a smaller offset puts a step into K at the contact onset). Soft objects give
+  small K, stiff ones large.
 - ``R = <Ft s> / (<Fn> + 0.05)`` (-): tangential-to-normal ratio while sliding, ``s = 1`` when the
   tip centre's horizontal speed exceeds ``V_SLIDE = 2`` mm/s (about |qdot4| > 0.02 rad/s) and 0
   otherwise; while rubbing it approaches the friction coefficient, ridges raise it (the tilted
@@ -74,8 +90,9 @@ over the tip's contacts. With ``Fn = F_z`` (normal: the push axis), ``Ft = |(F_x
 All three are exactly 0 without contact. Measurement noise ``y = y_true + N(0, diag(noise_std^2))``
 with ``noise_std = (0.02 N, 0.02 N/mm, 0.01)`` by default, drawn from the passed
 ``numpy.random.Generator`` (no draws when ``rng`` is None). Typical magnitudes under pushing with
-``u3 ~ 0.2``: P 1.5-3 N; K about 2 (tumbler, bumpy cup), 0.6 (paper cup), 0.2-0.7 (sponge); R while
-rubbing 0.25 (tumbler), 0.33 +- 0.09 (bumpy cup), 0.2-0.5 (paper cup), 0.97 (sponge).
+``u = [0.2, 0]`` held for 1 s: P 1.5-2.2 N; K 0.36 (tumbler), 0.52 (bumpy cup), 0.20 (paper cup),
+0.18 (sponge); R while rubbing with ``u = [0.2, 0.3]``: 0.24 (tumbler), 0.33 (bumpy cup), 0.32
+(paper cup), 0.97 (sponge).
 
 Timing of ``ys`` in :meth:`FingerPlant.execute`: ``ys[t]`` for ``t >= 1`` is the window of the 10
 physics steps that lead from ``x[t-1]`` to ``x[t]`` (the window ends at ``x[t]``). ``ys[0]`` is a
@@ -116,7 +133,7 @@ NOISE_STD = (0.02, 0.02, 0.01)
 #: Tip speed (m/s) above which the tip counts as sliding for R (see the module docstring).
 V_SLIDE = 0.002
 #: Offsets that keep K and R finite at first touch (see the module docstring).
-PEN_OFFSET_MM = 0.5
+PEN_OFFSET_MM = 2.0
 FN_OFFSET = 0.05
 DEFAULT_XML = Path(__file__).resolve().parent.parent / "models" / "finger.xml"
 
@@ -127,14 +144,14 @@ _Q3_0 = float(X0[0])
 #: Tip's lowest point at x0: every object's top surface is placed here.
 _XT = _L * np.cos(_Q3_0)
 _ZT = _H - _L * np.sin(_Q3_0) - _TIP_R
-_SOLIMP = "0.5 0.5 0.001 0.5 2"
+_SOLIMP = "0.05 0.05 0.001 0.5 2"
 
 #: Contact parameters per object: solref (-k, -b) and sliding friction (see the table above).
 OBJECTS: dict[str, dict[str, float]] = {
-    "tumbler": {"k": 146.0, "b": 6.0, "mu": 0.25},
-    "sponge": {"k": 7.3, "b": 8.0, "mu": 1.0},
-    "papercup": {"k": 34.0, "b": 1.0, "mu": 0.5},
-    "bumpycup": {"k": 98.0, "b": 6.0, "mu": 0.25},
+    "tumbler": {"k": 44.5, "b": 13.3, "mu": 0.25},
+    "sponge": {"k": 7.23, "b": 16.1, "mu": 1.0},
+    "papercup": {"k": 22.2, "b": 2.83, "mu": 0.5},
+    "bumpycup": {"k": 36.1, "b": 12.0, "mu": 0.25},
 }
 _RIDGE_PITCH, _RIDGE_R, _RIDGE_H = 0.005, 0.0015, 0.001
 
@@ -153,23 +170,23 @@ def finger_xml() -> str:
     objs = []
     r_t = 0.035
     objs.append(
-        f"    <!-- tumbler: rigid, smooth glass; k_eff ~3000 N/m, mu 0.25 -->\n"
+        f"    <!-- tumbler: rigid, smooth glass; k_eff ~800 N/m with the skin, mu 0.25 -->\n"
         f'    <geom name="tumbler" type="capsule" pos="{f(_XT)} 0 {f(_ZT - r_t)}" '
         f'euler="1.5707963 0 0" size="{r_t} 0.05" rgba="0.6 0.8 0.9 1" {_contact_attrs("tumbler")}/>'
     )
     objs.append(
-        f"    <!-- sponge: soft, damped, high friction; k_eff ~150 N/m, mu 1.0 -->\n"
+        f"    <!-- sponge: soft, damped, high friction; k_eff ~130 N/m, mu 1.0 -->\n"
         f'    <geom name="sponge" type="box" pos="{f(_XT)} 0 {f(_ZT - 0.02)}" size="0.03 0.06 0.02" '
         f'rgba="0.9 0.85 0.3 1" {_contact_attrs("sponge")}/>'
     )
     r_p = 0.04
     objs.append(
-        f"    <!-- papercup: compliant, springy wall; k_eff ~700 N/m, mu 0.5 -->\n"
+        f"    <!-- papercup: compliant, springy wall; k_eff ~400 N/m, mu 0.5 -->\n"
         f'    <geom name="papercup" type="capsule" pos="{f(_XT)} 0 {f(_ZT - r_p)}" '
         f'euler="1.5707963 0 0" size="{r_p} 0.05" rgba="0.95 0.95 0.9 1" {_contact_attrs("papercup")}/>'
     )
     objs.append(
-        f"    <!-- bumpycup: stiff, k_eff ~2000 N/m, mu 0.25; ridges every {_RIDGE_PITCH * 1e3:.0f} mm "
+        f"    <!-- bumpycup: stiff, k_eff ~650 N/m per contact, mu 0.25; ridges every {_RIDGE_PITCH * 1e3:.0f} mm "
         f"across the rubbing direction, {_RIDGE_H * 1e3:.0f} mm high -->\n"
         f'    <geom name="bumpycup" type="capsule" pos="{f(_XT)} 0 {f(_ZT - r_t - _RIDGE_H)}" '
         f'euler="1.5707963 0 0" size="{r_t} 0.05" rgba="0.8 0.4 0.4 1" {_contact_attrs("bumpycup")}/>'
