@@ -21,6 +21,16 @@ where ``c_a e_ai = alpha_a^2 det(Sigma Ht_a^{-1} + I)^{-1/2} exp(-1/2 (theta_i -
 the L distinct training thetas (one per object) and expanded. These belief factors are the
 parameter vector ``p`` of the CasADi Functions, so one symbolic graph serves every belief.
 
+Parameter layout (:meth:`InformationModel.pack`). Only the blocks ``W_ab`` with a <= b are used
+(``W`` is symmetric). With ``E`` the (N, L) theta indicator, the mean part is
+``Wm_ab = B_a Q_ab B_b^T - v_a v_b^T`` with ``B_a = P^T diag(beta_a) E`` (G, L), and the
+epistemic part is zero for a != b, so an off-diagonal block has rank <= r = L + 1:
+``W_ab = U_ab R_b^T`` with ``U_ab = [B_a Q_ab, -v_a]`` and ``R_b = [B_b, v_b]`` (G, r). When
+``2 r < G`` (``InformationModel.lowrank``; the arm: r = 4, G = 225) p holds the diagonal blocks
+and these factors, and ``Phi_ab = sum1((U_ab^T k_a) o (R_b^T k_b))`` costs two (r, G) x (G, T)
+products instead of a (G, G) x (G, T) one; otherwise it holds the dense blocks a < b. For the
+arm p shrinks from 4 G^2 to 2 G^2 + 3 G r numbers (every CasADi call copies p).
+
 The trace term ``Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa)`` needs the entries of
 ``(K_a + sigma_a^2 I)^{-1}``; they are formed once per GP by Cholesky solves against I.
 
@@ -135,8 +145,10 @@ def _logdet_entries(A) -> ca.MX:
 class BeliefFactors:
     """Belief-only factors of the moments (see the module docstring).
 
-    Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds their sum ``W``); ``v`` (n,); ``V`` (n, dtheta) (C^T = Kx^T V);
-    ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta) Cholesky factor of Sigma.
+    Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds blocks of their sum ``W``); ``v`` (n,);
+    ``V`` (n, dtheta) (C^T = Kx^T V); ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta)
+    Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a < b and ``R`` (dy, G, r): the factors
+    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring).
     """
 
     mu: np.ndarray
@@ -147,6 +159,8 @@ class BeliefFactors:
     v: np.ndarray
     V: np.ndarray
     Vh: np.ndarray
+    U: dict | None = None
+    R: np.ndarray | None = None
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -170,6 +184,8 @@ class InformationModel:
 
     Args:
         gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
+        lowrank: the layout of the off-diagonal blocks in p (module docstring); None: low rank
+            when ``2 (L + 1) < G``.
 
     Attributes:
         G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
@@ -180,7 +196,7 @@ class InformationModel:
         mi_fn: CasADi Function ``(x, p) -> I``.
     """
 
-    def __init__(self, gp: GaussianProcess) -> None:
+    def __init__(self, gp: GaussianProcess, lowrank: bool | None = None) -> None:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
         X, Theta, self.beta, self.Kinv = _moment_inputs(gp)
@@ -197,7 +213,19 @@ class InformationModel:
         self.ellt = gp.lengthscales[:, self.dx :]
         self.diag_const = gp.signal_std**2 + gp.noise_std**2
         n, dt = self.n, self.dtheta
-        self._sizes = [("W", n * n), ("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
+        dy, G = self.dy, self.G
+        self.pairs = [(a, b) for a in range(dy) for b in range(a + 1, dy)]
+        self.rank = self.L + 1
+        self.lowrank = bool(self.pairs) and (2 * self.rank < G if lowrank is None else bool(lowrank))
+        # (N, L) theta indicator; B_a = P^T diag(beta_a) E (G, L) does not depend on the belief.
+        E = np.zeros((N, self.L))
+        E[np.arange(N), self.ti] = 1.0
+        self._B = np.stack([self._P.T @ (self.beta[a][:, None] * E) for a in range(dy)])
+        off = ("U", len(self.pairs) * G * self.rank) if self.lowrank else ("Wo", len(self.pairs) * G * G)
+        self._sizes = [("Wd", dy * G * G), off]
+        if self.lowrank:
+            self._sizes.append(("R", dy * G * self.rank))
+        self._sizes += [("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
         self.n_params = sum(s for _, s in self._sizes)
         x = ca.MX.sym("x", self.dx)
         p = ca.MX.sym("p", self.n_params)
@@ -252,7 +280,14 @@ class InformationModel:
         Wm = 0.5 * (Wm + Wm.T)
         We = 0.5 * (We + We.T)
         Vh = solve_triangular(Ls, V.T, lower=True).T  # V Ls^{-T}
-        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh)
+        U, R = None, None
+        if self.lowrank:
+            R = np.stack([np.column_stack([self._B[a], v[a * G : (a + 1) * G]]) for a in range(dy)])
+            U = {
+                (a, b): np.column_stack([self._B[a] @ self._Q(a, b, mu, Sigma, Ls), -v[a * G : (a + 1) * G]])
+                for a, b in self.pairs
+            }
+        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R)
 
     def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
         """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
@@ -273,17 +308,55 @@ class InformationModel:
         return gp.signal_std[a] ** 2 * gp.signal_std[b] ** 2 * np.exp(-0.5 * logdet - 0.5 * e1 - 0.5 * e2)
 
     def pack(self, fac: BeliefFactors) -> np.ndarray:
-        """The parameter vector p (n_params,) of the CasADi Functions (column-major blocks)."""
-        return np.concatenate([(fac.Wm + fac.We).ravel("F"), fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")])
+        """The parameter vector p (n_params,) of the CasADi Functions (column-major blocks, in
+        the order of ``_sizes``: diagonal blocks W_aa, then the off-diagonal blocks W_ab (a < b)
+        as the factors U_ab and R_a (``lowrank``) or dense, then v, Vh, Ls)."""
+        W = fac.Wm + fac.We
+        G = self.G
+
+        def blk(a, b):
+            return W[a * G : (a + 1) * G, b * G : (b + 1) * G].ravel("F")
+
+        parts = [blk(a, a) for a in range(self.dy)]
+        if self.lowrank:
+            if fac.U is None or fac.R is None:
+                raise ValueError("pack: the factors lack U, R (made by another InformationModel?)")
+            parts += [fac.U[ab].ravel("F") for ab in self.pairs]
+            parts += [fac.R[a].ravel("F") for a in range(self.dy)]
+        else:
+            parts += [blk(a, b) for a, b in self.pairs]
+        parts += [fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")]
+        return np.concatenate(parts)
 
     def _unpack(self, p):
+        """Symbolic pieces of p: ``Wd`` [W_aa (G, G)], ``Wo`` {(a, b): W_ab} (dense layout) or ``U``
+        {(a, b): U_ab (G, r)} and ``R`` [R_a (G, r)] (low-rank layout), ``v`` (n, 1), ``Vh``
+        (n, dtheta), ``Ls``."""
         out, k = {}, 0
-        n, dt = self.n, self.dtheta
-        shapes = {"W": (n, n), "v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}
+        n, dt, G, r, dy = self.n, self.dtheta, self.G, self.rank, self.dy
         for name, size in self._sizes:
-            out[name] = ca.reshape(p[k : k + size], *shapes[name])
+            seg = p[k : k + size]
             k += size
+            if name == "Wd":
+                out[name] = [ca.reshape(seg[a * G * G : (a + 1) * G * G], G, G) for a in range(dy)]
+            elif name in ("Wo", "U"):
+                c = G if name == "Wo" else r
+                out[name] = {
+                    ab: ca.reshape(seg[i * G * c : (i + 1) * G * c], G, c) for i, ab in enumerate(self.pairs)
+                }
+            elif name == "R":
+                out[name] = [ca.reshape(seg[a * G * r : (a + 1) * G * r], G, r) for a in range(dy)]
+            else:
+                out[name] = ca.reshape(seg, *{"v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}[name])
         return out
+
+    def _block(self, q, a: int, b: int):
+        """W_ab (G, G) from the unpacked p (dense; for the few-sample trajectory moments)."""
+        if a == b:
+            return q["Wd"][a]
+        if a > b:
+            return self._block(q, b, a).T
+        return ca.mtimes(q["U"][(a, b)], q["R"][b].T) if self.lowrank else q["Wo"][(a, b)]
 
     # ------------------------------------------------------------------ symbolic graph
     def _kx_sym(self, a: int, x):
@@ -315,17 +388,19 @@ class InformationModel:
         q = self._unpack(p)
         dy, G = self.dy, self.G
         K = [self._kx_sym(a, X) for a in range(dy)]
-        W = q["W"]
         m = [ca.mtimes(q["v"][a * G : (a + 1) * G].T, K[a]) for a in range(dy)]
         ChT = [ca.mtimes(q["Vh"][a * G : (a + 1) * G, :].T, K[a]) for a in range(dy)]
         Phi = [[None] * dy for _ in range(dy)]
         S = [[None] * dy for _ in range(dy)]
         for a in range(dy):
             for b in range(a, dy):
-                Wab = W[a * G : (a + 1) * G, b * G : (b + 1) * G]
-                ph = ca.sum1(K[a] * blas.mtimes(Wab, K[b]))
                 if a == b:
-                    ph = ph + float(self.diag_const[a])
+                    ph = ca.sum1(K[a] * blas.mtimes(q["Wd"][a], K[a])) + float(self.diag_const[a])
+                elif self.lowrank:
+                    # W_ab = U_ab R_b^T: two skinny products, an (r, T) elementwise product
+                    ph = ca.sum1(ca.mtimes(q["U"][(a, b)].T, K[a]) * ca.mtimes(q["R"][b].T, K[b]))
+                else:
+                    ph = ca.sum1(K[a] * blas.mtimes(q["Wo"][(a, b)], K[b]))
                 Phi[a][b] = Phi[b][a] = ph
                 S[a][b] = S[b][a] = ph - ca.sum1(ChT[a] * ChT[b])
         return {"m": m, "Phi": Phi, "ChT": ChT, "S": S, "Ls": q["Ls"]}
@@ -387,7 +462,8 @@ class InformationModel:
         M = ca.mtimes(Kbig.T, q["v"])
         Cn = ca.mtimes(q["Ls"], ca.mtimes(Kbig.T, q["Vh"]).T)
         Se = ca.mtimes(Kbig.T, ca.mtimes(We, Kbig))
-        S = ca.mtimes(Kbig.T, ca.mtimes(q["W"], Kbig)) - Se
+        W = ca.vertcat(*[ca.horzcat(*[self._block(q, a, b) for b in range(dy)]) for a in range(dy)])
+        S = ca.mtimes(Kbig.T, ca.mtimes(W, Kbig)) - Se
         noise = np.tile(self.gp.noise_std**2, nt)
         sig2 = self.gp.signal_std**2
         if form == "exact":

@@ -45,6 +45,35 @@ def test_moments_and_mi_vs_naive(seed, dy, dtheta):
     np.testing.assert_allclose(np.ravel(row), per, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.parametrize("dy", [2, 3])
+def test_low_rank_and_dense_layouts_of_p_agree(dy):
+    """The off-diagonal blocks W_ab = U_ab R_b^T (low-rank p) against the dense blocks and the
+    naive formulas: moments, MI and the trajectory moments (which rebuild the full W)."""
+    from infoctl.information import InformationModel
+
+    gp = small_gp(4, dy, 1)
+    mu, Sig = np.array([0.1]), np.array([[0.3]])
+    models = [InformationModel(gp, lowrank=True), InformationModel(gp, lowrank=False)]
+    assert models[0].lowrank and not models[1].lowrank
+    assert models[0].n_params <= models[1].n_params
+    xs = np.random.default_rng(4).uniform(-1, 1, (4, 2))
+    outs = []
+    for m in models:
+        fac = m.factors(mu, Sig)
+        p = m.pack(fac)
+        mom = [np.concatenate([np.ravel(a) for a in m.moments_fn(x, p)]) for x in xs]
+        traj = [np.ravel(a) for a in m.trajectory_fn(4)(xs.T, p, fac.We)]
+        outs.append((np.array(mom), traj))
+    np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-11, atol=1e-12)
+    for a, b in zip(outs[0][1], outs[1][1], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12)
+    for x, row in zip(xs, outs[0][0], strict=True):
+        mn, Pn, Cn = moments_naive(gp, x, mu, Sig)
+        np.testing.assert_allclose(row[:dy], mn, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(row[dy : dy + dy * dy], np.ravel(Pn, "F"), rtol=1e-9, atol=1e-10)
+        assert abs(row[-1] - mutual_information_naive(gp, x, mu, Sig)) < 1e-9
+
+
 def test_mi_gradient_hessian_vs_fd_of_naive():
     from infoctl.bench import _mi_derivative_fn, naive_mi_derivatives
 
