@@ -398,7 +398,7 @@ class InformationModel:
                     ph = ca.sum1(K[a] * blas.mtimes(q["Wd"][a], K[a])) + float(self.diag_const[a])
                 elif self.lowrank:
                     # W_ab = U_ab R_b^T: two skinny products, an (r, T) elementwise product
-                    ph = ca.sum1(ca.mtimes(q["U"][(a, b)].T, K[a]) * ca.mtimes(q["R"][b].T, K[b]))
+                    ph = ca.sum1(blas.mtimes(q["U"][(a, b)].T, K[a]) * blas.mtimes(q["R"][b].T, K[b]))
                 else:
                     ph = ca.sum1(K[a] * blas.mtimes(q["Wo"][(a, b)], K[b]))
                 Phi[a][b] = Phi[b][a] = ph
