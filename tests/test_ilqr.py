@@ -286,14 +286,17 @@ def _reach(x, u):
     return 0.5 * (x[0] - 2.0) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u[0] ** 2
 
 
-def test_state_bounds_augmented_lagrangian():
+@pytest.mark.parametrize("schedule", [(300.0, 0.1), (1.0, 1.0)])
+def test_state_bounds_augmented_lagrangian(schedule):
+    """With the default loose-early inner tolerances and with every inner solve tight."""
+    al = {"al_tol_init": schedule[0], "al_tol_factor": schedule[1]}
     T = 30
     lo, hi = [-np.pi / 2, -np.inf], [np.pi / 2, np.inf]
     kw = dict(T=T, running=_reach, x0=(-np.pi / 2, 0.0), umax=5.0)  # x0 sits on the lower bound
     free = solve_ilqr(double_integrator(**kw), np.full((T, 1), 3.0))
     assert free.x[:, 0].max() > np.pi / 2 + 0.1, "the unconstrained optimum must leave the box"
     ocp = double_integrator(**kw, x_min=lo, x_max=hi)
-    sol = solve_ilqr(ocp, np.full((T, 1), 3.0))
+    sol = solve_ilqr(ocp, np.full((T, 1), 3.0), **al)
     assert sol.status == "converged", sol.message
     assert sol.constraint_violation <= 1e-3
     assert sol.x[1:, 0].max() <= np.pi / 2 + 1e-3 and sol.x[1:, 0].min() >= -np.pi / 2 - 1e-3
