@@ -327,9 +327,10 @@ def backward_pass(
         k_warm: (T, nu) warm start of the box-QP at each stage (e.g. the previous iteration's ``k``);
             default: the step just computed for stage t+1 (zeros at T-1).
         compiled: first try the recursion as one compiled CasADi Function
-            (:func:`_backward_function`, about 10 times faster than the Python loop); it covers
-            every stage with nu = 1 and, with nu > 1, passes where no stage needs the box-QP;
-            otherwise (or with ``compiled=False``) the Python recursion below runs.
+            (:func:`_backward_function`, about 10 times faster than the Python loop); it is the
+            whole pass with nu = 1 (its result, or its failure, is returned) and, with nu > 1,
+            covers passes where no stage needs the box-QP; otherwise (or with
+            ``compiled=False``) the Python recursion below runs.
 
     Returns:
         ``(k (T, nu), K (T, nu, nx), dV (2,))``, with the rows of ``K[t]`` of inputs clamped at a bound set
@@ -344,7 +345,9 @@ def backward_pass(
     if compiled:
         with np.errstate(all="ignore"):
             res = _backward_fast(d, us, u_min, u_max, reg, k_warm)
-        if res is not None:
+        # With nu = 1 the compiled pass is the whole algorithm (box-QP included): its failure is
+        # the Python recursion's failure too, so that is not run again.
+        if res is not None or nu == 1:
             return res
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
     k = np.zeros((T, nu))
