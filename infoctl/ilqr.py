@@ -480,33 +480,57 @@ def _forward_function(ocp: OCP) -> ca.Function:
 
     ``fw(x0 (nx,), U (nu, T), X (nx, T), k (nu, T), Kv (nu*nx, T), alpha, p, u_min, u_max)
     -> (X_new[1..T] (nx, T), U_new (nu, T))`` with ``Kv[:, t]`` the column-major ``K[t]``.
+
+    The step is built on the entries of p the dynamics read (found by CasADi's sparsity
+    analysis; for the info-energy OCP one or a few dynamics parameters out of ~1e5 belief
+    factors), expanded to SX, and mapped over t by ``mapaccum``: building costs the same for any
+    T, and no copy of p per step is made. When the dynamics read most of p, the step takes the
+    whole p and is unrolled instead (``mapaccum`` would copy p T times).
     """
 
     def make() -> ca.Function:
-        nx, nu, npar = ocp.nx, ocp.nu, ocp.np
+        nx, nu, npar, T = ocp.nx, ocp.nu, ocp.np, ocp.horizon
+        sym = type(ocp.symbols[0])
+        xs_, us_, ps_ = sym.sym("x", nx), sym.sym("u", nu), sym.sym("p", npar)
+        dep = sorted(set(ca.jacobian_sparsity(ocp.f(xs_, us_, ps_), ps_).get_col())) if npar else []
+        small = len(dep) <= npar // 2
         x, ur, xr = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("xref", nx)
         k, Kv, alpha = ca.MX.sym("k", nu), ca.MX.sym("K", nu * nx), ca.MX.sym("alpha")
-        p, lo, hi = ca.MX.sym("p", npar), ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
+        lo, hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
+        if small:
+            p = ca.MX.sym("p_used", len(dep))
+            pfull = ca.MX(npar, 1)
+            if dep:
+                pfull[dep] = p
+        else:
+            p = pfull = ca.MX.sym("p", npar)
         un = ca.fmin(ca.fmax(ur + alpha * k + ca.reshape(Kv, nu, nx) @ (x - xr), lo), hi)
-        step = ca.Function("ilqr_step", [x, ur, xr, k, Kv, alpha, p, lo, hi], [ocp.f(x, un, p), un])
+        step = ca.Function("ilqr_step", [x, ur, xr, k, Kv, alpha, p, lo, hi], [ocp.f(x, un, pfull), un])
         try:
             # SX evaluation avoids MX's per-node overhead on the small models we roll out.
             step = step.expand()
         except RuntimeError:
             pass
-        # One C-level loop over t per rollout instead of T Python calls into CasADi. Unrolled
-        # rather than mapaccum: mapaccum would copy p (up to ~1e6 belief factors) T times.
-        T = ocp.horizon
         X0, U, X = ca.MX.sym("x0", nx), ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
         k_, K_ = ca.MX.sym("k", nu, T), ca.MX.sym("K", nu * nx, T)
-        xc, xs, us = X0, [], []
-        for t in range(T):
-            xc, un = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], alpha, p, lo, hi)
-            xs.append(xc)
-            us.append(un)
-        return ca.Function(
-            "ilqr_forward", [X0, U, X, k_, K_, alpha, p, lo, hi], [ca.horzcat(*xs), ca.horzcat(*us)]
-        )
+        A, P = ca.MX.sym("alpha"), ca.MX.sym("p", npar)
+        Lo, Hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
+        if small:
+            acc = step.mapaccum("ilqr_rollout", T)
+            ones = ca.DM.ones(1, T)
+            pu = P[dep] if dep else ca.MX(0, 1)
+            xs, us = acc(
+                X0, U, X, k_, K_, A * ones, ca.repmat(pu, 1, T), ca.repmat(Lo, 1, T), ca.repmat(Hi, 1, T)
+            )
+        else:
+            # One C-level loop over t per rollout instead of T Python calls into CasADi.
+            xc, xl, ul = X0, [], []
+            for t in range(T):
+                xc, u_t = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], A, P, Lo, Hi)
+                xl.append(xc)
+                ul.append(u_t)
+            xs, us = ca.horzcat(*xl), ca.horzcat(*ul)
+        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, P, Lo, Hi], [xs, us])
 
     return ocp._mapped("ilqr_forward", make)
 

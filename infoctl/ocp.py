@@ -330,8 +330,10 @@ class OCP:
             )
             Xi, Ui = type(x).sym("X", nx, T), type(x).sym("U", nu, T)
             Zi = ca.vertcat(Xi, Ui)
-            lrow_xu = ca.Function("lbatch_xu", [Xi, Ui, p], [lrow(Zi, p)])
-            lh_xu = ca.Function("lhess_batch_xu", [Xi, Ui, p], lh(Zi, p))
+            # inlined (always_inline): one Function per call, not a wrapper calling another
+            # (each Function call copies its inputs, p included)
+            lrow_xu = ca.Function("lbatch_xu", [Xi, Ui, p], lrow.call([Zi, p], True, False))
+            lh_xu = ca.Function("lhess_batch_xu", [Xi, Ui, p], lh.call([Zi, p], True, False))
             return lrow_xu, lh_xu
 
         return self._mapped("batch_functions", make)
