@@ -8,8 +8,11 @@ measured in the same run:
    scheme) against the naive reference :mod:`infoctl.reference` (the formulas as written, Lambda
    rebuilt per state), whose gradient and Hessian are central finite differences of the naive MI
    (2 dx^2 + 1 evaluations per state; the naive code has no derivatives of its own).
-2. A whole iLQR plan and a whole IPOPT plan of Experiment 1, fast path against the per-stage path
-   (``Function.map`` of the per-state graph), with the real-time factor = plan time / (T dt).
+2. A whole iLQR plan and a whole IPOPT plan of Experiment 1 (median of the solves after the first,
+   which builds the Functions and is reported as ``first_call_s``), fast path against the
+   per-stage path (``Function.map`` of the per-state graph), with the real-time factor = plan
+   time / (T dt) and the IPOPT / iLQR time ratio; the iLQR plan time and iterations for each T of
+   the scaling and the ratios to T = 100.
 3. Scaling in T and N (a denser training grid of the arm, GP with the 675-point fit's fixed
    hyper-parameters), the sparse FITC GP (:mod:`infoctl.sparse_gp`, M = 300) at N = 2028 (MI
    against the full GP along its plan) and N = 10092 (plan time against the N = 675 full plan;
@@ -236,8 +239,10 @@ def _plan(scenario, solver: str, reps: int) -> dict:
     t0 = time.perf_counter()
     sol = run()  # first solve includes building (and caching) the Functions / the NLP
     first = time.perf_counter() - t0
-    times = [sol.wall_time_s]
-    for _ in range(reps - 1):
+    # plan_s: median over `reps` solves after the first (a plan of the recognition loop reuses
+    # the built Functions); the first solve is first_call_s.
+    times = []
+    for _ in range(max(1, reps)):
         sol = run()
         times.append(sol.wall_time_s)
     t = float(statistics.median(times))
@@ -292,9 +297,9 @@ def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scena
     }
 
     plans = {}
-    # IPOPT's NLP always uses the per-stage running cost (shooting.py); quick mode skips it.
-    for solver in ("ilqr",) if quick else ("ilqr", "ipopt"):
-        plans[solver] = {"fast": _plan(s, solver, 1 if quick else 3)}
+    for solver in ("ilqr", "ipopt"):
+        plans[solver] = {"fast": _plan(s, solver, 3 if quick else 5)}
+    plans["ipopt_vs_ilqr"] = plans["ipopt"]["fast"]["plan_s"] / plans["ilqr"]["fast"]["plan_s"]
     if not quick:
         _detach(s)
         for solver in ("ilqr",):
@@ -311,9 +316,12 @@ def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scena
         sT = _with_horizon(s, Tn)
         attach_trajectory_path(sT, check=False)
         row = {"N": s.gp.N, "T": Tn, **_derivs_time(sT, reps)}
-        if not quick:
-            row["ilqr_plan_s"] = _plan(sT, "ilqr", 1)["plan_s"]
+        pl = _plan(sT, "ilqr", 1)
+        row.update(ilqr_plan_s=pl["plan_s"], ilqr_iterations=pl["iterations"], ilqr_status=pl["status"])
         scal.append(row)
+    by_T = {r["T"]: r["ilqr_plan_s"] for r in scal}
+    if 100 in by_T:
+        out["plan_time_vs_T100"] = {str(Tn): by_T[Tn] / by_T[100] for Tn in by_T}
     if not quick:
         gp2 = _dense_gp(s, 26)  # 26 x 26 x 3 = 2028 training points
         s2 = _with_horizon(s, T, gp=gp2)
@@ -354,16 +362,22 @@ def format_bench(result: dict) -> str:
         f"{'plan':<20}{'time':>10}{'RTF':>8}{'iters':>7}{'status':>16}{'per-stage':>12}{'ratio':>8}",
     ]
     for solver, d in result["plans"].items():
+        if not isinstance(d, dict):
+            continue
         f = d["fast"]
         ps = d.get("per_stage")
         lines.append(
             f"{solver:<20}{f['plan_s']:>9.2f}s{f['rtf']:>8.2f}{f['iterations']:>7}{f['status']:>16}"
             + (f"{ps['plan_s']:>11.1f}s{d['speedup']:>7.1f}x" if ps else f"{'-':>12}{'-':>8}")
         )
+    if "ipopt_vs_ilqr" in result["plans"]:
+        lines.append(f"IPOPT plan time / iLQR plan time: {result['plans']['ipopt_vs_ilqr']:.2f}")
     lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}  GP"]
     for r in result["scaling"]:
         plan = f"{r['ilqr_plan_s']:>10.2f}s" if "ilqr_plan_s" in r else f"{'-':>11}"
         note = r.get("gp", "full")
+        if "ilqr_iterations" in r:
+            note += f", {r['ilqr_iterations']} iterations ({r['ilqr_status']})"
         if "plan_vs_full_675" in r:
             note += f", plan {r['plan_vs_full_675']:.2f}x the N = {result['N']} full plan"
         if "mi_vs_full" in r:
@@ -372,6 +386,9 @@ def format_bench(result: dict) -> str:
             f"{'':<12}{r['N']:>6}{r['T']:>6}{r['derivatives_s'] * 1e3:>9.1f}ms{r['costs_s'] * 1e3:>9.1f}ms{plan}"
             f"  {note}"
         )
+    if "plan_time_vs_T100" in result:
+        ratios = ", ".join(f"T = {k}: {v:.2f}" for k, v in result["plan_time_vs_T100"].items())
+        lines.append(f"iLQR plan time relative to T = 100: {ratios}")
     lines += ["", f"peak memory (max RSS): {result['peak_mb']:.0f} MB; bench time {result['total_s']:.1f} s"]
     return "\n".join(lines)
 
