@@ -13,6 +13,10 @@ Notation (as in :mod:`infoctl.ocp`; shapes given everywhere):
 
 iLQR uses first-order dynamics (``fx``, ``fu``; no second derivatives of ``f``) and the exact cost
 gradients and Hessians of :meth:`OCP.derivatives`, evaluated once per iteration by CasADi ``map``.
+The backward pass runs as one compiled CasADi ``mapaccum`` (:func:`_backward_function`; the
+whole algorithm, box-QP included, for one input, and the passes without an active bound for
+more), the Python recursion with :func:`boxqp` otherwise; the closed-loop rollout is one
+``mapaccum`` too (:func:`_forward_function`).
 """
 
 from __future__ import annotations
@@ -895,7 +899,10 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
       converged inner solve, stop if the violation is <= ``state_tol``, else update the multipliers
       ``lam <- max(0, lam + mu g)`` and multiply ``mu`` by ``mu_al_factor`` unless the violation fell
       below ``al_decrease`` times the previous one. The next inner solve starts from the plan and
-      lambda of the last one. ``cost_history`` holds the true J, which may rise between outer
+      lambda of the last one. The inner tolerances start at ``al_tol_init`` times ``tol_grad``,
+      ``tol_fun`` and shrink by ``al_tol_factor`` per outer iteration; a loose inner solve that
+      meets the state bounds is continued at the tight tolerances (same multipliers) before the
+      solve stops, so the stopping test is the same as without the schedule. ``cost_history`` holds the true J, which may rise between outer
       iterations as the plan is pushed into the box.
 
     Returns:
