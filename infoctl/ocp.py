@@ -82,6 +82,32 @@ def _map_used_p(fn: ca.Function, T: int) -> ca.Function:
     return ca.Function(f"{fn.name()}_map", [X, U, P], res)
 
 
+def _depends_on(expr, sym) -> bool:
+    """``casadi.depends_on``, with a graph search first for MX: an expression whose graph does not
+    contain the symbol does not depend on it. (``depends_on`` computes a Jacobian sparsity, which
+    through the BLAS callbacks of :mod:`infoctl.blas` is dense: 4.7 GB for the terminal MI cost
+    at N = 2028.)"""
+    if isinstance(expr, ca.MX) and not any(ca.is_equal(v, sym) for v in ca.symvar(expr)):
+        return False
+    return bool(ca.depends_on(expr, sym))
+
+
+def _hessian(expr, z):
+    """``(H, g)`` of a scalar expression in the column symbol z (as ``casadi.hessian``).
+
+    MX: forward over reverse with the identity as the n seeds (``jtimes``), dense. ``hessian``
+    colours the Hessian's sparsity pattern first, which through the BLAS callbacks of
+    :mod:`infoctl.blas` is dense and huge (4.6 GB and 12 s for the terminal MI cost at N = 2028).
+    """
+    if not isinstance(expr, ca.MX):
+        return ca.hessian(expr, z)
+    g = ca.gradient(expr, z)
+    n = z.numel()
+    if n == 0:
+        return ca.MX(0, 0), g
+    return ca.jtimes(g, z, ca.DM.eye(n)), g
+
+
 def _is_symbol_vector(s) -> bool:
     return isinstance(s, ca.SX | ca.MX) and s.is_column() and s.is_valid_input()
 
@@ -219,7 +245,7 @@ class OCP:
         for nm, e in (("running_cost", running_cost), ("terminal_cost", terminal_cost)):
             if isinstance(e, ca.SX | ca.MX) and e.numel() != 1:
                 raise ValueError(f"{nm}: expected a scalar expression, got shape {e.shape}")
-        if isinstance(terminal_cost, ca.SX | ca.MX) and ca.depends_on(terminal_cost, u):
+        if isinstance(terminal_cost, ca.SX | ca.MX) and _depends_on(terminal_cost, u):
             raise ValueError("terminal_cost: must depend on x (and p) only, not on u")
         self.x0 = _as_bound(x0, self.nx, "x0", 0.0)
         if not np.all(np.isfinite(self.x0)):
@@ -439,13 +465,13 @@ class OCP:
             fj = ca.Function("fjac", [x, u, p], [fx, fu])
             if self.stage_cost_batch is None:
                 z = ca.vertcat(x, u)
-                H, g = ca.hessian(lc, z)
+                H, g = _hessian(lc, z)
                 lh = ca.Function(
                     "lhess",
                     [x, u, p],
                     [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
                 )
-            Hh, gh = ca.hessian(tc, x)
+            Hh, gh = _hessian(tc, x)
             th = ca.Function("thess", [x, p], [tc, gh, Hh])
             T = self.horizon
             if self.stage_cost_batch is not None:
