@@ -26,6 +26,7 @@ import dataclasses
 import resource
 import statistics
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -271,9 +272,62 @@ def _derivs_time(scenario, reps: int) -> dict:
     }
 
 
-def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scenario=None) -> dict:
+def _update_time(scenario, reps: int, obj: str | None = None) -> dict:
+    """One recognition update from the prior (issue 6, item 3): the plan (iLQR, the scenario's
+    options), its execution on the plant with sensor noise, and the belief update, each timed
+    (medians over ``reps`` after one warm-up update that builds the Functions)."""
+    from .belief import update
+    from .recognition import plan
+
+    obj = scenario.names[0] if obj is None else obj
+    plant = scenario.plant(obj)
+    belief = scenario.prior()
+    x0 = np.asarray(scenario.config["planning"]["x0"], float)
+    form = scenario.config["belief"]["form"]
+    phases: dict[str, list[float]] = {"plan_s": [], "execute_s": [], "belief_update_s": []}
+    for k in range(max(1, reps) + 1):
+        rng = np.random.default_rng(k)
+        t0 = time.perf_counter()
+        sol = plan(scenario, belief, 0, "ilqr")
+        t1 = time.perf_counter()
+        xs, _, ys = plant.execute(sol.policy, x0, scenario.horizon, rng)
+        t2 = time.perf_counter()
+        update(scenario.gp, xs, ys, belief.mean, belief.cov, form=form)
+        t3 = time.perf_counter()
+        if k == 0:
+            continue  # warm-up: builds and caches the Functions
+        for key, v in zip(phases, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+            phases[key].append(v)
+    out = {key: float(statistics.median(v)) for key, v in phases.items()}
+    out["total_s"] = sum(out.values())
+    out["rtf"] = out["total_s"] / (scenario.horizon * scenario.dt)
+    out["object"] = obj
+    out["plan_status"] = sol.status
+    out["plan_iterations"] = sol.iterations
+    return out
+
+
+def _finger_bench(path, reps: int) -> dict:
+    """Items (3)-(4) of issue 6 on the finger scenario: derivatives, one iLQR plan and one
+    recognition update (N = 400, dy = 3, dx = 4, nu = 2)."""
+    from . import scenario as scen
+
+    f = scen.load(path)
+    out = {"scenario": str(f.path), "N": f.gp.N, "T": f.horizon, "dt": f.dt}
+    out.update(_derivs_time(f, reps))
+    out["ilqr"] = _plan(f, "ilqr", reps)
+    out["update"] = _update_time(f, reps)
+    return out
+
+
+def run_bench(
+    quick: bool = False, scenario_path: str = "models/arm.toml", scenario=None, finger_path=None
+) -> dict:
     """Run the benchmark; ``quick`` keeps it under a minute (fewer repetitions and sizes, no
-    per-stage baseline plans). Returns a JSON-ready dict (see :func:`format_bench`)."""
+    per-stage baseline plans, no finger). Returns a JSON-ready dict (see :func:`format_bench`).
+
+    The full run also benchmarks the finger scenario (``finger_path``; default ``finger.toml``
+    next to the scenario when it exists; ``False``: skip it)."""
     from . import scenario as scen
 
     s = scenario if scenario is not None else scen.load(scenario_path)
@@ -307,6 +361,7 @@ def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scena
             plans[solver]["speedup"] = plans[solver]["per_stage"]["plan_s"] / plans[solver]["fast"]["plan_s"]
         attach_trajectory_path(s)
     out["plans"] = plans
+    out["update"] = _update_time(s, 1 if quick else 3)
     out["peak_mb_after_plans"] = _peak_mb()
 
     # scaling
@@ -332,6 +387,9 @@ def run_bench(quick: bool = False, scenario_path: str = "models/arm.toml", scena
         scal.append(row)
         scal += _sparse_scaling(s, s2, T, reps, plans["ilqr"]["fast"]["plan_s"])
     out["scaling"] = scal
+    finger = Path(s.path).parent / "finger.toml"
+    if not quick and finger_path is not False and (finger_path or finger.exists()):
+        out["finger"] = _finger_bench(finger_path or finger, 3)
     out["peak_mb"] = _peak_mb()
     out["total_s"] = time.perf_counter() - t_all
     return out
@@ -372,6 +430,30 @@ def format_bench(result: dict) -> str:
         )
     if "ipopt_vs_ilqr" in result["plans"]:
         lines.append(f"IPOPT plan time / iLQR plan time: {result['plans']['ipopt_vs_ilqr']:.2f}")
+
+    def update_line(name, u):
+        return (
+            f"{name:<20}{u['plan_s']:>9.2f}s{u['execute_s']:>10.3f}s{u['belief_update_s']:>10.3f}s"
+            f"{u['total_s']:>9.2f}s{u['rtf']:>7.2f}  ({u['object']}, plan {u['plan_status']}, "
+            f"{u['plan_iterations']} it)"
+        )
+
+    if "update" in result:
+        lines += [
+            "",
+            f"{'recognition update':<20}{'plan':>10}{'execute':>11}{'belief':>11}{'total':>10}{'RTF':>7}",
+            update_line("arm", result["update"]),
+        ]
+        if "finger" in result:
+            lines.append(update_line("finger", result["finger"]["update"]))
+    if "finger" in result:
+        fr = result["finger"]
+        il = fr["ilqr"]
+        lines.append(
+            f"finger (N = {fr['N']}, T = {fr['T']}): derivatives {fr['derivatives_s'] * 1e3:.1f} ms, "
+            f"costs {fr['costs_s'] * 1e3:.1f} ms, iLQR plan {il['plan_s']:.2f} s (RTF {il['rtf']:.2f}, "
+            f"{il['iterations']} iterations, {il['status']})"
+        )
     lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}  GP"]
     for r in result["scaling"]:
         plan = f"{r['ilqr_plan_s']:>10.2f}s" if "ilqr_plan_s" in r else f"{'-':>11}"
