@@ -85,7 +85,7 @@ _COMMON = {
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
-        "ilqr_tol_fun": Field("float", "iLQR stop on relative cost change", **_POS),
+        "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **_POS),
         "ilqr_mu_al": Field(
             "float",
             "initial penalty of iLQR's augmented-Lagrangian state-bound loop",
@@ -93,6 +93,22 @@ _COMMON = {
             strict=True,
             required=False,
             default=1.0,
+        ),
+        "ilqr_al_tol_init": Field(
+            "float",
+            "iLQR's inner tolerances in the first AL outer iteration, times tol_fun and tol_grad",
+            low=1.0,
+            required=False,
+            default=300.0,
+        ),
+        "ilqr_al_tol_factor": Field(
+            "float",
+            "factor on the inner tolerances after each AL outer iteration",
+            low=0.0,
+            strict=True,
+            high=1.0,
+            required=False,
+            default=0.1,
         ),
         "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
     },

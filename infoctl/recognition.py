@@ -118,7 +118,13 @@ def solver_options(scenario: Scenario, solver: str) -> dict:
     """The options a plan of this scenario passes to ``solver`` (from the ``[solver]`` section)."""
     s = scenario.config["solver"]
     if solver == "ilqr":
-        return {"max_iter": s["max_iter"], "tol_fun": s["ilqr_tol_fun"], "mu_al_init": s["ilqr_mu_al"]}
+        return {
+            "max_iter": s["max_iter"],
+            "tol_fun": s["ilqr_tol_fun"],
+            "mu_al_init": s["ilqr_mu_al"],
+            "al_tol_init": s["ilqr_al_tol_init"],
+            "al_tol_factor": s["ilqr_al_tol_factor"],
+        }
     return {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]}
 
 

@@ -167,6 +167,8 @@ LOADER = [
     (("training", "q_range", [1.0, -1.0]), "training.q_range: expected [low, high] with low < high"),
     (("solver", "default", True), "f.toml: solver.default: expected a string, got True"),
     (("gp", "seed", -1), "f.toml: gp.seed: must be >= 0, got -1"),
+    (("solver", "ilqr_al_tol_init", 0.5), "f.toml: solver.ilqr_al_tol_init: must be >= 1, got 0.5"),
+    (("solver", "ilqr_al_tol_factor", 2.0), "f.toml: solver.ilqr_al_tol_factor: must be <= 1, got 2.0"),
     (("planning", "x_min", [-math.inf, -math.nan]), "f.toml: planning.x_min[1]: is NaN"),
     (("controllers", None, None), "f.toml: controllers: missing section"),
     (("arm", None, {}), "f.toml: arm.mass: missing key"),
@@ -739,3 +741,20 @@ def test_api_moments_mi_and_update_shapes(gp, belief):
     for fn, msg in cases:
         with pytest.raises(ValueError, match=msg):
             fn()
+
+
+def test_solver_section_reaches_the_solvers():
+    from types import SimpleNamespace
+
+    from infoctl.recognition import solver_options
+
+    raw = copy.deepcopy(RAWS[0])
+    raw["solver"] |= {"ilqr_al_tol_init": 50.0, "ilqr_al_tol_factor": 0.5}
+    sc = SimpleNamespace(config=validate(raw, "f.toml"))
+    opts = solver_options(sc, "ilqr")
+    assert (opts["al_tol_init"], opts["al_tol_factor"]) == (50.0, 0.5)
+    assert opts["tol_fun"] == raw["solver"]["ilqr_tol_fun"]
+    assert solver_options(sc, "ipopt") == {
+        "max_iter": raw["solver"]["max_iter"],
+        "tol": raw["solver"]["ipopt_tol"],
+    }
