@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from infoctl.finger import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml
+from infoctl.finger import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml, random_inputs
 from infoctl.manifold import descriptor, fit_manifold, most_similar_pair
 from infoctl.sysid import NarxModel, evaluate_fit, record_excitation
 
@@ -170,3 +170,29 @@ def test_rubbing_ratio_is_zero_while_the_tip_sticks():
     _, _, y_pos = FingerPlant("bumpycup").execute(const([0.2, 0.3]), X0, 60, None)
     _, _, y_neg = FingerPlant("bumpycup").execute(const([0.2, -0.3]), X0, 60, None)
     np.testing.assert_allclose(y_pos, y_neg, atol=1e-6)
+
+
+def test_pressure_is_a_function_of_the_state():
+    # The contact impedance of infoctl.finger (0.05) makes the force the spring-damper reaction
+    # of the indentation, not the applied torque: on random trajectories P is explained by a
+    # cubic in the indentation angle plus the speeds to 0.16 N (tumbler) and 0.07 N (paper cup),
+    # 0.28-0.37 N on the creeping sponge and the ridged cup. With impedance 0.5 (the first
+    # version) the same fit left 0.51-0.73 N on every object.
+    resid = {}
+    for o in OBJECTS:
+        rng = np.random.default_rng(0)
+        plant = FingerPlant(o)
+        X, Y = [], []
+        for _ in range(10):
+            us = random_inputs(100, rng)
+            xs, _, ys = plant.execute(lambda t, x, us=us: us[t], X0, 100, None)
+            X.append(xs)
+            Y.append(ys)
+        X, Y = np.concatenate(X), np.concatenate(Y)
+        c = Y[:, 0] > 0.1
+        dq, qd3, qd4 = X[c, 0] - X0[0], X[c, 1], np.abs(X[c, 3])
+        A = np.c_[np.ones(c.sum()), dq, dq**2, dq**3, qd3, qd3 * dq, qd4]
+        r = Y[c, 0] - A @ np.linalg.lstsq(A, Y[c, 0], rcond=None)[0]
+        resid[o] = r.std()
+    assert resid["tumbler"] < 0.25 and resid["papercup"] < 0.25, resid
+    assert max(resid.values()) < 0.45, resid

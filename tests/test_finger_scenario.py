@@ -175,3 +175,29 @@ def test_relative_data_path_resolves_next_to_the_file(tmp_path):
     path.write_text(TOML.read_text())  # data = "finger_data.npz", not next to this copy
     with pytest.raises(ConfigError, match=re.escape(str(tmp_path / "finger_data.npz"))):
         scenario.load(path)
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    """The shipped models/finger.toml as it is (full GP, N = 400), its GP cache in tmp."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("INFOCTL_CACHE", str(tmp_path_factory.mktemp("finger_cache")))
+    yield scenario.load(TOML)
+    mp.undo()
+
+
+def test_first_plan_pushes_and_rubs(shipped):
+    # issue 5: the planned action both pushes (FFJ3) and rubs (FFJ4). Measured on the shipped
+    # artefact: q3 +0.027 rad, q4 0.158 rad, MI 0.73 nats on average against 0.053 at x0.
+    from infoctl.finger_scenario import plan_motion
+    from infoctl.recognition import plan
+
+    sc = shipped
+    sol = plan(sc, sc.prior(), 0, "ilqr")
+    assert sol.status == "converged", sol.message
+    mo = plan_motion(sol.x, sol.K)
+    assert mo["q3_range_rad"] > 0.01 and mo["q3_min_max"][1] > sc.config["planning"]["x0"][0] + 0.01
+    assert mo["q4_range_rad"] > 0.05
+    p = sc.problem.parameters(sc.prior(), 0, 0.0, sc.dynamics_parameters(sc.prior()))
+    mi = sc.problem.mutual_information(sol.x, p)
+    assert mi.mean() > 3 * mi[0]
