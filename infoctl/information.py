@@ -148,7 +148,9 @@ class BeliefFactors:
     Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds blocks of their sum ``W``); ``v`` (n,);
     ``V`` (n, dtheta) (C^T = Kx^T V); ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta)
     Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a < b and ``R`` (dy, G, r): the factors
-    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring).
+    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring); ``Wq`` (n, n), sparse GP
+    only: ``Wq_aa = P^T (Sigma_u,a^{-1} o Q_aa) P``, FITC's epistemic cross-covariance between
+    different samples (:meth:`trajectory_fn`).
     """
 
     mu: np.ndarray
@@ -161,6 +163,7 @@ class BeliefFactors:
     Vh: np.ndarray
     U: dict | None = None
     R: np.ndarray | None = None
+    Wq: np.ndarray | None = None
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -200,6 +203,9 @@ class InformationModel:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
         X, Theta, self.beta, self.Kinv = _moment_inputs(gp)
+        # FITC (infoctl.sparse_gp): different samples covary through the inducing inputs only
+        cross = getattr(gp, "posterior_inverse", None)
+        self.Kq = None if cross is None else cross()
         self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
         self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
@@ -257,6 +263,7 @@ class InformationModel:
         n = self.n
         Wm = np.zeros((n, n))
         We = np.zeros((n, n))
+        Wq = np.zeros((n, n)) if self.Kq is not None else None
         v = np.zeros(n)
         V = np.zeros((n, dt))
         beta = self.beta
@@ -277,8 +284,11 @@ class InformationModel:
                 Wm[sb, sa] = blk.T
                 if a == b:
                     We[sa, sa] = -(P.T @ ((self.Kinv[a] * QN) @ P))
+                    if self.Kq is not None:
+                        Wq[sa, sa] = P.T @ ((self.Kq[a] * QN) @ P)
         Wm = 0.5 * (Wm + Wm.T)
         We = 0.5 * (We + We.T)
+        Wq = None if self.Kq is None else 0.5 * (Wq + Wq.T)
         Vh = solve_triangular(Ls, V.T, lower=True).T  # V Ls^{-T}
         U, R = None, None
         if self.lowrank:
@@ -287,7 +297,7 @@ class InformationModel:
                 (a, b): np.column_stack([self._B[a] @ self._Q(a, b, mu, Sigma, Ls), -v[a * G : (a + 1) * G]])
                 for a, b in self.pairs
             }
-        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R)
+        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R, Wq=Wq)
 
     def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
         """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
@@ -428,10 +438,17 @@ class InformationModel:
         return 0.5 * (_logdet_entries(e["Phi"]) - _logdet_entries(e["S"]))
 
     def trajectory_fn(self, n_samples: int, form: str = "exact") -> ca.Function:
-        """CasADi Function ``(Xt (dx, n_samples), p, We) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
+        """CasADi Function ``(Xt (dx, n_samples), p, We, Wq) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
 
         Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``S``
-        includes the observation noise on its diagonal.
+        includes the observation noise on its diagonal. Pass the belief's ``We`` and ``Wq``
+        (:meth:`traj_inputs`). ``Wq`` is read only for a sparse GP's ``exact`` form: FITC's
+        latent cross-covariance of two different samples is ``k_sm Sigma_u^{-1} k_mt`` (test
+        points independent given the inducing values), here ``Kx^T Wq Kx`` under the belief,
+        not the exact kernel ``k(z_s, z_t)`` minus the trace term, which mixes the full and the
+        FITC prior and made S indefinite (seen: eigenvalue -7.6 against 119 in a belief update
+        at N = 2028; forming it as the Nystrom term minus the trace term, with Kmm^{-1} of
+        entries up to 9e5, still left -8.2 from cancellation).
         """
         if form not in FORMS:
             raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
@@ -442,6 +459,7 @@ class InformationModel:
         Xt = ca.MX.sym("Xt", dx, nt)
         p = ca.MX.sym("p", self.n_params)
         We = ca.MX.sym("We", self.n, self.n)
+        Wq = ca.MX.sym("Wq", self.n, self.n)
         q = self._unpack(p)
         blocks, kxx = [], []
         for a in range(dy):
@@ -466,7 +484,11 @@ class InformationModel:
         S = ca.mtimes(Kbig.T, ca.mtimes(W, Kbig)) - Se
         noise = np.tile(self.gp.noise_std**2, nt)
         sig2 = self.gp.signal_std**2
-        if form == "exact":
+        if form == "exact" and self.Kq is not None:
+            same = ca.DM(np.kron(np.eye(nt), np.ones((dy, dy))))  # 1 where s = t
+            cross = ca.mtimes(Kbig.T, ca.mtimes(Wq, Kbig))
+            Se = Se * same + cross * (1 - same) + ca.diag(ca.DM(np.tile(sig2, nt)))
+        elif form == "exact":
             for a in range(dy):
                 E = np.zeros((dy, dy))
                 E[a, a] = sig2[a]
@@ -476,9 +498,15 @@ class InformationModel:
             Se = Se * ca.DM(mask) + ca.diag(ca.DM(np.tile(sig2, nt)))
         S = S + Se + ca.diag(ca.DM(noise))
         S = 0.5 * (S + S.T)
-        fn = ca.Function("trajectory_moments", [Xt, p, We], [M, Cn, S], ["Xt", "p", "We"], ["M", "Cn", "S"])
+        fn = ca.Function(
+            "trajectory_moments", [Xt, p, We, Wq], [M, Cn, S], ["Xt", "p", "We", "Wq"], ["M", "Cn", "S"]
+        )
         self._traj_fns[key] = fn
         return fn
+
+    def traj_inputs(self, fac: BeliefFactors) -> tuple[np.ndarray, np.ndarray]:
+        """The belief inputs ``(We, Wq)`` of :meth:`trajectory_fn` (Wq = 0 for a full GP)."""
+        return fac.We, (fac.Wq if fac.Wq is not None else np.zeros_like(fac.We))
 
     # ------------------------------------------------------------------ numeric evaluation
     def check_x(self, x, name: str = "x") -> np.ndarray:
@@ -540,7 +568,7 @@ def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact")
     """
     model, p, fac = _params(gp, mu, Sigma)
     xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
-    _, _, S = model.trajectory_fn(2, form)(xs.T, p, fac.We)
+    _, _, S = model.trajectory_fn(2, form)(xs.T, p, *model.traj_inputs(fac))
     dy = model.dy
     return np.asarray(S)[:dy, dy:]
 
@@ -554,5 +582,5 @@ def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
     """
     model, p, fac = _params(gp, mu, Sigma)
     xs = model.check_xs(xs)
-    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p, fac.We)
+    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p, *model.traj_inputs(fac))
     return np.asarray(M).reshape(-1), np.asarray(Cn), np.asarray(S)

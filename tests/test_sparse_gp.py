@@ -42,7 +42,12 @@ def test_inducing_equal_to_training_inputs_reproduce_full_gp(seed, structured):
     M2, C2, S2 = inf.trajectory_moments(sg, xs, mu, Sigma)
     np.testing.assert_allclose(M2, M1, atol=1e-6)
     np.testing.assert_allclose(C2, C1, atol=1e-6)
-    np.testing.assert_allclose(S2, S1, atol=1e-6)
+    # Same-sample blocks are the full GP's; between different test samples FITC covaries through
+    # the inducing values only (q instead of k: test_fitc_trajectory_covariance), so those
+    # blocks equal the full GP's "paper" form plus the Nystrom term, not its exact form.
+    dy = gp.dy
+    same = np.kron(np.eye(len(xs)), np.ones((dy, dy))) > 0
+    np.testing.assert_allclose(S2[same], S1[same], atol=1e-6)
 
 
 def _fitc_numpy(sg, a, zs):
@@ -191,3 +196,34 @@ def test_scenario_selects_sparse_gp(tmp_path, monkeypatch):
     raw["gp"]["sparse_inducing"] = 0
     with pytest.raises(ConfigError, match="training points"):
         validate(raw)
+
+
+def test_fitc_trajectory_covariance():
+    # Known theta (Sigma -> 0): the latent joint covariance of a trajectory's samples under FITC
+    # is k_sm Sigma_u^{-1} k_mt + delta_st (alpha^2 - q_ss) (test points independent given the
+    # inducing values), computed here from the Cholesky factors; S must equal it plus the noise.
+    gp = random_gp(21, structured=False, n_x=8)
+    idx = np.random.default_rng(0).choice(gp.N, 12, replace=False)
+    sg = SparseGaussianProcess(
+        gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, gp.X[idx], gp.Theta[idx]
+    )
+    rng = np.random.default_rng(1)
+    n = 5
+    xs = rng.uniform(-1.5, 1.5, (n, gp.dx))
+    theta = rng.uniform(-1.0, 1.0, gp.dtheta)
+    _, _, S = inf.trajectory_moments(sg, xs, theta, 1e-10 * np.eye(gp.dtheta))
+    dy = gp.dy
+    ref = np.zeros((n * dy, n * dy))
+    z = np.column_stack([xs, np.tile(theta, (n, 1))])
+    from scipy.linalg import solve_triangular
+
+    for a in range(dy):
+        v = solve_triangular(sg.Lm[a], sg.kernel(a, sg.Zu, z), lower=True)
+        w = solve_triangular(sg.La[a], v, lower=True)
+        cov = w.T @ w + np.diag(sg.signal_std[a] ** 2 - np.sum(v**2, 0))
+        ref[a::dy, a::dy] = cov + sg.noise_std[a] ** 2 * np.eye(n)
+    np.testing.assert_allclose(S, ref, atol=1e-7 * np.abs(ref).max())
+    # and under an uncertain belief the joint stays positive definite
+    mu, Sigma = random_belief(22)
+    _, _, S = inf.trajectory_moments(sg, rng.uniform(-1.5, 1.5, (30, gp.dx)), mu, Sigma)
+    assert np.linalg.eigvalsh(S).min() > 0
