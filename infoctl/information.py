@@ -23,16 +23,22 @@ parameter vector ``p`` of the CasADi Functions, so one symbolic graph serves eve
 
 Parameter layout (:meth:`InformationModel.pack`). Only the blocks ``W_ab`` with a <= b are used
 (``W`` is symmetric). With ``E`` the (N, L) theta indicator, the mean part is
-``Wm_ab = B_a Q_ab B_b^T - v_a v_b^T`` with ``B_a = P^T diag(beta_a) E`` (G, L), and the
-epistemic part is zero for a != b, so an off-diagonal block has rank <= r = L + 1:
-``W_ab = U_ab R_b^T`` with ``U_ab = [B_a Q_ab, -v_a]`` and ``R_b = [B_b, v_b]`` (G, r). When
-``2 r < G`` (``InformationModel.lowrank``; the arm: r = 4, G = 225) p holds the diagonal blocks
+``Wm_ab = B_a Q_ab B_b^T - v_a v_b^T = B_a (Q_ab - ce_a ce_b^T) B_b^T`` with
+``B_a = P^T diag(beta_a) E`` (G, L) and ``v_a = B_a ce_a`` (``ce_a`` = c_a e_a on the L thetas;
+the (L, L) difference is formed first, so the covariance of the means does not cancel at the
+(G, G) level), and the epistemic part is zero for a != b, so an off-diagonal block has rank
+<= r = L: ``W_ab = U_ab R_b^T`` with ``U_ab = B_a (Q_ab - ce_a ce_b^T)`` and ``R_b = B_b`` (G, r).
+When ``2 r < G`` (``InformationModel.lowrank``; the arm: r = 3, G = 225) p holds the diagonal blocks
 and these factors, and ``Phi_ab = sum1((U_ab^T k_a) o (R_b^T k_b))`` costs two (r, G) x (G, T)
 products instead of a (G, G) x (G, T) one; otherwise it holds the dense blocks a < b. For the
 arm p shrinks from 4 G^2 to 2 G^2 + 3 G r numbers (every CasADi call copies p).
 
-The trace term ``Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa)`` needs the entries of
-``(K_a + sigma_a^2 I)^{-1}``; they are formed once per GP by Cholesky solves against I.
+The trace term ``Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa)`` of the single-state moments (the
+planning graph) needs the entries of ``(K_a + sigma_a^2 I)^{-1}``; they are formed once per GP by
+Cholesky solves against I, because the graph must stay bilinear in the kernel vectors. The
+trajectory covariance of the belief update is numeric and takes the epistemic part from the
+Cholesky factors instead (:meth:`InformationModel.epistemic`): there the explicit inverse loses
+the small latent variances of a large-alpha output to cancellation.
 
 Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
 ``I[theta, y | x] = 1/2 logdet Phi - 1/2 logdet(Phi - Ch^T Ch)``
@@ -148,9 +154,7 @@ class BeliefFactors:
     Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds blocks of their sum ``W``); ``v`` (n,);
     ``V`` (n, dtheta) (C^T = Kx^T V); ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta)
     Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a < b and ``R`` (dy, G, r): the factors
-    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring); ``Wq`` (n, n), sparse GP
-    only: ``Wq_aa = P^T (Sigma_u,a^{-1} o Q_aa) P``, FITC's epistemic cross-covariance between
-    different samples (:meth:`trajectory_fn`).
+    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring).
     """
 
     mu: np.ndarray
@@ -163,7 +167,6 @@ class BeliefFactors:
     Vh: np.ndarray
     U: dict | None = None
     R: np.ndarray | None = None
-    Wq: np.ndarray | None = None
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -203,9 +206,6 @@ class InformationModel:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
         X, Theta, self.beta, self.Kinv = _moment_inputs(gp)
-        # FITC (infoctl.sparse_gp): different samples covary through the inducing inputs only
-        cross = getattr(gp, "posterior_inverse", None)
-        self.Kq = None if cross is None else cross()
         self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
         self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
@@ -221,7 +221,7 @@ class InformationModel:
         n, dt = self.n, self.dtheta
         dy, G = self.dy, self.G
         self.pairs = [(a, b) for a in range(dy) for b in range(a + 1, dy)]
-        self.rank = self.L + 1
+        self.rank = self.L
         self.lowrank = bool(self.pairs) and (2 * self.rank < G if lowrank is None else bool(lowrank))
         # (N, L) theta indicator; B_a = P^T diag(beta_a) E (G, L) does not depend on the belief.
         E = np.zeros((N, self.L))
@@ -263,7 +263,6 @@ class InformationModel:
         n = self.n
         Wm = np.zeros((n, n))
         We = np.zeros((n, n))
-        Wq = np.zeros((n, n)) if self.Kq is not None else None
         v = np.zeros(n)
         V = np.zeros((n, dt))
         beta = self.beta
@@ -277,27 +276,25 @@ class InformationModel:
             for b in range(a, dy):
                 sb = slice(b * G, (b + 1) * G)
                 Qs = self._Q(a, b, mu, Sigma, Ls)  # (L, L)
-                QN = Qs[np.ix_(ti, ti)]
-                blk = P.T @ ((beta[a][:, None] * QN * beta[b][None, :]) @ P)
-                blk -= np.outer(v[sa], v[sb])
+                # Cov_theta of the L kernel factors first (small), then the sandwich: the
+                # expanded E[m m^T] - E[m] E[m]^T would cancel at the (G, G) level.
+                blk = self._B[a] @ (Qs - np.outer(ce[a], ce[b])) @ self._B[b].T
                 Wm[sa, sb] = blk
                 Wm[sb, sa] = blk.T
                 if a == b:
+                    QN = Qs[np.ix_(ti, ti)]
                     We[sa, sa] = -(P.T @ ((self.Kinv[a] * QN) @ P))
-                    if self.Kq is not None:
-                        Wq[sa, sa] = P.T @ ((self.Kq[a] * QN) @ P)
         Wm = 0.5 * (Wm + Wm.T)
         We = 0.5 * (We + We.T)
-        Wq = None if self.Kq is None else 0.5 * (Wq + Wq.T)
         Vh = solve_triangular(Ls, V.T, lower=True).T  # V Ls^{-T}
         U, R = None, None
         if self.lowrank:
-            R = np.stack([np.column_stack([self._B[a], v[a * G : (a + 1) * G]]) for a in range(dy)])
+            R = self._B.copy()
             U = {
-                (a, b): np.column_stack([self._B[a] @ self._Q(a, b, mu, Sigma, Ls), -v[a * G : (a + 1) * G]])
+                (a, b): self._B[a] @ (self._Q(a, b, mu, Sigma, Ls) - np.outer(ce[a], ce[b]))
                 for a, b in self.pairs
             }
-        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R, Wq=Wq)
+        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R)
 
     def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
         """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
@@ -437,31 +434,22 @@ class InformationModel:
         e = self._moment_entries(x, p)
         return 0.5 * (_logdet_entries(e["Phi"]) - _logdet_entries(e["S"]))
 
-    def trajectory_fn(self, n_samples: int, form: str = "exact") -> ca.Function:
-        """CasADi Function ``(Xt (dx, n_samples), p, We, Wq) -> (M (dy n,1), Cn (dtheta, dy n), S (dy n, dy n))``.
+    def trajectory_fn(self, n_samples: int) -> ca.Function:
+        """CasADi Function ``(Xt (dx, n_samples), p, Wm) -> (M (dy n,1), Cn (dtheta, dy n), Sm (dy n, dy n))``.
 
-        Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``S``
-        includes the observation noise on its diagonal. Pass the belief's ``We`` and ``Wq``
-        (:meth:`traj_inputs`). ``Wq`` is read only for a sparse GP's ``exact`` form: FITC's
-        latent cross-covariance of two different samples is ``k_sm Sigma_u^{-1} k_mt`` (test
-        points independent given the inducing values), here ``Kx^T Wq Kx`` under the belief,
-        not the exact kernel ``k(z_s, z_t)`` minus the trace term, which mixes the full and the
-        FITC prior and made S indefinite (seen: eigenvalue -7.6 against 119 in a belief update
-        at N = 2028; forming it as the Nystrom term minus the trace term, with Kmm^{-1} of
-        entries up to 9e5, still left -8.2 from cancellation).
+        Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``Sm`` is
+        the belief part of the covariance, ``Cov_theta(m(x_s, theta), m(x_t, theta)) = Kx_s^T Wm
+        Kx_t`` (pass the belief's ``Wm``); the GP's epistemic part and the noise are added by
+        :meth:`trajectory_covariance` from Cholesky factors.
         """
-        if form not in FORMS:
-            raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
-        key = (n_samples, form)
-        if key in self._traj_fns:
-            return self._traj_fns[key]
+        if n_samples in self._traj_fns:
+            return self._traj_fns[n_samples]
         dy, dx, nt = self.dy, self.dx, n_samples
         Xt = ca.MX.sym("Xt", dx, nt)
         p = ca.MX.sym("p", self.n_params)
-        We = ca.MX.sym("We", self.n, self.n)
-        Wq = ca.MX.sym("Wq", self.n, self.n)
+        Wm = ca.MX.sym("Wm", self.n, self.n)
         q = self._unpack(p)
-        blocks, kxx = [], []
+        blocks = []
         for a in range(dy):
             Xs = ca.DM(self.Xu / self.ellx[a])
             Ts = Xt / ca.repmat(ca.DM(self.ellx[a]), 1, nt)
@@ -471,42 +459,75 @@ class InformationModel:
                 - 2 * ca.mtimes(Xs, Ts)
             )
             blocks.append(ca.exp(-0.5 * ca.fmax(d2, 0)))  # (G, nt)
-            t2 = ca.sum1(Ts**2)
-            dd = ca.repmat(t2.T, 1, nt) + ca.repmat(t2, nt, 1) - 2 * ca.mtimes(Ts.T, Ts)
-            kxx.append(ca.exp(-0.5 * ca.fmax(dd, 0)))  # (nt, nt)
         Kbig = ca.diagcat(*blocks)  # (n, dy nt), columns output-major: a nt + t
         perm = [a * nt + t for t in range(nt) for a in range(dy)]  # to time-major: t dy + a
         Kbig = Kbig[:, perm]
         M = ca.mtimes(Kbig.T, q["v"])
         Cn = ca.mtimes(q["Ls"], ca.mtimes(Kbig.T, q["Vh"]).T)
-        Se = ca.mtimes(Kbig.T, ca.mtimes(We, Kbig))
-        W = ca.vertcat(*[ca.horzcat(*[self._block(q, a, b) for b in range(dy)]) for a in range(dy)])
-        S = ca.mtimes(Kbig.T, ca.mtimes(W, Kbig)) - Se
-        noise = np.tile(self.gp.noise_std**2, nt)
-        sig2 = self.gp.signal_std**2
-        if form == "exact" and self.Kq is not None:
-            same = ca.DM(np.kron(np.eye(nt), np.ones((dy, dy))))  # 1 where s = t
-            cross = ca.mtimes(Kbig.T, ca.mtimes(Wq, Kbig))
-            Se = Se * same + cross * (1 - same) + ca.diag(ca.DM(np.tile(sig2, nt)))
-        elif form == "exact":
-            for a in range(dy):
-                E = np.zeros((dy, dy))
-                E[a, a] = sig2[a]
-                Se = Se + ca.kron(kxx[a], ca.DM(E))
-        else:
-            mask = np.kron(np.eye(nt), np.ones((dy, dy)))
-            Se = Se * ca.DM(mask) + ca.diag(ca.DM(np.tile(sig2, nt)))
-        S = S + Se + ca.diag(ca.DM(noise))
-        S = 0.5 * (S + S.T)
-        fn = ca.Function(
-            "trajectory_moments", [Xt, p, We, Wq], [M, Cn, S], ["Xt", "p", "We", "Wq"], ["M", "Cn", "S"]
-        )
-        self._traj_fns[key] = fn
+        Sm = ca.mtimes(Kbig.T, ca.mtimes(Wm, Kbig))
+        Sm = 0.5 * (Sm + Sm.T)
+        fn = ca.Function("trajectory_moments", [Xt, p, Wm], [M, Cn, Sm], ["Xt", "p", "Wm"], ["M", "Cn", "Sm"])
+        self._traj_fns[n_samples] = fn
         return fn
 
-    def traj_inputs(self, fac: BeliefFactors) -> tuple[np.ndarray, np.ndarray]:
-        """The belief inputs ``(We, Wq)`` of :meth:`trajectory_fn` (Wq = 0 for a full GP)."""
-        return fac.We, (fac.Wq if fac.Wq is not None else np.zeros_like(fac.We))
+    def epistemic(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact") -> np.ndarray:
+        """``E_theta[Cov_f(f(x_s, theta), f(x_t, theta))]`` (dy n, dy n), time-major, no noise.
+
+        Computed from Cholesky factors, not from the explicit inverse in p: with ``Q_aa = C C^T``
+        (an eigen-factor of the (L, L) belief factor, a Gram matrix, so negative eigenvalues are
+        round-off and clipped to 0) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
+        points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``, so
+
+        - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``):
+          ``alpha^2 kx(x_s, x_t) - <F_s, F_t>``;
+        - FITC (:mod:`infoctl.sparse_gp`, ``V_s = Lm^{-1} B_s``, ``W_s = La^{-1} V_s``): test points
+          independent given the inducing values, ``<W_s, W_t> + [s = t] (alpha^2 - |V_s|^2)``.
+
+        Every inner product is of whitened vectors, so the latent variance ``alpha^2 - |F_s|^2``
+        is a difference of two accurate numbers; the quadratic form in the explicit inverse loses
+        it when alpha is large (measured on the arm's f1, alpha = 115: errors up to 1.8 against a
+        variance of 1e-4 with FITC at N = 2028). ``form="paper"`` keeps the same-sample blocks only
+        (the paper's delta_xx').
+        """
+        if form not in FORMS:
+            raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
+        gp, dy, nt = self.gp, self.dy, xs.shape[0]
+        sparse = hasattr(gp, "Lm")
+        out = np.zeros((nt * dy, nt * dy))
+        for a in range(dy):
+            w, U = np.linalg.eigh(self._Q(a, a, fac.mu, fac.Sigma, fac.Ls))
+            C = U * np.sqrt(np.maximum(w, 0.0))  # (L, L)
+            d2 = np.sum(((xs[:, None, :] - self.Xu[None, :, :]) / self.ellx[a]) ** 2, -1)  # (nt, G)
+            kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)
+            B = kx[:, :, None] * C[self.ti][None, :, :]  # (nt, N, L)
+            Nn = B.shape[1]
+            rhs = B.transpose(1, 0, 2).reshape(Nn, -1)  # (N, nt L)
+            if sparse:
+                V = solve_triangular(gp.Lm[a], rhs, lower=True)
+                Wv = solve_triangular(gp.La[a], V, lower=True)
+                Wf = Wv.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
+                Ea = Wf @ Wf.T
+                Vf = V.reshape(Nn, nt, -1)
+                Ea[np.diag_indices(nt)] += gp.signal_std[a] ** 2 - np.sum(Vf**2, axis=(0, 2))
+            else:
+                F = solve_triangular(gp.L[a], rhs, lower=True)
+                Ff = F.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
+                dd = np.sum(((xs[:, None, :] - xs[None, :, :]) / self.ellx[a]) ** 2, -1)
+                Ea = gp.signal_std[a] ** 2 * np.exp(-0.5 * dd) - Ff @ Ff.T
+            if form == "paper":
+                Ea = np.diag(np.diag(Ea))
+            out[a::dy, a::dy] = 0.5 * (Ea + Ea.T)
+        return out
+
+    def trajectory_covariance(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact"):
+        """Stacked moments of the observations at xs (n, dx): ``M`` (dy n,), ``Cn`` (dtheta, dy n),
+        ``S`` (dy n, dy n) = belief part (:meth:`trajectory_fn`) + epistemic part
+        (:meth:`epistemic`) + observation noise."""
+        p = ca.DM(self.pack(fac))
+        M, Cn, Sm = self.trajectory_fn(xs.shape[0])(xs.T, p, fac.Wm)
+        S = np.asarray(Sm) + self.epistemic(xs, fac, form)
+        S[np.diag_indices_from(S)] += np.tile(self.gp.noise_std**2, xs.shape[0])
+        return np.asarray(M).reshape(-1), np.asarray(Cn), 0.5 * (S + S.T)
 
     # ------------------------------------------------------------------ numeric evaluation
     def check_x(self, x, name: str = "x") -> np.ndarray:
@@ -566,11 +587,11 @@ def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact")
     ``form="exact"`` keeps the GP's epistemic cross-covariance; ``"paper"`` drops it (the paper's
     delta_xx'). Both treat x and x2 as two different samples.
     """
-    model, p, fac = _params(gp, mu, Sigma)
+    model, _, fac = _params(gp, mu, Sigma)
     xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
-    _, _, S = model.trajectory_fn(2, form)(xs.T, p, *model.traj_inputs(fac))
+    _, _, S = model.trajectory_covariance(xs, fac, form)
     dy = model.dy
-    return np.asarray(S)[:dy, dy:]
+    return S[:dy, dy:]
 
 
 def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
@@ -580,7 +601,6 @@ def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
     Returns: M (n dy,), Cn (dtheta, n dy), S (n dy, n dy), time-major ``[y_0; y_1; ...]``,
     S with the observation noise.
     """
-    model, p, fac = _params(gp, mu, Sigma)
+    model, _, fac = _params(gp, mu, Sigma)
     xs = model.check_xs(xs)
-    M, Cn, S = model.trajectory_fn(xs.shape[0], form)(xs.T, p, *model.traj_inputs(fac))
-    return np.asarray(M).reshape(-1), np.asarray(Cn), np.asarray(S)
+    return model.trajectory_covariance(xs, fac, form)

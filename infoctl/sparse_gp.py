@@ -23,18 +23,20 @@ up to O(jitter / sigma^2): ``Lambda = sigma^2 I`` and ``R = (K + sigma^2 I)^{-1}
 
 Between two different samples of a trajectory (the belief update), FITC's latent covariance is
 ``k(z_s, Z_u) Sigma_a^{-1} k(Z_u, z_t)``: test points, like training points, are independent given
-the inducing values (:meth:`SparseGaussianProcess.posterior_inverse`). The exact kernel
+the inducing values (:meth:`infoctl.information.InformationModel.epistemic`). The exact kernel
 ``k(z_s, z_t)`` there would mix the full GP's prior with FITC's and is not a covariance (seen:
 an indefinite joint of theta and the observations at N = 2028). With ``Z_u = Z`` the same-sample
 blocks equal the full GP's; the cross-sample ones are FITC's, not the full GP's.
 
-Numerical limit, measured on the arm at N = 2028, M = 300: output f1 has alpha = 115 (its
-hyper-parameters from the 675-point fit model a function linear in qdot with ell_qdot = 92), so
-its latent variance (1e-4) is ``alpha^2 - k^T R k``, a difference of terms of size 1.3e4 with
-entries of R up to 8.9e3; the moments' quadratic form in the explicit R then errs by up to 1.8
-(against the Cholesky-factor form of :meth:`SparseGaussianProcess.predict`), and 2 of 3
-recognition episodes stop at their third belief update on an indefinite joint covariance (the
-objects are still recognised). The full GP's ``(K + sigma^2 I)^{-1}`` has entries up to 422 (N = 2028).
+Numerics of the trajectory covariance (the belief update): on the arm at N = 2028, M = 300,
+output f1 has alpha = 115 (its hyper-parameters from the 675-point fit model a function linear
+in qdot with ell_qdot = 92) and a latent variance of 1e-4 near the data. As a quadratic form in
+the explicit R (entries up to 8.9e3; the full GP's inverse: up to 422) it erred by up to 1.8,
+and 2 of 3 recognition episodes stopped on an indefinite joint covariance; from the Cholesky
+factors (:meth:`infoctl.information.InformationModel.epistemic`) it agrees with
+:meth:`SparseGaussianProcess.predict` to 4e-10 and all three episodes complete. The planning
+graph's single-state moments keep the explicit R (bilinear in the kernel vector, which is what
+makes them fast); along the arm's plan their MI is within 0.029 % of the full GP's.
 
 Numerics (Cholesky solves only, PILCO's scaling): ``Lm = chol(Kmm)``, ``V = Lm^{-1} Kmn``,
 ``Vs = V Lambda^{-1/2}``, ``A = I + Vs Vs^T = La La^T``, so that ``Sigma = Lm A Lm^T``; then
@@ -198,22 +200,6 @@ class SparseGaussianProcess:
         the inducing inputs in place of the training inputs and ``R_a = Kmm_a^{-1} - Sigma_a^{-1}``
         in place of ``(K_a + sigma_a^2 I)^{-1}``."""
         return self.Xu, self.Thetau, self.beta, self.R
-
-    def posterior_inverse(self) -> np.ndarray:
-        """``Sigma_a^{-1}`` (dy, M, M) with ``Sigma_a = Kmm_a + Kmn_a Lambda_a^{-1} Knm_a = Lm A Lm^T``,
-        formed as ``(La^{-1} Lm^{-1})^T (La^{-1} Lm^{-1})`` (positive semi-definite by
-        construction; ``Kmm^{-1}`` alone is not formed, it is as ill-conditioned as Kmm).
-
-        The moments of :mod:`infoctl.information` use it for FITC's latent cross-covariance of
-        two different samples, ``k_sm Sigma^{-1} k_mt`` (test points independent given the
-        inducing values, as the training points are), where the full GP has
-        ``k(z_s, z_t) - k_s (K + sigma^2 I)^{-1} k_t``."""
-        eye = np.eye(self.M)
-        out = np.empty((self.dy, self.M, self.M))
-        for a in range(self.dy):
-            Li = solve_triangular(self.La[a], solve_triangular(self.Lm[a], eye, lower=True), lower=True)
-            out[a] = Li.T @ Li
-        return out
 
     # ------------------------------------------------------------------ prediction
     def predict(self, x, theta) -> tuple[np.ndarray, np.ndarray]:

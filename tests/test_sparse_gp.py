@@ -227,3 +227,46 @@ def test_fitc_trajectory_covariance():
     mu, Sigma = random_belief(22)
     _, _, S = inf.trajectory_moments(sg, rng.uniform(-1.5, 1.5, (30, gp.dx)), mu, Sigma)
     assert np.linalg.eigvalsh(S).min() > 0
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_trajectory_covariance_accurate_when_the_signal_is_large(sparse):
+    # The arm's f1 has alpha = 115 and a latent variance of 1e-4 near the data; the joint of a
+    # trajectory must then still be the GP's own predictive covariance (here at a known theta,
+    # Sigma -> 0), computed independently: for the full GP by Cholesky solves against the
+    # training covariance, for FITC from its factors. Through the explicit inverse in p the
+    # same quantities erred by up to 1.8 (FITC, N = 2028).
+    from scipy.linalg import cho_solve, solve_triangular
+
+    from infoctl.gp import GaussianProcess
+
+    # 90 points, long length-scales (ill-conditioned K, as the arm's ell_qdot = 92). Measured:
+    # error here 3e-7; through the explicit inverse 1.7e-4 (full GP) and 0.1 (FITC), against a
+    # smallest variance of 3.9e-4.
+    base = random_gp(31, structured=True, n_x=30, n_theta=3, dy=2, dtheta=1)
+    gp = GaussianProcess(
+        base.X, base.Theta, base.Y, base.lengthscales * 8.0, np.array([115.0, 9.0]), np.array([0.05, 0.05])
+    )
+    if sparse:
+        idx = np.random.default_rng(2).choice(gp.N, gp.N // 2, replace=False)
+        gp = SparseGaussianProcess(
+            gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, gp.X[idx], gp.Theta[idx]
+        )
+    n = 6
+    xs = gp.X[:: gp.N // n][:n] + 0.01  # next to the data, where the variance is small
+    theta = gp.Theta[0]
+    _, _, S = inf.trajectory_moments(gp, xs, theta, 1e-12 * np.eye(1))
+    z = np.column_stack([xs, np.tile(theta, (n, 1))])
+    dy = gp.dy
+    for a in range(dy):
+        ks = gp.kernel(a, z, z)
+        if sparse:
+            v = solve_triangular(gp.Lm[a], gp.kernel(a, gp.Zu, z), lower=True)
+            w = solve_triangular(gp.La[a], v, lower=True)
+            ref = w.T @ w + np.diag(gp.signal_std[a] ** 2 - np.sum(v**2, 0))
+        else:
+            kz = gp.kernel(a, gp.Z, z)
+            ref = ks - kz.T @ cho_solve((gp.L[a], True), kz)
+        got = S[a::dy, a::dy] - gp.noise_std[a] ** 2 * np.eye(n)
+        assert np.diag(ref).min() < 1e-2 * gp.signal_std[a] ** 2  # the cancellation regime
+        np.testing.assert_allclose(got, ref, atol=1e-5)

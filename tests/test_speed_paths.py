@@ -62,7 +62,7 @@ def test_low_rank_and_dense_layouts_of_p_agree(dy):
         fac = m.factors(mu, Sig)
         p = m.pack(fac)
         mom = [np.concatenate([np.ravel(a) for a in m.moments_fn(x, p)]) for x in xs]
-        traj = [np.ravel(a) for a in m.trajectory_fn(4)(xs.T, p, *m.traj_inputs(fac))]
+        traj = [np.ravel(a) for a in m.trajectory_covariance(xs, fac)]
         outs.append((np.array(mom), traj))
     np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-11, atol=1e-12)
     for a, b in zip(outs[0][1], outs[1][1], strict=True):
