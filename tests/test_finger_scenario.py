@@ -188,7 +188,7 @@ def shipped(tmp_path_factory):
 
 def test_first_plan_pushes_and_rubs(shipped):
     # issue 5: the planned action both pushes (FFJ3) and rubs (FFJ4). Measured on the shipped
-    # artefact: q3 +0.027 rad, q4 0.158 rad, MI 0.73 nats on average against 0.053 at x0.
+    # artefact: q3 +0.023 rad, q4 0.205 rad, MI 0.55 nats on average against 0.060 at x0.
     from infoctl.finger_scenario import plan_motion
     from infoctl.recognition import plan
 
