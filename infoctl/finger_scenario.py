@@ -37,7 +37,7 @@ from .belief import GaussianBelief
 from .config import ConfigError, content_hash
 from .finger import FingerPlant
 from .gp import GaussianProcess
-from .scenario import PlanningProblem, Scenario, cache_dir, planning_problem, register
+from .scenario import PlanningProblem, Scenario, cache_dir, load_cached, planning_problem, register
 from .sysid import NarxModel
 
 __all__ = ["TOP_SPEED", "barrier_positions", "finger_figures", "plan_motion", "tip_positions", "REGENERATE"]
@@ -108,11 +108,9 @@ def _read_artefact(c: dict, path: Path) -> dict:
 def _finger_gp(c: dict, art: dict, refit: bool) -> GaussianProcess:
     key = content_hash({"gp": c["gp"], "data_sha256": art["sha256"], "v": _GP_CACHE_VERSION})
     f = cache_dir() / f"finger-gp-{key}.npz"
-    if f.exists() and not refit:
-        try:
-            return GaussianProcess.load(f)
-        except ValueError:
-            pass  # a stale or broken cache entry is refitted below
+    cached = load_cached(GaussianProcess, f, refit)
+    if cached is not None:
+        return cached
     g = c["gp"]
     gp = GaussianProcess.fit(
         art["X"],

@@ -43,9 +43,8 @@ def _array(name: str, value, ndim: int) -> np.ndarray:
     return arr
 
 
-def set_data(gp, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
-    """Validate training data and hyper-parameters and set them on ``gp`` (full or sparse GP):
-    X, Theta, Y, Z, N, dx, dtheta, dy, lengthscales (dy, dz), signal_std (dy,), noise_std (dy,)."""
+def _training_arrays(X, Theta, Y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """X (N, dx), Theta (N, dtheta), Y (N, dy) as finite float arrays with N >= 1 equal rows."""
     X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
     if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
         raise ValueError(
@@ -53,6 +52,22 @@ def set_data(gp, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
         )
     if X.shape[0] < 1:
         raise ValueError("X: no training data")
+    return X, Theta, Y
+
+
+#: What :func:`set_data` sets from its arguments, as saved in a GP file.
+DATA_KEYS = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std")
+
+
+def data_arrays(gp) -> dict[str, np.ndarray]:
+    """The training data and hyper-parameters of a full or sparse GP (:data:`DATA_KEYS`)."""
+    return {k: getattr(gp, k) for k in DATA_KEYS}
+
+
+def set_data(gp, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
+    """Validate training data and hyper-parameters and set them on ``gp`` (full or sparse GP):
+    X, Theta, Y, Z, N, dx, dtheta, dy, lengthscales (dy, dz), signal_std (dy,), noise_std (dy,)."""
+    X, Theta, Y = _training_arrays(X, Theta, Y)
     gp.X, gp.Theta, gp.Y = X, Theta, Y
     gp.N, gp.dx = X.shape
     gp.dtheta, gp.dy = Theta.shape[1], Y.shape[1]
@@ -180,13 +195,7 @@ class GaussianProcess:
         qdot) runs to alpha ~ 100 std(y), and then the epistemic terms
         ``alpha^2 - Tr((K + sigma^2 I)^{-1} Lambda)`` cancel catastrophically.
         """
-        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
-        if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
-            raise ValueError(
-                f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
-            )
-        if X.shape[0] < 1:
-            raise ValueError("X: no training data")
+        X, Theta, Y = _training_arrays(X, Theta, Y)
         if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 1:
             raise ValueError(f"restarts: expected an integer >= 1, got {restarts!r}")
         if isinstance(min_noise_ratio, bool) or not isinstance(min_noise_ratio, int | float | np.floating):
@@ -240,12 +249,7 @@ class GaussianProcess:
             {
                 "version": GP_FILE_VERSION,
                 "kind": "infoctl.GaussianProcess",
-                "X": self.X,
-                "Theta": self.Theta,
-                "Y": self.Y,
-                "lengthscales": self.lengthscales,
-                "signal_std": self.signal_std,
-                "noise_std": self.noise_std,
+                **data_arrays(self),
             },
             path,
         )
@@ -253,7 +257,7 @@ class GaussianProcess:
     @classmethod
     def load(cls, path) -> GaussianProcess:
         """Read a file written by :meth:`save`; ValueError on another version or a corrupt file."""
-        keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std")
+        keys = DATA_KEYS
         arrays = read_versioned_npz(path, "infoctl.GaussianProcess", GP_FILE_VERSION, keys, "GP")
         return cls(**arrays)
 

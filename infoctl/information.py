@@ -519,11 +519,11 @@ class InformationModel:
             out[a::dy, a::dy] = 0.5 * (Ea + Ea.T)
         return out
 
-    def trajectory_covariance(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact"):
+    def trajectory_covariance(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact", p=None):
         """Stacked moments of the observations at xs (n, dx): ``M`` (dy n,), ``Cn`` (dtheta, dy n),
         ``S`` (dy n, dy n) = belief part (:meth:`trajectory_fn`) + epistemic part
-        (:meth:`epistemic`) + observation noise."""
-        p = ca.DM(self.pack(fac))
+        (:meth:`epistemic`) + observation noise. ``p``: ``pack(fac)`` when the caller has it."""
+        p = ca.DM(self.pack(fac)) if p is None else p
         M, Cn, Sm = self.trajectory_fn(xs.shape[0])(xs.T, p, fac.Wm)
         S = np.asarray(Sm) + self.epistemic(xs, fac, form)
         S[np.diag_indices_from(S)] += np.tile(self.gp.noise_std**2, xs.shape[0])
@@ -587,9 +587,9 @@ def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact")
     ``form="exact"`` keeps the GP's epistemic cross-covariance; ``"paper"`` drops it (the paper's
     delta_xx'). Both treat x and x2 as two different samples.
     """
-    model, _, fac = _params(gp, mu, Sigma)
+    model, p, fac = _params(gp, mu, Sigma)
     xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
-    _, _, S = model.trajectory_covariance(xs, fac, form)
+    _, _, S = model.trajectory_covariance(xs, fac, form, p)
     dy = model.dy
     return S[:dy, dy:]
 
@@ -601,6 +601,6 @@ def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
     Returns: M (n dy,), Cn (dtheta, n dy), S (n dy, n dy), time-major ``[y_0; y_1; ...]``,
     S with the observation noise.
     """
-    model, _, fac = _params(gp, mu, Sigma)
+    model, p, fac = _params(gp, mu, Sigma)
     xs = model.check_xs(xs)
-    return model.trajectory_covariance(xs, fac, form)
+    return model.trajectory_covariance(xs, fac, form, p)

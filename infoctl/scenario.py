@@ -37,6 +37,17 @@ def cache_dir() -> Path:
     return Path(os.environ.get("INFOCTL_CACHE", Path.home() / ".cache" / "infoctl"))
 
 
+def load_cached(cls, path: Path, refit: bool):
+    """``cls.load(path)`` of a cached GP, or None when it is absent, ``refit`` is asked for, or the
+    entry is stale or broken (a ValueError of the loader): the caller then fits and saves."""
+    if refit or not path.exists():
+        return None
+    try:
+        return cls.load(path)
+    except ValueError:
+        return None
+
+
 class PlanningProblem:
     """The info-energy OCP of one scenario, parametric in (belief, n, r).
 
@@ -268,11 +279,9 @@ def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
     key = content_hash({k: c[k] for k in ("arm", "object", "training")} | {"gp": gcfg, "v": 2})
     cls = SparseGaussianProcess if n_inducing > 0 else GaussianProcess
     f = cache_dir() / f"arm-{'sgp' if n_inducing > 0 else 'gp'}-{key}.npz"
-    if f.exists() and not refit:
-        try:
-            return cls.load(f)
-        except ValueError:
-            pass  # a stale or broken cache entry is refitted below
+    cached = load_cached(cls, f, refit)
+    if cached is not None:
+        return cached
     t, g = c["training"], c["gp"]
     rng = np.random.default_rng(g["seed"])
     X, Th, Y = arm_training_data(

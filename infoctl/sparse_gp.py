@@ -55,7 +55,16 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from .gp import GaussianProcess, _array, query_points, read_versioned_npz, set_data, sqdist
+from .gp import (
+    DATA_KEYS,
+    GaussianProcess,
+    _array,
+    data_arrays,
+    query_points,
+    read_versioned_npz,
+    set_data,
+    sqdist,
+)
 
 __all__ = ["SparseGaussianProcess", "select_inducing", "SPARSE_GP_FILE_VERSION", "DEFAULT_JITTER"]
 
@@ -283,12 +292,7 @@ class SparseGaussianProcess:
             {
                 "version": SPARSE_GP_FILE_VERSION,
                 "kind": "infoctl.SparseGaussianProcess",
-                "X": self.X,
-                "Theta": self.Theta,
-                "Y": self.Y,
-                "lengthscales": self.lengthscales,
-                "signal_std": self.signal_std,
-                "noise_std": self.noise_std,
+                **data_arrays(self),
                 "Xu": self.Xu,
                 "Thetau": self.Thetau,
                 "jitter": self.jitter,
@@ -299,7 +303,7 @@ class SparseGaussianProcess:
     @classmethod
     def load(cls, path) -> SparseGaussianProcess:
         """Read a file written by :meth:`save`; ValueError on another kind or version or a corrupt file."""
-        keys = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std", "Xu", "Thetau", "jitter")
+        keys = (*DATA_KEYS, "Xu", "Thetau", "jitter")
         arrays = read_versioned_npz(
             path, "infoctl.SparseGaussianProcess", SPARSE_GP_FILE_VERSION, keys, "sparse GP"
         )
