@@ -89,9 +89,11 @@ def _detach(scenario) -> None:
         c.pop(k, None)
 
 
-def _with_horizon(scenario, T: int, gp=None):
+def _with_horizon(scenario, T: int, gp=None, dt: float | None = None):
     cfg = copy.deepcopy(scenario.config)
     cfg["planning"]["horizon"] = int(T)
+    if dt is not None:
+        cfg["planning"]["dt"] = float(dt)
     return dataclasses.replace(scenario, config=cfg, _problem=None, gp=gp if gp is not None else scenario.gp)
 
 
@@ -364,19 +366,44 @@ def run_bench(
     out["update"] = _update_time(s, 1 if quick else 3)
     out["peak_mb_after_plans"] = _peak_mb()
 
-    # scaling
+    # scaling in T, two series: at the scenario's dt (a longer T is a longer motion, T dt) and at
+    # the scenario's motion duration (a longer T is a finer time grid, dt = T0 dt0 / T).
     scal = []
     Ts = (50, 100) if quick else (50, 100, 200, 400)
-    for Tn in Ts:
-        sT = _with_horizon(s, Tn)
-        attach_trajectory_path(sT, check=False)
-        row = {"N": s.gp.N, "T": Tn, **_derivs_time(sT, reps)}
-        pl = _plan(sT, "ilqr", 1)
-        row.update(ilqr_plan_s=pl["plan_s"], ilqr_iterations=pl["iterations"], ilqr_status=pl["status"])
-        scal.append(row)
-    by_T = {r["T"]: r["ilqr_plan_s"] for r in scal}
-    if 100 in by_T:
-        out["plan_time_vs_T100"] = {str(Tn): by_T[Tn] / by_T[100] for Tn in by_T}
+    duration = T * s.dt
+    rows_by_key: dict = {}
+    for series in ("fixed dt", "fixed duration"):
+        for Tn in Ts:
+            dt_n = s.dt if series == "fixed dt" else duration / Tn
+            key = (Tn, round(dt_n, 12))
+            if key not in rows_by_key:
+                sT = _with_horizon(s, Tn, dt=dt_n)
+                attach_trajectory_path(sT, check=False)
+                row = {"N": s.gp.N, "T": Tn, "dt": dt_n, **_derivs_time(sT, reps)}
+                pl = _plan(sT, "ilqr", 1)
+                row.update(
+                    ilqr_plan_s=pl["plan_s"],
+                    ilqr_iterations=pl["iterations"],
+                    ilqr_status=pl["status"],
+                    ilqr_cost=pl["cost"],
+                )
+                if not quick:
+                    pi = _plan(sT, "ipopt", 1)
+                    row.update(
+                        ipopt_plan_s=pi["plan_s"],
+                        ipopt_iterations=pi["iterations"],
+                        ipopt_status=pi["status"],
+                        ipopt_cost=pi["cost"],
+                    )
+                rows_by_key[key] = row
+            scal.append({**rows_by_key[key], "series": series})
+    for series, name in (
+        ("fixed dt", "plan_time_vs_T100"),
+        ("fixed duration", "plan_time_vs_T100_fixed_duration"),
+    ):
+        by_T = {r["T"]: r["ilqr_plan_s"] for r in scal if r.get("series") == series}
+        if 100 in by_T:
+            out[name] = {str(Tn): by_T[Tn] / by_T[100] for Tn in by_T}
     if not quick:
         gp2 = _dense_gp(s, 26)  # 26 x 26 x 3 = 2028 training points
         s2 = _with_horizon(s, T, gp=gp2)
@@ -454,12 +481,38 @@ def format_bench(result: dict) -> str:
             f"costs {fr['costs_s'] * 1e3:.1f} ms, iLQR plan {il['plan_s']:.2f} s (RTF {il['rtf']:.2f}, "
             f"{il['iterations']} iterations, {il['status']})"
         )
-    lines += ["", f"{'scaling':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}  GP"]
-    for r in result["scaling"]:
+    t_rows = [r for r in result["scaling"] if "series" in r]
+    if t_rows:
+        lines += [
+            "",
+            f"{'scaling in T':<16}{'T':>5}{'dt':>8}{'derivs':>10}{'costs':>10}{'iLQR plan':>11}{'it':>5}"
+            f"{'J':>10}{'IPOPT plan':>12}{'it':>5}{'J':>10}",
+        ]
+        for r in t_rows:
+            ip = (
+                f"{r['ipopt_plan_s']:>11.2f}s{r['ipopt_iterations']:>5}{r['ipopt_cost']:>10.3f}"
+                if "ipopt_plan_s" in r
+                else f"{'-':>12}{'-':>5}{'-':>10}"
+            )
+            lines.append(
+                f"{r['series']:<16}{r['T']:>5}{r['dt']:>8.4f}{r['derivatives_s'] * 1e3:>8.1f}ms"
+                f"{r['costs_s'] * 1e3:>8.1f}ms{r['ilqr_plan_s']:>10.2f}s{r['ilqr_iterations']:>5}"
+                f"{r['ilqr_cost']:>10.3f}{ip}"
+                + ("" if r["ilqr_status"] == "converged" else f"  (iLQR {r['ilqr_status']})")
+            )
+    for key, what in (
+        ("plan_time_vs_T100", "at fixed dt (T dt grows)"),
+        ("plan_time_vs_T100_fixed_duration", "at fixed T dt (dt shrinks)"),
+    ):
+        if key in result:
+            ratios = ", ".join(f"T = {k}: {v:.2f}" for k, v in result[key].items())
+            lines.append(f"iLQR plan time relative to T = 100, {what}: {ratios}")
+    n_rows = [r for r in result["scaling"] if "series" not in r]
+    if n_rows:
+        lines += ["", f"{'scaling in N':<12}{'N':>6}{'T':>6}{'derivs':>11}{'costs':>11}{'iLQR plan':>11}  GP"]
+    for r in n_rows:
         plan = f"{r['ilqr_plan_s']:>10.2f}s" if "ilqr_plan_s" in r else f"{'-':>11}"
         note = r.get("gp", "full")
-        if "ilqr_iterations" in r:
-            note += f", {r['ilqr_iterations']} iterations ({r['ilqr_status']})"
         if "plan_vs_full_675" in r:
             note += f", plan {r['plan_vs_full_675']:.2f}x the N = {result['N']} full plan"
         if "mi_vs_full" in r:
@@ -468,9 +521,6 @@ def format_bench(result: dict) -> str:
             f"{'':<12}{r['N']:>6}{r['T']:>6}{r['derivatives_s'] * 1e3:>9.1f}ms{r['costs_s'] * 1e3:>9.1f}ms{plan}"
             f"  {note}"
         )
-    if "plan_time_vs_T100" in result:
-        ratios = ", ".join(f"T = {k}: {v:.2f}" for k, v in result["plan_time_vs_T100"].items())
-        lines.append(f"iLQR plan time relative to T = 100: {ratios}")
     lines += ["", f"peak memory (max RSS): {result['peak_mb']:.0f} MB; bench time {result['total_s']:.1f} s"]
     return "\n".join(lines)
 
@@ -490,12 +540,15 @@ def plot_bench(result: dict, path) -> None:
     axs[0].set_yscale("log")
     axs[0].set_ylabel("MI + grad + Hessian per state (ms)")
     N0 = result["N"]
-    rows = [r for r in result["scaling"] if r["N"] == N0]
-    Ts = [r["T"] for r in rows]
-    axs[1].plot(Ts, [r["derivatives_s"] for r in rows], "o-", label=f"derivatives, N={N0}")
-    axs[1].plot(Ts, [r["costs_s"] for r in rows], "s-", label=f"costs, N={N0}")
-    if all("ilqr_plan_s" in r for r in rows):
-        axs[1].plot(Ts, [r["ilqr_plan_s"] for r in rows], "^-", label=f"iLQR plan, N={N0}")
+    for series, mark in (("fixed dt", "-"), ("fixed duration", "--")):
+        rows = [r for r in result["scaling"] if r.get("series") == series]
+        if not rows:
+            continue
+        Ts = [r["T"] for r in rows]
+        axs[1].plot(Ts, [r["derivatives_s"] for r in rows], "o" + mark, label=f"derivatives ({series})")
+        axs[1].plot(Ts, [r["ilqr_plan_s"] for r in rows], "^" + mark, label=f"iLQR plan ({series})")
+        if all("ipopt_plan_s" in r for r in rows):
+            axs[1].plot(Ts, [r["ipopt_plan_s"] for r in rows], "v" + mark, label=f"IPOPT plan ({series})")
     for r in result["scaling"]:
         if r["N"] != N0:
             sparse = "gp" in r and r["gp"] != "full"

@@ -219,6 +219,11 @@ def test_bench_quick_runs_on_a_small_scenario(small, cache, tmp_path):
     # The fast paths are measured against the naive reference in the same run (ratios, not times).
     assert {"mi", "trajectory", "plans", "scaling", "peak_mb"} <= set(j)
     assert j["plans"]["ilqr"]["fast"]["status"] == "converged"
+    # T scaling in both series: the motion grows with T (fixed dt), or the grid refines (fixed T dt).
+    series = {(r["series"], r["T"]): r["dt"] for r in j["scaling"] if "series" in r}
+    assert series[("fixed dt", 100)] == pytest.approx(j["dt"])
+    assert series[("fixed duration", 100)] == pytest.approx(j["T"] * j["dt"] / 100)
+    assert "at fixed T dt" in r.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "vs naive" in r.stdout
 

@@ -209,10 +209,25 @@ def test_bench_quick_tiny(tmp_path):
             "speedup_costs": 10.0,
         },
         "plans": {"ilqr": {"fast": {"plan_s": 1.0, "rtf": 1.0, "iterations": 3, "status": "converged"}}},
-        "scaling": [{"N": gp.N, "T": 4, "derivatives_s": 0.1, "costs_s": 0.01}],
+        "scaling": [
+            {"N": gp.N, "T": 4, "derivatives_s": 0.1, "costs_s": 0.01},
+            {
+                "N": gp.N,
+                "T": 4,
+                "dt": 0.01,
+                "series": "fixed dt",
+                "derivatives_s": 0.1,
+                "costs_s": 0.01,
+                "ilqr_plan_s": 0.2,
+                "ilqr_iterations": 5,
+                "ilqr_status": "max_iterations",
+                "ilqr_cost": 1.5,
+            },
+        ],
         "peak_mb": 10.0,
         "total_s": 1.0,
     }
-    assert "iLQR" in bench.format_bench(res)
+    text = bench.format_bench(res)
+    assert "iLQR" in text and "(iLQR max_iterations)" in text
     bench.plot_bench(res, tmp_path / "b.png")
     assert (tmp_path / "b.png").exists()
