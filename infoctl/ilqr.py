@@ -28,7 +28,7 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from infoctl.ocp import OCP, Derivatives, Solution
+from infoctl.ocp import _MAPACCUM_MAX_P, OCP, Derivatives, Solution
 
 __all__ = ["solve_ilqr", "backward_pass", "boxqp", "BoxQPResult"]
 
@@ -482,59 +482,49 @@ def _options(given: dict) -> dict:
 def _forward_function(ocp: OCP) -> ca.Function:
     """One CasADi Function for the whole closed-loop forward pass, built once per problem.
 
-    ``fw(x0 (nx,), U (nu, T), X (nx, T), k (nu, T), Kv (nu*nx, T), alpha, p, u_min, u_max)
-    -> (X_new[1..T] (nx, T), U_new (nu, T))`` with ``Kv[:, t]`` the column-major ``K[t]``.
+    ``fw(x0 (nx,), U (nu, T), X (nx, T), k (nu, T), Kv (nu*nx, T), alpha, p_f, u_min, u_max)
+    -> (X_new[1..T] (nx, T), U_new (nu, T))`` with ``Kv[:, t]`` the column-major ``K[t]`` and
+    ``p_f = ocp.dynamics_p()``, the entries of p the dynamics read (for the info-energy OCP one
+    or a few dynamics parameters out of ~1e5 belief factors, which are then never copied).
 
-    The step is built on the entries of p the dynamics read (found by CasADi's sparsity
-    analysis; for the info-energy OCP one or a few dynamics parameters out of ~1e5 belief
-    factors), expanded to SX, and mapped over t by ``mapaccum``: building costs the same for any
-    T, and no copy of p per step is made. When the dynamics read most of p, the step takes the
-    whole p and is unrolled instead (``mapaccum`` would copy p T times).
+    The step is the OCP's :meth:`~infoctl.ocp.OCP.dynamics_step` under the policy, expanded to
+    SX and mapped over t by ``mapaccum`` (building costs the same for any T); with many dynamics
+    parameters it is unrolled instead, so that they are shared rather than repeated per step.
     """
 
     def make() -> ca.Function:
-        nx, nu, npar, T = ocp.nx, ocp.nu, ocp.np, ocp.horizon
-        sym = type(ocp.symbols[0])
-        xs_, us_, ps_ = sym.sym("x", nx), sym.sym("u", nu), sym.sym("p", npar)
-        dep = sorted(set(ca.jacobian_sparsity(ocp.f(xs_, us_, ps_), ps_).get_col())) if npar else []
-        small = len(dep) <= npar // 2
+        nx, nu, T = ocp.nx, ocp.nu, ocp.horizon
+        nf = len(ocp.dynamics_p_entries())
         x, ur, xr = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("xref", nx)
         k, Kv, alpha = ca.MX.sym("k", nu), ca.MX.sym("K", nu * nx), ca.MX.sym("alpha")
-        lo, hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
-        if small:
-            p = ca.MX.sym("p_used", len(dep))
-            pfull = ca.MX(npar, 1)
-            if dep:
-                pfull[dep] = p
-        else:
-            p = pfull = ca.MX.sym("p", npar)
+        lo, hi, pf = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu), ca.MX.sym("p_f", nf)
         un = ca.fmin(ca.fmax(ur + alpha * k + ca.reshape(Kv, nu, nx) @ (x - xr), lo), hi)
-        step = ca.Function("ilqr_step", [x, ur, xr, k, Kv, alpha, p, lo, hi], [ocp.f(x, un, pfull), un])
+        step = ca.Function(
+            "ilqr_step", [x, ur, xr, k, Kv, alpha, pf, lo, hi], [ocp.dynamics_step()(x, un, pf), un]
+        )
         try:
-            # SX evaluation avoids MX's per-node overhead on the small models we roll out.
             step = step.expand()
         except RuntimeError:
             pass
         X0, U, X = ca.MX.sym("x0", nx), ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
         k_, K_ = ca.MX.sym("k", nu, T), ca.MX.sym("K", nu * nx, T)
-        A, P = ca.MX.sym("alpha"), ca.MX.sym("p", npar)
+        A, Pf = ca.MX.sym("alpha"), ca.MX.sym("p_f", nf)
         Lo, Hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
-        if small:
+        if nf <= _MAPACCUM_MAX_P:
             acc = step.mapaccum("ilqr_rollout", T)
             ones = ca.DM.ones(1, T)
-            pu = P[dep] if dep else ca.MX(0, 1)
             xs, us = acc(
-                X0, U, X, k_, K_, A * ones, ca.repmat(pu, 1, T), ca.repmat(Lo, 1, T), ca.repmat(Hi, 1, T)
+                X0, U, X, k_, K_, A * ones, ca.repmat(Pf, 1, T), ca.repmat(Lo, 1, T), ca.repmat(Hi, 1, T)
             )
         else:
             # One C-level loop over t per rollout instead of T Python calls into CasADi.
             xc, xl, ul = X0, [], []
             for t in range(T):
-                xc, u_t = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], A, P, Lo, Hi)
+                xc, u_t = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], A, Pf, Lo, Hi)
                 xl.append(xc)
                 ul.append(u_t)
             xs, us = ca.horzcat(*xl), ca.horzcat(*ul)
-        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, P, Lo, Hi], [xs, us])
+        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, Pf, Lo, Hi], [xs, us])
 
     return ocp._mapped("ilqr_forward", make)
 
@@ -622,6 +612,7 @@ class _ILQR:
             "rejected": 0,
         }
         self.fw = _forward_function(ocp)
+        self.p_f = ocp.dynamics_p()
         self.lam = float(opt["lambda_init"])
         self.dlam = float(opt["dlambda_init"])
         self.iterations = 0
@@ -644,7 +635,7 @@ class _ILQR:
         try:
             Kv = K.transpose(0, 2, 1).reshape(self.T, -1).T  # column-major K[t], stacked over t
             X, U = self.fw(
-                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.ocp.p_dm,
+                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.p_f,
                 self.ocp.u_min, self.ocp.u_max,
             )  # fmt: skip
             xs = np.vstack([self.ocp.x0, np.asarray(X).T])

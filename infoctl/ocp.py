@@ -31,6 +31,11 @@ __all__ = ["OCP", "Solution", "Derivatives", "STATUSES"]
 STATUSES = ("converged", "max_iterations", "diverged", "infeasible", "failed")
 
 
+#: Largest number of dynamics parameters that a rollout ``mapaccum`` repeats per time step; with
+#: more, the rollout is unrolled so that they are shared.
+_MAPACCUM_MAX_P = 256
+
+
 def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
     if value is None:
         return np.full(n, default)
@@ -407,20 +412,66 @@ class OCP:
     def rollout(self, us, x0=None) -> np.ndarray:
         """Open-loop simulation of the model: (T, nu) inputs -> (T+1, nx) states."""
         us = self.check_inputs(us, "us")
-        xs = np.empty((self.horizon + 1, self.nx))
-        xs[0] = self.x0 if x0 is None else x0
-        f = self._fnum()
-        for t in range(self.horizon):
-            xs[t + 1] = f(xs[t], us[t])
-        return xs
+        x0 = self.x0 if x0 is None else _as_bound(x0, self.nx, "x0", 0.0)
+        X = self._mapped("rollout", self._rollout_function)(x0, us.T, self.dynamics_p())
+        return np.vstack([x0, np.asarray(X).T])
 
-    def _fnum(self):
-        p = self.p_dm
+    def dynamics_p_entries(self) -> list[int]:
+        """Indices of the entries of p that the dynamics read (CasADi's sparsity analysis).
 
-        def step(x, u):
-            return np.asarray(self.f(x, u, p)).reshape(-1)
+        For the info-energy OCP that is one or a few dynamics parameters out of ~1e5 belief
+        factors: a Function of the dynamics alone is passed these, not p (a call with the whole
+        p costs a copy of it)."""
 
-        return step
+        def make() -> list[int]:
+            if not self.np:
+                return []
+            try:
+                f, sym = self.f.expand(), ca.SX
+            except RuntimeError:
+                f, sym = self.f, ca.MX
+            x, u, p = sym.sym("x", self.nx), sym.sym("u", self.nu), sym.sym("p", self.np)
+            return sorted(set(ca.jacobian_sparsity(f(x, u, p), p).get_col()))
+
+        return self._mapped("dynamics_p_entries", make)
+
+    def dynamics_p(self) -> np.ndarray:
+        """The values of :meth:`dynamics_p_entries` in this problem's p."""
+        return self.p_value[self.dynamics_p_entries()]
+
+    def dynamics_step(self) -> ca.Function:
+        """``f(x, u, p_f)`` with ``p_f = p[dynamics_p_entries()]``, expanded to SX when it can be
+        (SX evaluation avoids MX's per-node overhead on the small models we roll out)."""
+
+        def make() -> ca.Function:
+            dep = self.dynamics_p_entries()
+            x, u, pf = ca.MX.sym("x", self.nx), ca.MX.sym("u", self.nu), ca.MX.sym("p_f", len(dep))
+            pfull = ca.MX(self.np, 1)
+            if dep:
+                pfull[dep] = pf
+            step = ca.Function("f_step", [x, u, pf], [self.f(x, u, pfull)], ["x", "u", "p_f"], ["xnext"])
+            try:
+                return step.expand()
+            except RuntimeError:
+                return step
+
+        return self._mapped("dynamics_step", make)
+
+    def _rollout_function(self) -> ca.Function:
+        """``(x0 (nx,), U (nu, T), p_f) -> X[1..T] (nx, T)``: one C-level loop (``mapaccum``)."""
+        T, nf = self.horizon, len(self.dynamics_p_entries())
+        X0, U, Pf = ca.MX.sym("x0", self.nx), ca.MX.sym("U", self.nu, T), ca.MX.sym("p_f", nf)
+        step = self.dynamics_step()
+        if nf <= _MAPACCUM_MAX_P:
+            X = step.mapaccum("rollout_acc", T)(X0, U, ca.repmat(Pf, 1, T))
+        else:
+            # mapaccum would copy p_f once per step; the unrolled graph shares it.
+            xc, xl = X0, []
+            for t in range(T):
+                xc = step(xc, U[:, t], Pf)
+                xl.append(xc)
+            X = ca.horzcat(*xl)
+        return ca.Function("rollout", [X0, U, Pf], [X])
 
     def costs(self, xs, us) -> np.ndarray:
         """Per-stage costs (T+1,): l(x_t, u_t) for t < T, then h(x_T)."""

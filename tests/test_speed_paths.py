@@ -231,3 +231,42 @@ def test_bench_quick_tiny(tmp_path):
     assert "iLQR" in text and "(iLQR max_iterations)" in text
     bench.plot_bench(res, tmp_path / "b.png")
     assert (tmp_path / "b.png").exists()
+
+
+@pytest.mark.parametrize("sym,n_dyn", [(ca.SX, 2), (ca.MX, 2), (ca.SX, 300)])
+def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
+    """ocp.rollout (one mapaccum, or unrolled with many dynamics parameters) and the iLQR forward
+    pass get only the entries of p the dynamics read; they equal stepping ocp.f with the whole p."""
+    from infoctl.ilqr import _forward_function
+
+    x, u = sym.sym("x", 2), sym.sym("u", 1)
+    n_cost = 40
+    p = sym.sym("p", n_cost + n_dyn)
+    # The cost reads p[:n_cost], the dynamics a scattered subset of the rest.
+    a, b = p[n_cost], p[n_cost + n_dyn - 1]
+    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * (-a * ca.sin(x[0]) - b * x[1] + u))
+    if n_dyn > 2:
+        f[1] += 1e-3 * ca.sum1(p[n_cost + 1 : n_cost + n_dyn - 1])
+    l = ca.sumsqr(p[:n_cost]) * ca.sumsqr(x) + u**2
+    rng = np.random.default_rng(0)
+    pv = rng.uniform(0.5, 1.5, p.numel())
+    ocp = OCP(x, u, f, l, ca.sumsqr(x), x0=[0.3, -0.1], horizon=25, p=p, p_value=pv)
+    assert ocp.dynamics_p_entries() == list(range(n_cost, n_cost + n_dyn))
+    us = rng.uniform(-1, 1, (25, 1))
+    ref = [np.array([0.3, -0.1])]
+    for t in range(25):
+        ref.append(np.asarray(ocp.f(ref[-1], us[t], pv)).reshape(-1))
+    np.testing.assert_allclose(ocp.rollout(us), np.array(ref), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(ocp.rollout(us, x0=[0.0, 1.0])[0], [0.0, 1.0])
+    # The closed-loop forward pass with alpha = 0 and K = 0 is the open-loop rollout.
+    fw = _forward_function(ocp)
+    X, U = fw(
+        ocp.x0, us.T, np.zeros((2, 25)), np.ones((1, 25)), np.zeros((2, 25)), 0.0, ocp.dynamics_p(), -9, 9
+    )
+    np.testing.assert_allclose(np.asarray(X).T, np.array(ref)[1:], rtol=1e-13, atol=1e-14)
+    # New parameters: the shared Functions see the new values.
+    pv2 = pv.copy()
+    pv2[n_cost] = 3.0
+    o2 = ocp.with_parameters(pv2)
+    x1 = np.asarray(ocp.f(ocp.x0, us[0], pv2)).reshape(-1)
+    np.testing.assert_allclose(o2.rollout(us)[1], x1, rtol=1e-14)
