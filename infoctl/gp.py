@@ -269,7 +269,16 @@ def read_versioned_npz(path, kind: str, version: int, keys, label: str) -> dict[
     missing, truncated or corrupted) is a ValueError naming the path and the problem.
     """
     try:
-        f = np.load(path, allow_pickle=False)
+        fh = open(path, "rb")  # opened here so that it is closed on every path (numpy leaks it on some)
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read {label} file ({e})") from e
+    with fh:
+        return _read_npz(fh, path, kind, version, keys, label)
+
+
+def _read_npz(fh, path, kind: str, version: int, keys, label: str) -> dict[str, np.ndarray]:
+    try:
+        f = np.load(fh, allow_pickle=False)
     except (OSError, EOFError) as e:
         raise ValueError(f"{path}: cannot read {label} file ({e})") from e
     except Exception as e:  # a damaged header makes numpy take it for a pickle (its ValueError)

@@ -3,6 +3,8 @@ Monte Carlo moments, files, and the arm at N = 2028 against the full GP."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -171,7 +173,7 @@ def test_scenario_selects_sparse_gp(tmp_path, monkeypatch):
     from infoctl.gp import GaussianProcess
 
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
-    text = open("models/arm.toml").read().replace("grid = [15, 15]", "grid = [6, 6]")
+    text = Path("models/arm.toml").read_text().replace("grid = [15, 15]", "grid = [6, 6]")
     f = tmp_path / "arm_sparse.toml"
     f.write_text(text.replace("min_noise_ratio = 1e-3", "min_noise_ratio = 1e-3\nsparse_inducing = 30"))
     s = scn.load(f)
