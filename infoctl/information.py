@@ -191,7 +191,7 @@ class InformationModel:
     Args:
         gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
         lowrank: the layout of the off-diagonal blocks in p (module docstring); None: low rank
-            when ``2 (L + 1) < G``.
+            when ``2 L < G`` (the factors have rank L).
 
     Attributes:
         G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
