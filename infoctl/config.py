@@ -116,23 +116,20 @@ _COMMON = {
         "restarts": Field("int", "hyper-parameter restarts", low=1),
         "seed": Field("int", "seed of the restarts and the training noise", low=0),
         "min_noise_ratio": Field("float", "lower bound of noise_std / std(y)", **_POS),
+        "sparse_inducing": Field(
+            "int",
+            "0: full GP; M > 0: sparse FITC GP with M inducing inputs (infoctl.sparse_gp)",
+            low=0,
+            high=MAX_INDUCING,
+            required=False,
+            default=0,
+        ),
     },
 }
 
 SCHEMAS: dict[str, dict[str, dict[str, Field]]] = {
     "arm": {
         **_COMMON,
-        "gp": {
-            **_COMMON["gp"],
-            "sparse_inducing": Field(
-                "int",
-                "0: full GP; M > 0: sparse FITC GP with M inducing inputs (infoctl.sparse_gp)",
-                low=0,
-                high=MAX_INDUCING,
-                required=False,
-                default=0,
-            ),
-        },
         "arm": {
             "mass": Field("float", "link mass (kg), uniform rod", **_POS),
             "length": Field("float", "link length, joint to tip (m)", **_POS),

@@ -12,9 +12,11 @@ What comes from where
   manifold coordinates ``thetas`` (L, 2), the NARX parameters ``narx_FFJ3_*``/``narx_FFJ4_*`` and,
   optionally, the held-out per-trajectory embeddings ``traj_embed`` (n, 2), ``traj_label`` (n,).
 - The GP: :meth:`GaussianProcess.fit` on ``(X, Theta, Y)`` with the ``[gp]`` section's restarts,
-  seed and noise floor, cached under :func:`infoctl.scenario.cache_dir` as
-  ``finger-gp-<key>.npz``, ``key`` = content hash of the ``[gp]`` section and the artefact's sha256
-  (a rebuilt artefact or other GP settings refit; ``refit=True`` always refits).
+  seed and noise floor (the sparse FITC GP with ``sparse_inducing = M > 0``), by
+  :func:`infoctl.scenario.fitted_gp`, cached under :func:`infoctl.scenario.cache_dir` as
+  ``finger-gp-<key>.npz`` (``finger-sgp-``), ``key`` = content hash of the ``[gp]`` section and
+  the artefact's sha256 (a rebuilt artefact or other GP settings refit; ``refit=True`` always
+  refits).
 - The planning OCP (:class:`~infoctl.scenario.PlanningProblem`): dynamics = the NARX model in
   CasADi (nx = 4, nu = 2, no dynamics parameters, ``p_dyn`` empty); the exponential barriers sit at
   the plant's physical bounds, the joint limits and the top speed (:func:`barrier_positions`;
@@ -34,10 +36,10 @@ import numpy as np
 
 from . import finger as fg
 from .belief import GaussianBelief
-from .config import ConfigError, content_hash
+from .config import ConfigError
 from .finger import FingerPlant
 from .gp import GaussianProcess
-from .scenario import PlanningProblem, Scenario, cache_dir, load_cached, planning_problem, register
+from .scenario import PlanningProblem, Scenario, fitted_gp, planning_problem, register
 from .sysid import NarxModel
 
 __all__ = ["TOP_SPEED", "barrier_positions", "finger_figures", "plan_motion", "tip_positions", "REGENERATE"]
@@ -106,22 +108,13 @@ def _read_artefact(c: dict, path: Path) -> dict:
 
 
 def _finger_gp(c: dict, art: dict, refit: bool) -> GaussianProcess:
-    key = content_hash({"gp": c["gp"], "data_sha256": art["sha256"], "v": _GP_CACHE_VERSION})
-    f = cache_dir() / f"finger-gp-{key}.npz"
-    cached = load_cached(GaussianProcess, f, refit)
-    if cached is not None:
-        return cached
-    g = c["gp"]
-    gp = GaussianProcess.fit(
-        art["X"],
-        art["Theta"],
-        art["Y"],
-        restarts=int(g["restarts"]),
-        seed=int(g["seed"]),
-        min_noise_ratio=float(g["min_noise_ratio"]),
+    return fitted_gp(
+        "finger",
+        {"data_sha256": art["sha256"], "v": _GP_CACHE_VERSION},
+        c["gp"],
+        lambda: (art["X"], art["Theta"], art["Y"]),
+        refit,
     )
-    gp.save(f)
-    return gp
 
 
 #: The plant's top joint speed (rad/s): actuator torque limit 0.4 N m over the joint damping

@@ -29,7 +29,7 @@ from .information import InformationModel, information_model
 from .ocp import OCP
 from .sparse_gp import SparseGaussianProcess
 
-__all__ = ["Scenario", "PlanningProblem", "load", "cache_dir"]
+__all__ = ["Scenario", "PlanningProblem", "load", "cache_dir", "fitted_gp"]
 
 
 def cache_dir() -> Path:
@@ -270,39 +270,53 @@ def _arm_params(c: dict) -> ArmParams:
     )
 
 
-def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
-    """The arm's GP: full, or the sparse FITC GP when ``gp.sparse_inducing`` = M > 0
-    (:meth:`SparseGaussianProcess.fit`: hyper-parameters from a full fit on at most 675 points)."""
-    n_inducing = int(c["gp"].get("sparse_inducing", 0))
-    # The full GP's key leaves out sparse_inducing = 0, so its cache entries stay valid.
-    gcfg = {k: v for k, v in c["gp"].items() if k != "sparse_inducing" or n_inducing > 0}
-    key = content_hash({k: c[k] for k in ("arm", "object", "training")} | {"gp": gcfg, "v": 2})
+def fitted_gp(kind: str, key_content: dict, g: dict, data, refit: bool) -> GaussianProcess:
+    """The scenario's GP from the cache, or fitted on ``data() -> (X, Theta, Y)`` and cached.
+
+    ``g`` is the ``[gp]`` section: full GP, or the sparse FITC GP when ``sparse_inducing`` = M > 0
+    (:meth:`SparseGaussianProcess.fit`: hyper-parameters from a full fit on at most 675 points).
+    The cache entry is ``<kind>-gp-<key>.npz`` (``sgp`` when sparse), ``key`` the content hash of
+    ``key_content`` and ``g``; the full GP's key leaves out ``sparse_inducing = 0``, so entries
+    written before the option existed stay valid.
+    """
+    n_inducing = int(g.get("sparse_inducing", 0))
+    gcfg = {k: v for k, v in g.items() if k != "sparse_inducing" or n_inducing > 0}
+    key = content_hash(key_content | {"gp": gcfg})
     cls = SparseGaussianProcess if n_inducing > 0 else GaussianProcess
-    f = cache_dir() / f"arm-{'sgp' if n_inducing > 0 else 'gp'}-{key}.npz"
+    f = cache_dir() / f"{kind}-{'sgp' if n_inducing > 0 else 'gp'}-{key}.npz"
     cached = load_cached(cls, f, refit)
     if cached is not None:
         return cached
-    t, g = c["training"], c["gp"]
-    rng = np.random.default_rng(g["seed"])
-    X, Th, Y = arm_training_data(
-        _arm_params(c),
-        c["object"]["database"],
-        t["grid"],
-        t["q_range"],
-        t["qdot_range"],
-        c["object"]["sensor_noise"],
-        rng,
+    X, Th, Y = data()
+    opts = {
+        "restarts": int(g["restarts"]),
+        "seed": int(g["seed"]),
+        "min_noise_ratio": float(g["min_noise_ratio"]),
+    }
+    gp = (
+        SparseGaussianProcess.fit(X, Th, Y, n_inducing, **opts)
+        if n_inducing > 0
+        else GaussianProcess.fit(X, Th, Y, **opts)
     )
-    if n_inducing > 0:
-        gp = SparseGaussianProcess.fit(
-            X, Th, Y, n_inducing, restarts=g["restarts"], seed=g["seed"], min_noise_ratio=g["min_noise_ratio"]
-        )
-    else:
-        gp = GaussianProcess.fit(
-            X, Th, Y, restarts=g["restarts"], seed=g["seed"], min_noise_ratio=g["min_noise_ratio"]
-        )
     gp.save(f)
     return gp
+
+
+def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
+    t = c["training"]
+
+    def data():
+        return arm_training_data(
+            _arm_params(c),
+            c["object"]["database"],
+            t["grid"],
+            t["q_range"],
+            t["qdot_range"],
+            c["object"]["sensor_noise"],
+            np.random.default_rng(c["gp"]["seed"]),
+        )
+
+    return fitted_gp("arm", {k: c[k] for k in ("arm", "object", "training")} | {"v": 2}, c["gp"], data, refit)
 
 
 def _arm_problem(s: Scenario) -> PlanningProblem:

@@ -201,3 +201,20 @@ def test_first_plan_pushes_and_rubs(shipped):
     p = sc.problem.parameters(sc.prior(), 0, 0.0, sc.dynamics_parameters(sc.prior()))
     mi = sc.problem.mutual_information(sol.x, p)
     assert mi.mean() > 3 * mi[0]
+
+
+def test_sparse_gp_is_selectable_for_the_finger(small, tmp_path, monkeypatch):
+    """``[gp] sparse_inducing = M`` gives the finger the FITC GP too (one shared loader)."""
+    from infoctl.sparse_gp import SparseGaussianProcess
+
+    path, full = small
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
+    text = path.read_text().replace("[gp]\n", "[gp]\nsparse_inducing = 12\n", 1)
+    f = tmp_path / "finger_sparse.toml"
+    f.write_text(text)  # the data path in the file is absolute
+    s = scenario.load(f)
+    assert isinstance(s.gp, SparseGaussianProcess) and s.gp.M == 12 and s.gp.N == full.gp.N
+    assert len(list((tmp_path / "cache").glob("finger-sgp-*.npz"))) == 1
+    ocp = s.plan_ocp(s.prior(), 0)
+    mi = s.problem.mutual_information(ocp.rollout(s.u_init()), ocp.p_value)
+    assert np.all(np.isfinite(mi)) and mi.max() > 0
