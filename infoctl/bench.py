@@ -11,9 +11,12 @@ measured in the same run:
 2. A whole iLQR plan and a whole IPOPT plan of Experiment 1 (median of the solves after the first,
    which builds the Functions and is reported as ``first_call_s``), fast path against the
    per-stage path (``Function.map`` of the per-state graph), with the real-time factor = plan
-   time / (T dt) and the IPOPT / iLQR time ratio; the iLQR plan time and iterations for each T of
-   the scaling and the ratios to T = 100.
-3. Scaling in T and N (a denser training grid of the arm, GP with the 675-point fit's fixed
+   time / (T dt) and the IPOPT / iLQR time ratio.
+3. Scaling in T, T in {50, 100, 200, 400}, in two series: at the scenario's dt (a longer T plans
+   a longer motion, a different problem) and at the scenario's T dt (a longer T is a finer grid
+   of the same motion); iLQR plan time, iterations and J per T (full run: also IPOPT, and iLQR
+   with ``regularization="state"`` at fixed dt), and the ratios to T = 100.
+4. Scaling in N (a denser training grid of the arm, GP with the 675-point fit's fixed
    hyper-parameters), the sparse FITC GP (:mod:`infoctl.sparse_gp`, M = 300) at N = 2028 (MI
    against the full GP along its plan) and N = 10092 (plan time against the N = 675 full plan;
    no full GP at that size), and the peak resident memory (``resource.getrusage``).
@@ -226,7 +229,7 @@ def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -
 
 
 # ---------------------------------------------------------------------- plans
-def _plan(scenario, solver: str, reps: int) -> dict:
+def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
     from .ilqr import solve_ilqr
     from .recognition import solver_options
     from .shooting import solve_ipopt
@@ -234,7 +237,7 @@ def _plan(scenario, solver: str, reps: int) -> dict:
     # The scenario's own solver options (as `infoctl plan` and the recognition loop use them).
     ocp = scenario.plan_ocp(scenario.prior(), 0)
     u0 = scenario.u_init()
-    opts = solver_options(scenario, solver)
+    opts = solver_options(scenario, solver) | overrides
     if solver == "ilqr":
         run = lambda: solve_ilqr(ocp, u0, **opts)  # noqa: E731
     else:
@@ -372,6 +375,7 @@ def run_bench(
     Ts = (50, 100) if quick else (50, 100, 200, 400)
     duration = T * s.dt
     rows_by_key: dict = {}
+    plan_reps = 1 if quick else 3  # timed solves per plan (median), after the building one
     for series in ("fixed dt", "fixed duration"):
         for Tn in Ts:
             dt_n = s.dt if series == "fixed dt" else duration / Tn
@@ -380,7 +384,7 @@ def run_bench(
                 sT = _with_horizon(s, Tn, dt=dt_n)
                 attach_trajectory_path(sT, check=False)
                 row = {"N": s.gp.N, "T": Tn, "dt": dt_n, **_derivs_time(sT, reps)}
-                pl = _plan(sT, "ilqr", 1)
+                pl = _plan(sT, "ilqr", plan_reps)
                 row.update(
                     ilqr_plan_s=pl["plan_s"],
                     ilqr_iterations=pl["iterations"],
@@ -388,7 +392,14 @@ def run_bench(
                     ilqr_cost=pl["cost"],
                 )
                 if not quick:
-                    pi = _plan(sT, "ipopt", 1)
+                    st = _plan(sT, "ilqr", plan_reps, regularization="state")
+                    row.update(
+                        ilqr_state_plan_s=st["plan_s"],
+                        ilqr_state_iterations=st["iterations"],
+                        ilqr_state_status=st["status"],
+                        ilqr_state_cost=st["cost"],
+                    )
+                    pi = _plan(sT, "ipopt", plan_reps)
                     row.update(
                         ipopt_plan_s=pi["plan_s"],
                         ipopt_iterations=pi["iterations"],
@@ -397,11 +408,12 @@ def run_bench(
                     )
                 rows_by_key[key] = row
             scal.append({**rows_by_key[key], "series": series})
-    for series, name in (
-        ("fixed dt", "plan_time_vs_T100"),
-        ("fixed duration", "plan_time_vs_T100_fixed_duration"),
+    for series, field, name in (
+        ("fixed dt", "ilqr_plan_s", "plan_time_vs_T100"),
+        ("fixed dt", "ilqr_state_plan_s", "plan_time_vs_T100_state_regularization"),
+        ("fixed duration", "ilqr_plan_s", "plan_time_vs_T100_fixed_duration"),
     ):
-        by_T = {r["T"]: r["ilqr_plan_s"] for r in scal if r.get("series") == series}
+        by_T = {r["T"]: r[field] for r in scal if r.get("series") == series and field in r}
         if 100 in by_T:
             out[name] = {str(Tn): by_T[Tn] / by_T[100] for Tn in by_T}
     if not quick:
@@ -494,6 +506,12 @@ def format_bench(result: dict) -> str:
                 if "ipopt_plan_s" in r
                 else f"{'-':>12}{'-':>5}{'-':>10}"
             )
+            if "ilqr_state_plan_s" in r and r["series"] == "fixed dt":
+                ip += (
+                    f"  iLQR, state regularisation: {r['ilqr_state_plan_s']:.2f} s, "
+                    f"{r['ilqr_state_iterations']} it, J {r['ilqr_state_cost']:.3f}"
+                    + ("" if r["ilqr_state_status"] == "converged" else f" ({r['ilqr_state_status']})")
+                )
             lines.append(
                 f"{r['series']:<16}{r['T']:>5}{r['dt']:>8.4f}{r['derivatives_s'] * 1e3:>8.1f}ms"
                 f"{r['costs_s'] * 1e3:>8.1f}ms{r['ilqr_plan_s']:>10.2f}s{r['ilqr_iterations']:>5}"
@@ -502,6 +520,7 @@ def format_bench(result: dict) -> str:
             )
     for key, what in (
         ("plan_time_vs_T100", "at fixed dt (T dt grows)"),
+        ("plan_time_vs_T100_state_regularization", "at fixed dt, state regularisation"),
         ("plan_time_vs_T100_fixed_duration", "at fixed T dt (dt shrinks)"),
     ):
         if key in result:

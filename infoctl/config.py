@@ -110,6 +110,13 @@ _COMMON = {
             required=False,
             default=0.1,
         ),
+        "ilqr_regularization": Field(
+            "str",
+            "where iLQR's lambda goes: control (Quu + lambda I) or state (lambda/2 |dx_t|^2)",
+            choices=("control", "state"),
+            required=False,
+            default="control",
+        ),
         "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
     },
     "gp": {

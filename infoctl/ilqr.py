@@ -8,8 +8,9 @@ Notation (as in :mod:`infoctl.ocp`; shapes given everywhere):
 - ``Q``-function expansion at stage t: ``Qx`` (nx,), ``Qu`` (nu,), ``Qxx`` (nx, nx),
   ``Quu`` (nu, nu), ``Qux`` (nu, nx); value function ``Vx`` (nx,), ``Vxx`` (nx, nx).
 - ``dV`` (2,): the expected cost reduction of a step alpha is ``-(alpha dV[0] + alpha^2 dV[1])``.
-- ``lam`` is the Levenberg-Marquardt regularisation added to ``Quu``; ``lam_al`` and ``mu_al`` are the
-  multipliers and penalty of the augmented Lagrangian that handles the state bounds.
+- ``lam`` is the Levenberg-Marquardt regularisation, added to ``Quu`` (``regularization="control"``)
+  or as a proximal term ``lam/2 |x_t - x_t^old|^2`` on the states (``"state"``); ``lam_al`` and
+  ``mu_al`` are the multipliers and penalty of the augmented Lagrangian that handles the state bounds.
 
 iLQR uses first-order dynamics (``fx``, ``fu``; no second derivatives of ``f``) and the exact cost
 gradients and Hessians of :meth:`OCP.derivatives`, evaluated once per iteration by CasADi ``map``.
@@ -21,6 +22,7 @@ more), the Python recursion with :func:`boxqp` otherwise; the closed-loop rollou
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import NamedTuple
@@ -317,6 +319,7 @@ def backward_pass(
     reg: float = 0.0,
     k_warm: np.ndarray | None = None,
     compiled: bool = True,
+    regularization: str = "control",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Control-limited Riccati recursion of iLQR along a trajectory.
 
@@ -326,8 +329,7 @@ def backward_pass(
             ``hxx`` (nx, nx)); ``d.l`` and ``d.h`` are not used.
         us: (T, nu) inputs of the trajectory (the step ``k`` is bounded by ``u_min - us``, ``u_max - us``).
         u_min, u_max: (nu,) input bounds (may be infinite).
-        reg: regularisation ``lam >= 0`` added to ``Quu`` (Tassa's ``regType = 1``); the value function
-            is updated with the unregularised ``Quu``.
+        reg: regularisation ``lam >= 0``; see ``regularization``.
         k_warm: (T, nu) warm start of the box-QP at each stage (e.g. the previous iteration's ``k``);
             default: the step just computed for stage t+1 (zeros at T-1).
         compiled: first try the recursion as one compiled CasADi Function
@@ -335,6 +337,12 @@ def backward_pass(
             whole pass with nu = 1 (its result, or its failure, is returned) and, with nu > 1,
             covers passes where no stage needs the box-QP; otherwise (or with
             ``compiled=False``) the Python recursion below runs.
+        regularization: ``"control"``: ``lam`` is added to ``Quu`` (Tassa's ``regType = 1``) and the
+            value function is updated with the unregularised ``Quu``. ``"state"``: a proximal term
+            ``lam/2 |dx_t|^2`` on every state x_1..x_T (``lam I`` added to ``lxx[1:]`` and ``hxx``),
+            solved exactly by the recursion (the Levenberg-Marquardt step in the metric of the
+            state deviations; Tassa's ``regType = 2`` adds ``lam I`` to ``V_xx`` stage by stage
+            without carrying it into the value function).
 
     Returns:
         ``(k (T, nu), K (T, nu, nx), dV (2,))``, with the rows of ``K[t]`` of inputs clamped at a bound set
@@ -344,6 +352,13 @@ def backward_pass(
     us = np.asarray(us, dtype=float)
     T, nu = us.shape
     nx = d.hx.shape[0]
+    if regularization not in ("control", "state"):
+        raise ValueError(f"regularization: expected 'control' or 'state', got {regularization!r}")
+    if regularization == "state" and reg > 0:
+        lxx = d.lxx.copy()
+        lxx[1:] += reg * np.eye(nx)  # x_0 is given: no deviation to penalise
+        d = dataclasses.replace(d, lxx=lxx, hxx=np.asarray(d.hxx, dtype=float) + reg * np.eye(nx))
+        reg = 0.0
     u_min = np.broadcast_to(np.asarray(u_min, dtype=float), (nu,))
     u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (nu,))
     if compiled:
@@ -443,6 +458,7 @@ _DEFAULTS: dict[str, object] = {
     "al_tol_factor": 0.1,
     "final_gains": True,
     "gains": "plain",
+    "regularization": "control",
 }
 
 #: Tassa's MATLAB option names, accepted as aliases.
@@ -473,6 +489,8 @@ def _options(given: dict) -> dict:
     opt["max_iter"] = int(opt["max_iter"])
     if opt["gains"] not in ("plain", "augmented"):
         raise ValueError(f"gains: expected 'plain' or 'augmented', got {opt['gains']!r}")
+    if opt["regularization"] not in ("control", "state"):
+        raise ValueError(f"regularization: expected 'control' or 'state', got {opt['regularization']!r}")
     opt["alphas"] = tuple(float(a) for a in np.atleast_1d(np.asarray(opt["alphas"], dtype=float)))
     if not opt["alphas"] or min(opt["alphas"]) <= 0:
         raise ValueError(f"alphas: expected positive step sizes, got {opt['alphas']!r}")
@@ -674,7 +692,10 @@ class _ILQR:
     def backward(self, d: Derivatives, reg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         t0 = time.perf_counter()
         self.counts["backward"] += 1
-        res = backward_pass(d, self.us, self.ocp.u_min, self.ocp.u_max, reg, self.k)
+        res = backward_pass(
+            d, self.us, self.ocp.u_min, self.ocp.u_max, reg, self.k,
+            regularization=self.opt["regularization"],
+        )  # fmt: skip
         self.timings["backward"] += time.perf_counter() - t0
         if res is None:
             self.counts["backward_failures"] += 1
@@ -870,12 +891,17 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
                                               gains also give) or with the AL terms ("augmented")
     final_gains       True                    when the last accepted step ended the solve, evaluate
                                               the derivatives once more and recompute K at the plan
+    regularization    "control"               where lambda goes: "control" (Quu + lambda I, Tassa's
+                                              regType 1) or "state" (lambda/2 |dx_t|^2 on x_1..x_T,
+                                              a proximal term on the state trajectory; arm at
+                                              T = 400: 40 instead of 99 iterations)
     ================  ======================  ==========================================================
 
     Algorithm (Tassa et al. 2014, with the choices where it is silent):
 
     - Each iteration: derivatives at the iterate (one :meth:`OCP.derivatives` call), then
-      :func:`backward_pass` with ``Quu + lambda I`` (raise lambda and redo until it succeeds), then a
+      :func:`backward_pass` with ``Quu + lambda I`` (or the state term of ``regularization="state"``;
+      raise lambda and redo until it succeeds), then a
       backtracking line search over ``alphas`` with one mapped rollout and one mapped cost per step.
       A rollout or cost with NaN/Inf is a rejected step; no accepted step raises lambda.
     - A step whose new iterate has non-finite derivatives is undone (with its lambda decrease) and

@@ -124,6 +124,7 @@ def solver_options(scenario: Scenario, solver: str) -> dict:
             "mu_al_init": s["ilqr_mu_al"],
             "al_tol_init": s["ilqr_al_tol_init"],
             "al_tol_factor": s["ilqr_al_tol_factor"],
+            "regularization": s["ilqr_regularization"],
         }
     return {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]}
 

@@ -169,6 +169,10 @@ LOADER = [
     (("gp", "seed", -1), "f.toml: gp.seed: must be >= 0, got -1"),
     (("solver", "ilqr_al_tol_init", 0.5), "f.toml: solver.ilqr_al_tol_init: must be >= 1, got 0.5"),
     (("solver", "ilqr_al_tol_factor", 2.0), "f.toml: solver.ilqr_al_tol_factor: must be <= 1, got 2.0"),
+    (
+        ("solver", "ilqr_regularization", "states"),
+        "f.toml: solver.ilqr_regularization: expected one of control, state, got 'states'",
+    ),
     (("planning", "x_min", [-math.inf, -math.nan]), "f.toml: planning.x_min[1]: is NaN"),
     (("controllers", None, None), "f.toml: controllers: missing section"),
     (("arm", None, {}), "f.toml: arm.mass: missing key"),
@@ -749,10 +753,13 @@ def test_solver_section_reaches_the_solvers():
     from infoctl.recognition import solver_options
 
     raw = copy.deepcopy(RAWS[0])
-    raw["solver"] |= {"ilqr_al_tol_init": 50.0, "ilqr_al_tol_factor": 0.5}
+    assert (
+        solver_options(SimpleNamespace(config=validate(raw, "f.toml")), "ilqr")["regularization"] == "control"
+    )
+    raw["solver"] |= {"ilqr_al_tol_init": 50.0, "ilqr_al_tol_factor": 0.5, "ilqr_regularization": "state"}
     sc = SimpleNamespace(config=validate(raw, "f.toml"))
     opts = solver_options(sc, "ilqr")
-    assert (opts["al_tol_init"], opts["al_tol_factor"]) == (50.0, 0.5)
+    assert (opts["al_tol_init"], opts["al_tol_factor"], opts["regularization"]) == (50.0, 0.5, "state")
     assert opts["tol_fun"] == raw["solver"]["ilqr_tol_fun"]
     assert solver_options(sc, "ipopt") == {
         "max_iter": raw["solver"]["max_iter"],

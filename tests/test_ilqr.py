@@ -210,6 +210,51 @@ def test_compiled_backward_pass_equals_the_python_recursion(nu, seed):
                             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1, np.abs(b).max()))
 
 
+@pytest.mark.parametrize("nu", [1, 2])
+def test_state_regularization_is_the_proximal_term_on_the_states(nu):
+    """regularization="state": the plain recursion on lxx[1:] + lam I, hxx + lam I (x_0 is given),
+    compiled and in Python; at lam = 0 it is the unregularised pass."""
+    import dataclasses
+
+    rng = np.random.default_rng(7)
+    T, nx = 25, 3
+    for curvature in (1.5, -0.5):
+        d = _random_derivatives(rng, T, nx, nu, curvature)
+        us = rng.uniform(-1, 1, (T, nu))
+        for lo, hi in ((-np.inf, np.inf), (-0.3, 0.8)):
+            u_min, u_max = np.full(nu, lo), np.full(nu, hi)
+            for reg in (0.0, 0.05, 2.0, 50.0):
+                lxx = d.lxx.copy()
+                lxx[1:] += reg * np.eye(nx)
+                dp = dataclasses.replace(d, lxx=lxx, hxx=d.hxx + reg * np.eye(nx))
+                ref = backward_pass(dp, us, u_min, u_max, 0.0, compiled=False)
+                for compiled in (True, False):
+                    got = backward_pass(d, us, u_min, u_max, reg, compiled=compiled, regularization="state")
+                    assert (ref is None) == (got is None)
+                    if ref is not None:
+                        for a, b in zip(got, ref, strict=True):
+                            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1, np.abs(b).max()))
+    with pytest.raises(ValueError, match="regularization"):
+        backward_pass(d, us, u_min, u_max, 1.0, regularization="states")
+
+
+def test_state_regularization_solves_reach_the_same_optimum():
+    T = 20
+    ocp, A, B, Q, R, S, Qf = lqr_problem(T, seed=3)
+    xs, us, Ks = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
+    sol = solve_ilqr(ocp, np.zeros((T, 2)), regularization="state")
+    assert sol.status == "converged", sol.message
+    np.testing.assert_allclose(sol.u, us, atol=1e-3)
+    np.testing.assert_allclose(sol.K, Ks, atol=1e-10)
+    pend = pendulum(T=60, umax=5.0)
+    a = solve_ilqr(pend, np.zeros((60, 1)))
+    b = solve_ilqr(pend, np.zeros((60, 1)), regularization="state")
+    assert b.status == "converged", b.message
+    assert b.cost == pytest.approx(a.cost, rel=1e-4)
+    with pytest.raises(ValueError, match="regularization"):
+        solve_ilqr(pend, np.zeros((60, 1)), regularization="both")
+
+
 # ------------------------------------------------------------------------------------ input bounds
 
 
