@@ -568,6 +568,13 @@ def plot_bench(result: dict, path) -> None:
         axs[1].plot(Ts, [r["ilqr_plan_s"] for r in rows], "^" + mark, label=f"iLQR plan ({series})")
         if all("ipopt_plan_s" in r for r in rows):
             axs[1].plot(Ts, [r["ipopt_plan_s"] for r in rows], "v" + mark, label=f"IPOPT plan ({series})")
+        if series == "fixed dt" and all("ilqr_state_plan_s" in r for r in rows):
+            axs[1].plot(
+                Ts, [r["ilqr_state_plan_s"] for r in rows], "^:", label="iLQR plan, state reg. (fixed dt)"
+            )
+        ref = {r["T"]: r["ilqr_plan_s"] for r in rows}
+        if series == "fixed dt" and 100 in ref:
+            axs[1].plot(Ts, [ref[100] * t / 100 for t in Ts], "k:", lw=0.8, label="linear in T from T = 100")
     for r in result["scaling"]:
         if r["N"] != N0:
             sparse = "gp" in r and r["gp"] != "full"
