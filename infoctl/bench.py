@@ -312,17 +312,41 @@ def _update_time(scenario, reps: int, obj: str | None = None) -> dict:
     return out
 
 
-def _finger_bench(path, reps: int) -> dict:
+def _finger_bench(path, reps: int, n_inducing: int = 150) -> dict:
     """Items (3)-(4) of issue 6 on the finger scenario: derivatives, one iLQR plan and one
-    recognition update (N = 400, dy = 3, dx = 4, nu = 2)."""
+    recognition update (N = 400, dy = 3, dx = 4, nu = 2); and the same plan with the FITC GP of
+    ``n_inducing`` inducing inputs and the full GP's hyper-parameters (``[gp] sparse_inducing``),
+    with the MI of both GPs along the FITC plan."""
     from . import scenario as scen
+    from .sparse_gp import SparseGaussianProcess
 
-    f = scen.load(path)
+    f = scen.load(path)  # its planning OCP has the whole-trajectory cost already
     out = {"scenario": str(f.path), "N": f.gp.N, "T": f.horizon, "dt": f.dt}
     out.update(_derivs_time(f, reps))
     out["ilqr"] = _plan(f, "ilqr", reps)
     out["update"] = _update_time(f, reps)
+    g = f.gp
+    sp = SparseGaussianProcess.from_hyperparameters(
+        g.X, g.Theta, g.Y, g.lengthscales, g.signal_std, g.noise_std, n_inducing, seed=0
+    )
+    fs = dataclasses.replace(f, _problem=None, gp=sp)
+    sparse = {"gp": f"FITC M={sp.M}", **_derivs_time(fs, reps), "ilqr": _plan(fs, "ilqr", reps)}
+    b = fs.prior()
+    ocp = fs.plan_ocp(b, 0)
+    xs = _solve_for_states(fs, ocp)
+    If = f.problem.mutual_information(xs, f.plan_ocp(b, 0).p_value)
+    Is = fs.problem.mutual_information(xs, ocp.p_value)
+    sparse["mi_vs_full_rel_sum"] = float(abs(Is.sum() - If.sum()) / If.sum())
+    sparse["plan_vs_full"] = sparse["ilqr"]["plan_s"] / out["ilqr"]["plan_s"]
+    out["sparse"] = sparse
     return out
+
+
+def _solve_for_states(scenario, ocp) -> np.ndarray:
+    from .ilqr import solve_ilqr
+    from .recognition import solver_options
+
+    return solve_ilqr(ocp, scenario.u_init(), **solver_options(scenario, "ilqr")).x
 
 
 def run_bench(
@@ -493,6 +517,15 @@ def format_bench(result: dict) -> str:
             f"costs {fr['costs_s'] * 1e3:.1f} ms, iLQR plan {il['plan_s']:.2f} s (RTF {il['rtf']:.2f}, "
             f"{il['iterations']} iterations, {il['status']})"
         )
+        if "sparse" in fr:
+            sp = fr["sparse"]
+            si = sp["ilqr"]
+            lines.append(
+                f"finger, {sp['gp']}: derivatives {sp['derivatives_s'] * 1e3:.1f} ms, iLQR plan "
+                f"{si['plan_s']:.2f} s (RTF {si['rtf']:.2f}, {si['iterations']} iterations, {si['status']}; "
+                f"{sp['plan_vs_full']:.2f}x the full plan), MI vs full along its plan: "
+                f"{100 * sp['mi_vs_full_rel_sum']:.1f} % (sum)"
+            )
     t_rows = [r for r in result["scaling"] if "series" in r]
     if t_rows:
         lines += [
