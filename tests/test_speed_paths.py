@@ -229,6 +229,24 @@ def test_bench_quick_tiny(tmp_path):
     }
     text = bench.format_bench(res)
     assert "iLQR" in text and "(iLQR max_iterations)" in text
+    # the full run's finger section, with its FITC plan
+    plan = {"plan_s": 2.0, "rtf": 2.0, "iterations": 20, "status": "converged"}
+    res["finger"] = {
+        "N": 40,
+        "T": 10,
+        "derivatives_s": 0.05,
+        "costs_s": 0.01,
+        "ilqr": plan,
+        "sparse": {
+            "gp": "FITC M=12",
+            "derivatives_s": 0.01,
+            "ilqr": plan | {"plan_s": 0.5, "rtf": 0.5},
+            "plan_vs_full": 0.25,
+            "mi_vs_full_rel_sum": 0.03,
+        },
+    }
+    text = bench.format_bench(res)
+    assert "finger, FITC M=12" in text and "0.25x the full plan" in text and "3.0 % (sum)" in text
     bench.plot_bench(res, tmp_path / "b.png")
     assert (tmp_path / "b.png").exists()
 
