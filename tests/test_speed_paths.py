@@ -33,7 +33,7 @@ def test_moments_and_mi_vs_naive(seed, dy, dtheta):
     for x in xs:
         mm, Phi, C, I = m.moments_fn(x, p)
         mn, Pn, Cn = moments_naive(gp, x, mu, Sig)
-        np.testing.assert_allclose(np.ravel(mm), mn, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(mm).ravel(), mn, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(np.asarray(Phi), Pn, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(np.asarray(C), Cn, rtol=1e-9, atol=1e-10)
         assert abs(float(I) - mutual_information_naive(gp, x, mu, Sig)) < 1e-9
@@ -42,7 +42,7 @@ def test_moments_and_mi_vs_naive(seed, dy, dtheta):
     P = ca.MX.sym("p", m.n_params)
     row = ca.Function("r", [X, P], [m.mi_expr(X, P)])(xs.T, p)
     per = [float(m.mi_fn(x, p)) for x in xs]
-    np.testing.assert_allclose(np.ravel(row), per, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(row).ravel(), per, rtol=1e-12, atol=1e-13)
 
 
 @pytest.mark.parametrize("dy", [2, 3])
@@ -61,7 +61,7 @@ def test_low_rank_and_dense_layouts_of_p_agree(dy):
     for m in models:
         fac = m.factors(mu, Sig)
         p = m.pack(fac)
-        mom = [np.concatenate([np.ravel(a) for a in m.moments_fn(x, p)]) for x in xs]
+        mom = [np.concatenate([np.asarray(a).ravel() for a in m.moments_fn(x, p)]) for x in xs]
         traj = [np.ravel(a) for a in m.trajectory_covariance(xs, fac)]
         outs.append((np.array(mom), traj))
     np.testing.assert_allclose(outs[0][0], outs[1][0], rtol=1e-11, atol=1e-12)
