@@ -318,6 +318,7 @@ def _finger_bench(path, reps: int, n_inducing: int = 150) -> dict:
     ``n_inducing`` inducing inputs and the full GP's hyper-parameters (``[gp] sparse_inducing``),
     with the MI of both GPs along the FITC plan."""
     from . import scenario as scen
+    from .recognition import plan
     from .sparse_gp import SparseGaussianProcess
 
     f = scen.load(path)  # its planning OCP has the whole-trajectory cost already
@@ -332,21 +333,13 @@ def _finger_bench(path, reps: int, n_inducing: int = 150) -> dict:
     fs = dataclasses.replace(f, _problem=None, gp=sp)
     sparse = {"gp": f"FITC M={sp.M}", **_derivs_time(fs, reps), "ilqr": _plan(fs, "ilqr", reps)}
     b = fs.prior()
-    ocp = fs.plan_ocp(b, 0)
-    xs = _solve_for_states(fs, ocp)
+    xs = plan(fs, b, 0).x
     If = f.problem.mutual_information(xs, f.plan_ocp(b, 0).p_value)
-    Is = fs.problem.mutual_information(xs, ocp.p_value)
+    Is = fs.problem.mutual_information(xs, fs.plan_ocp(b, 0).p_value)
     sparse["mi_vs_full_rel_sum"] = float(abs(Is.sum() - If.sum()) / If.sum())
     sparse["plan_vs_full"] = sparse["ilqr"]["plan_s"] / out["ilqr"]["plan_s"]
     out["sparse"] = sparse
     return out
-
-
-def _solve_for_states(scenario, ocp) -> np.ndarray:
-    from .ilqr import solve_ilqr
-    from .recognition import solver_options
-
-    return solve_ilqr(ocp, scenario.u_init(), **solver_options(scenario, "ilqr")).x
 
 
 def run_bench(
@@ -408,28 +401,13 @@ def run_bench(
                 sT = _with_horizon(s, Tn, dt=dt_n)
                 attach_trajectory_path(sT, check=False)
                 row = {"N": s.gp.N, "T": Tn, "dt": dt_n, **_derivs_time(sT, reps)}
-                pl = _plan(sT, "ilqr", plan_reps)
-                row.update(
-                    ilqr_plan_s=pl["plan_s"],
-                    ilqr_iterations=pl["iterations"],
-                    ilqr_status=pl["status"],
-                    ilqr_cost=pl["cost"],
-                )
+                runs = [("ilqr", "ilqr", {})]
                 if not quick:
-                    st = _plan(sT, "ilqr", plan_reps, regularization="state")
-                    row.update(
-                        ilqr_state_plan_s=st["plan_s"],
-                        ilqr_state_iterations=st["iterations"],
-                        ilqr_state_status=st["status"],
-                        ilqr_state_cost=st["cost"],
-                    )
-                    pi = _plan(sT, "ipopt", plan_reps)
-                    row.update(
-                        ipopt_plan_s=pi["plan_s"],
-                        ipopt_iterations=pi["iterations"],
-                        ipopt_status=pi["status"],
-                        ipopt_cost=pi["cost"],
-                    )
+                    runs += [("ilqr_state", "ilqr", {"regularization": "state"}), ("ipopt", "ipopt", {})]
+                for prefix, solver, overrides in runs:
+                    pl = _plan(sT, solver, plan_reps, **overrides)
+                    row.update({f"{prefix}_{k}": pl[k] for k in ("iterations", "status", "cost")})
+                    row[f"{prefix}_plan_s"] = pl["plan_s"]
                 rows_by_key[key] = row
             scal.append({**rows_by_key[key], "series": series})
     for series, field, name in (
