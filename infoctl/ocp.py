@@ -58,6 +58,21 @@ def _map_shared_p(fn: ca.Function, T: int, p_index: int) -> ca.Function:
     return fn.map(f"{fn.name()}_map", "serial", T, [p_index], [])
 
 
+def _p_entries(fn: ca.Function) -> list[int]:
+    """Indices of the entries of input 2 (p) of ``fn(x, u, p)`` that its outputs read (CasADi's
+    sparsity analysis, on the SX expansion when ``fn`` expands)."""
+    if not fn.size1_in(2):
+        return []
+    try:
+        f, sym = fn.expand(), ca.SX
+    except RuntimeError:
+        f, sym = fn, ca.MX
+    args = [sym.sym(n, fn.size1_in(i)) for i, n in enumerate(("x", "u", "p"))]
+    outs = f(*args)
+    outs = list(outs) if isinstance(outs, list | tuple) else [outs]
+    return sorted(set(ca.jacobian_sparsity(ca.vertcat(*[ca.vec(o) for o in outs]), args[2]).get_col()))
+
+
 def _map_used_p(fn: ca.Function, T: int) -> ca.Function:
     """``fn(x, u, p)`` mapped over T steps, passed only the entries of p it depends on.
 
@@ -71,13 +86,12 @@ def _map_used_p(fn: ca.Function, T: int) -> ca.Function:
         fs = fn.expand()
     except RuntimeError:
         return _map_shared_p(fn, T, 2)
+    dep = _p_entries(fs)
+    if len(dep) > n_p // 2:
+        return _map_shared_p(fn, T, 2)
     xs, us, ps = (ca.SX.sym(n, fn.size1_in(i)) for i, n in enumerate(("x", "u", "p")))
     outs = fs(xs, us, ps)
     outs = list(outs) if isinstance(outs, list | tuple) else [outs]
-    dep_expr = ca.vertcat(*[ca.vec(o) for o in outs])
-    dep = sorted(set(ca.jacobian_sparsity(dep_expr, ps).get_col())) if n_p else []
-    if len(dep) > n_p // 2:
-        return _map_shared_p(fn, T, 2)
     psub = ca.vertcat(*[ps[i] for i in dep]) if dep else ca.SX(0, 1)
     small = ca.Function(f"{fn.name()}_small", [xs, us, psub], outs)
     m = small.map(f"{fn.name()}_map", "serial", T, [2], [])
@@ -423,17 +437,7 @@ class OCP:
         factors: a Function of the dynamics alone is passed these, not p (a call with the whole
         p costs a copy of it)."""
 
-        def make() -> list[int]:
-            if not self.np:
-                return []
-            try:
-                f, sym = self.f.expand(), ca.SX
-            except RuntimeError:
-                f, sym = self.f, ca.MX
-            x, u, p = sym.sym("x", self.nx), sym.sym("u", self.nu), sym.sym("p", self.np)
-            return sorted(set(ca.jacobian_sparsity(f(x, u, p), p).get_col()))
-
-        return self._mapped("dynamics_p_entries", make)
+        return self._mapped("dynamics_p_entries", lambda: _p_entries(self.f))
 
     def dynamics_p(self) -> np.ndarray:
         """The values of :meth:`dynamics_p_entries` in this problem's p."""
