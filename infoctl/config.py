@@ -118,6 +118,13 @@ _COMMON = {
             default="control",
         ),
         "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
+        "warm_start": Field(
+            "bool",
+            "start each plan after the first from the previous update's plan and multipliers "
+            "(false: every plan from u_init, the paper's)",
+            required=False,
+            default=False,
+        ),
     },
     "gp": {
         "restarts": Field("int", "hyper-parameter restarts", low=1),

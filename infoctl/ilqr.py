@@ -603,6 +603,11 @@ class _AugmentedLagrangian:
             hxx=hxx,
         )
 
+    def estimate(self, xs: np.ndarray) -> dict[str, np.ndarray]:
+        """The first-order multiplier estimates max(0, lam + mu g) at ``xs``, (T, nx) each."""
+        cu, cl = self._shifted(xs)
+        return {"lower": np.maximum(cl, 0.0), "upper": np.maximum(cu, 0.0)}
+
     def update(self, xs: np.ndarray) -> None:
         cu, cl = self._shifted(xs)
         self.lam_up = np.maximum(cu, 0.0)
@@ -850,13 +855,19 @@ class _ILQR:
                 return
 
 
-def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
+def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = None, **options) -> Solution:
     """Control-limited iLQR, with an augmented-Lagrangian outer loop for finite state bounds.
 
     Args:
         ocp: the problem (horizon T, nx states, nu inputs).
         u_init: (T, nu) initial inputs (also (T,) when nu = 1, or (nu,) repeated over t); clipped to
             ``[u_min, u_max]`` before the first rollout.
+        warm_start: a previous iLQR :class:`Solution` of a problem with the same T and nx whose AL
+            multipliers ``info["al_multipliers"]`` and penalty ``info["mu_al"]`` start this solve
+            (instead of zero multipliers and ``mu_al_init``); give its plan as ``u_init`` as well.
+            Without state bounds there is nothing to warm-start and it is ignored. Replanning
+            from the arm's own optimum takes 1-2 iterations instead of 15: with zero
+            multipliers the first AL iteration leaves the optimum for the penalty problem's.
         **options: see the table; Tassa's MATLAB names (``maxIter``, ``tolFun``, ``tolGrad``, ``lambda``,
             ``dlambda``, ``lambdaFactor``, ``lambdaMin``, ``lambdaMax``, ``zMin``, ``Alpha``) are accepted.
 
@@ -931,14 +942,17 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
         gives a non-finite rollout, cost or derivatives; the initial guess is returned), a ``message``,
         ``timings`` (seconds in ``derivatives``, ``backward``, ``forward``), and ``info`` with
         ``lambda``, ``outer_iterations``, ``mu_al``, ``al_history`` (violation after each outer
-        iteration) and call counts.
+        iteration), ``al_multipliers`` (``{"lower", "upper"}``, (T, nx) each, the multipliers of
+        x_min <= x_t and x_t <= x_max for t = 1..T, 0 where a bound is infinite) and call counts.
 
     Raises:
-        ValueError: ``u_init`` of the wrong shape or not finite; an invalid option value.
+        ValueError: ``u_init`` of the wrong shape or not finite; an invalid option value; a
+            ``warm_start`` that is not an iLQR solution of this problem's shape.
         TypeError: an unknown option.
     """
     t_start = time.perf_counter()
     opt = _options(options)
+    warm = _warm_multipliers(ocp, warm_start)
     us = ocp.check_inputs(u_init, "u_init")
     if not np.all(np.isfinite(us)):
         raise ValueError("u_init: contains NaN or Inf")
@@ -950,7 +964,8 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, **options) -> Solution:
     elif not (np.any(np.isfinite(ocp.x_min)) or np.any(np.isfinite(ocp.x_max))):
         status = s.inner()
     else:
-        status = _outer_loop(s, info)
+        status = _outer_loop(s, info, warm)
+        info["al_multipliers"] = s.al.estimate(s.xs)
     if status != "failed":
         s.final_gains()
     with np.errstate(invalid="ignore"):
@@ -981,10 +996,36 @@ def _state_violation(ocp: OCP, xs: np.ndarray) -> float:
     return float(max(0.0, np.nanmax(v)))
 
 
-def _outer_loop(s: _ILQR, info: dict) -> str:
+def _warm_multipliers(ocp: OCP, warm_start: Solution | None) -> tuple | None:
+    """(lower, upper, mu) of a previous iLQR solution for this problem's AL; None if none apply."""
+    if warm_start is None:
+        return None
+    if not isinstance(warm_start, Solution) or warm_start.solver != "ilqr":
+        got = getattr(warm_start, "solver", type(warm_start).__name__)
+        raise ValueError(f"warm_start: expected an iLQR Solution, got {got!r}")
+    mult = warm_start.info.get("al_multipliers")
+    if mult is None:
+        return None  # solved without state bounds: nothing to carry over
+    shape = (ocp.horizon, ocp.nx)
+    lower, upper = (np.asarray(mult[k], dtype=float) for k in ("lower", "upper"))
+    if lower.shape != shape or upper.shape != shape:
+        raise ValueError(
+            f"warm_start: expected AL multipliers of shape {shape} (T, nx) for this problem, "
+            f"got {lower.shape} and {upper.shape}"
+        )
+    mu = float(warm_start.info.get("mu_al", math.nan))
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)) and np.isfinite(mu) and mu > 0):
+        raise ValueError("warm_start: its AL multipliers or penalty mu_al are not finite and positive")
+    return lower, upper, mu
+
+
+def _outer_loop(s: _ILQR, info: dict, warm: tuple | None = None) -> str:
     """PHR augmented Lagrangian around the inner iLQR; the state box is the only constraint."""
     opt = s.opt
-    s.al = _AugmentedLagrangian(s.ocp, opt["mu_al_init"])
+    s.al = _AugmentedLagrangian(s.ocp, opt["mu_al_init"] if warm is None else warm[2])
+    if warm is not None:
+        s.al.lam_lo = np.where(s.al.lo, np.maximum(warm[0], 0.0), 0.0)
+        s.al.lam_up = np.where(s.al.up, np.maximum(warm[1], 0.0), 0.0)
     s.J_al = s.al.cost(s.xs)
     history: list[float] = []
     info.update(al_history=history)

@@ -5,7 +5,9 @@ For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` a
 execute it on the plant (the simulator with sensor noise, not the planning model) as the
 feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
 update of :mod:`infoctl.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
-The result is the database object nearest to the final mean.
+The result is the database object nearest to the final mean. Every plan starts from the
+scenario's ``u_init`` (the paper's); with ``[solver] warm_start = true`` the plans after the
+first start from the previous update's plan and its multipliers instead.
 
 A plan whose solver does not converge is still executed when its best iterate is finite (the
 status is recorded); a plan that is not finite, or a belief update that fails, stops the episode
@@ -99,9 +101,18 @@ class Episode:
 
 
 def plan(
-    scenario: Scenario, belief: GaussianBelief, n: int, solver: str = "ilqr", r=None, **options
+    scenario: Scenario,
+    belief: GaussianBelief,
+    n: int,
+    solver: str = "ilqr",
+    r=None,
+    warm_start: Solution | None = None,
+    **options,
 ) -> Solution:
-    """One exploratory action from x0 for a belief and update index n."""
+    """One exploratory action from x0 for a belief and update index n.
+
+    ``warm_start``: a previous plan of the same solver and scenario (another belief or n) to start
+    from, its inputs (and for IPOPT its states) with its multipliers; None: from ``u_init``."""
     from .ilqr import solve_ilqr
     from .shooting import solve_ipopt
 
@@ -109,9 +120,11 @@ def plan(
         raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
     ocp = scenario.plan_ocp(belief, n, r)
     opts = solver_options(scenario, solver) | options
+    u0 = scenario.u_init() if warm_start is None else warm_start.u
     if solver == "ilqr":
-        return solve_ilqr(ocp, scenario.u_init(), **opts)
-    return solve_ipopt(ocp, u_init=scenario.u_init(), **opts)
+        return solve_ilqr(ocp, u0, warm_start=warm_start, **opts)
+    x0 = None if warm_start is None else warm_start.x
+    return solve_ipopt(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
 
 
 def solver_options(scenario: Scenario, solver: str) -> dict:
@@ -173,11 +186,14 @@ def run_episode(
         beliefs=[belief],
     )
     prob = scenario.problem
+    warm = bool(scenario.config["solver"]["warm_start"])
+    sol = None
     for n in range(n_max):
-        sol = None
+        prev, sol = sol, None
         t0 = time.perf_counter()
         if controller == "info":
-            sol = plan(scenario, belief, n, solver, r, **(solver_options or {}))
+            start = prev if warm and prev is not None and prev.solver == solver else None
+            sol = plan(scenario, belief, n, solver, r, warm_start=start, **(solver_options or {}))
             if not (np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x))):
                 ep.stop_reason = f"plan {n} is not finite (solver status {sol.status}: {sol.message})"
                 break

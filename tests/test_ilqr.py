@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import casadi as ca
@@ -352,6 +353,41 @@ def test_state_bounds_augmented_lagrangian(schedule):
     ref = single_shooting(ocp, np.ones((T, 1)), state_upper=np.pi / 2)
     assert ref.success
     assert sol.cost == pytest.approx(ref.fun, rel=1e-3)
+
+
+def test_warm_start_carries_the_al_multipliers():
+    """From its own plan and multipliers a solve stops at once; from the plan alone the first AL
+    iteration (zero multipliers) leaves the optimum and has to come back. The multipliers are the
+    KKT ones: SLSQP's cost gradient at the bound equals them (checked through the cost change
+    when the bound moves)."""
+    T = 30
+    lo, hi = [-np.pi / 2, -np.inf], [np.pi / 2, np.inf]
+    kw = dict(T=T, running=_reach, x0=(-np.pi / 2, 0.0), umax=5.0)
+    ocp = double_integrator(**kw, x_min=lo, x_max=hi)
+    cold = solve_ilqr(ocp, np.full((T, 1), 3.0))
+    mult = cold.info["al_multipliers"]
+    assert mult["upper"].shape == mult["lower"].shape == (T, 2)
+    assert np.all(mult["upper"] >= 0) and mult["upper"][:, 0].max() > 0  # the upper bound is active
+    assert np.all(mult["upper"][:, 1] == 0) and np.all(mult["lower"][:, 1] == 0)  # infinite bounds
+    primal = solve_ilqr(ocp, cold.u)
+    warm = solve_ilqr(ocp, cold.u, warm_start=cold)
+    assert warm.status == "converged", warm.message
+    assert warm.iterations <= 3 < primal.iterations
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-5)  # both within state_tol of the bound
+    # Sum of the multipliers of q <= b: dJ*/db = -sum lam (envelope theorem), by a moved bound.
+    db = 1e-3
+    moved = solve_ilqr(
+        double_integrator(**kw, x_min=lo, x_max=[np.pi / 2 + db, np.inf]), cold.u, tol_fun=1e-12
+    )
+    slope = (cold.cost - moved.cost) / db
+    assert slope == pytest.approx(mult["upper"][:, 0].sum(), rel=0.05)
+    # Without state bounds there is nothing to carry over; the wrong kind or shape is an error.
+    free = double_integrator(**kw)
+    assert solve_ilqr(free, cold.u, warm_start=cold).status == "converged"
+    with pytest.raises(ValueError, match="warm_start: expected an iLQR Solution"):
+        solve_ilqr(ocp, cold.u, warm_start=dataclasses.replace(cold, solver="ipopt"))
+    with pytest.raises(ValueError, match=r"warm_start: expected AL multipliers of shape \(20, 2\)"):
+        solve_ilqr(double_integrator(**(kw | {"T": 20}), x_min=lo, x_max=hi), cold.u[:20], warm_start=cold)
 
 
 def test_state_bounds_infeasible_is_reported():
