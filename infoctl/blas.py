@@ -39,7 +39,7 @@ from contextlib import contextmanager
 import casadi as ca
 import numpy as np
 
-__all__ = ["mtimes", "native", "MIN_FLOPS", "THREADS", "set_threads"]
+__all__ = ["mtimes", "native", "MIN_FLOPS", "THREADS", "set_threads", "limit_threads"]
 
 #: BLAS threads of the callback products (None: leave numpy's OpenBLAS as it is).
 THREADS: int | None = 1
@@ -67,26 +67,52 @@ def native() -> Iterator[None]:
         _STATE["native"] = old
 
 
-def _openblas_threads():
-    """(get, set) of the thread count of numpy's bundled OpenBLAS, or None when not found."""
+def _openblas_threads(package: str = "numpy"):
+    """(get, set) of the thread count of the OpenBLAS bundled with ``package`` (numpy's wheel
+    and scipy's each ship their own), or None when not found."""
     root = os.path.dirname(os.path.dirname(np.__file__))
-    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", "lib*openblas*.so*"))):
+    for path in sorted(glob.glob(os.path.join(root, f"{package}.libs", "lib*openblas*.so*"))):
         try:
             lib = ctypes.CDLL(path)
         except OSError:
             continue
         for suffix in ("64_", "_64_", ""):
-            pre = "scipy_openblas" if suffix else "openblas"
-            get = getattr(lib, f"{pre}_get_num_threads{suffix}", None)
-            put = getattr(lib, f"{pre}_set_num_threads{suffix}", None)
-            if get is not None and put is not None:
-                get.restype, get.argtypes = ctypes.c_int, []
-                put.restype, put.argtypes = None, [ctypes.c_int]
-                return get, put
+            for pre in ("scipy_openblas", "openblas"):
+                get = getattr(lib, f"{pre}_get_num_threads{suffix}", None)
+                put = getattr(lib, f"{pre}_set_num_threads{suffix}", None)
+                if get is not None and put is not None:
+                    get.restype, get.argtypes = ctypes.c_int, []
+                    put.restype, put.argtypes = None, [ctypes.c_int]
+                    return get, put
     return None
 
 
-_THREAD_API = _openblas_threads()
+_THREAD_API = _openblas_threads("numpy")
+
+
+def limit_threads(n: int | None = None) -> list[str]:
+    """Set numpy's and scipy's OpenBLAS to ``n`` threads (default :data:`THREADS`) for the rest
+    of the process; returns the packages whose OpenBLAS was set. The command line and its
+    worker processes call it.
+
+    The callback products set numpy's OpenBLAS only while they run; everything else (scipy's
+    Cholesky, QR and triangular solves of the belief factors and the belief update, numpy's
+    small products in the solvers) would run on every core, and a multi-threaded OpenBLAS
+    spin-waits for the core another worker holds. Measured (`infoctl evaluate models/arm.toml
+    --controllers info --trials 3 --workers 2`): 41.6 s with the default threads, 16.0 s with one.
+    """
+    n = THREADS if n is None else int(n)
+    if n is None:
+        return []
+    if n < 1:
+        raise ValueError(f"limit_threads: expected an integer >= 1, got {n!r}")
+    done = []
+    for package in ("numpy", "scipy"):
+        api = _openblas_threads(package)
+        if api is not None:
+            api[1](n)
+            done.append(package)
+    return done
 
 
 def set_threads(n: int | None) -> None:

@@ -428,7 +428,10 @@ def cmd_evaluate(a) -> int:
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(a.workers, mp_context=mp.get_context("spawn")) as ex:
+        from .blas import limit_threads
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(a.workers, mp_context=ctx, initializer=limit_threads) as ex:
             for i, res in enumerate(ex.map(_eval_one, jobs)):
                 results.append(res)
                 j = jobs[i]
@@ -658,10 +661,12 @@ def _check_args(a) -> None:
 
 
 def main(argv=None) -> int:
+    from .blas import limit_threads
     from .config import ConfigError
 
     parser = build_parser()
     a = parser.parse_args(argv)
+    limit_threads()  # one BLAS thread per process (see there: 2.6x faster on two busy cores)
     try:
         _check_args(a)
         return a.fn(a)

@@ -11,9 +11,9 @@ x), stacked as the block matrix ``Kx(x) = blockdiag(k_1(x), ..., k_dy(x))`` (dy 
 
 - ``m(x) = Kx^T v``                       with ``v_a = P^T (beta_a o c_a e_a)``,
 - ``C(x)^T = Kx^T V``                     with ``V_a = P^T (beta_a o c_a e_a (theta_i - mu)^T (Sigma + Ht_a)^{-1} Sigma)``,
-- ``Phi(x, x') = Kx(x)^T (Wm + We) Kx(x') + diag(alpha^2 [exact: kx_a(x, x')] + sigma^2 [s = t])``
+- ``Phi(x, x') = Kx(x)^T Wm Kx(x') + diag(alpha^2 [exact: kx_a(x, x')] + sigma^2 [s = t] - epistemic_a(x, x'))``
   with the mean part ``Wm_ab = P^T (diag(beta_a) Q_ab diag(beta_b) - (beta_a o c_a e_a)(beta_b o c_b e_b)^T) P``
-  and the epistemic part ``We_aa = -P^T ((K_a + sigma_a^2 I)^{-1} o Q_aa) P``,
+  and the explained part ``epistemic_a(x, x') = Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa(x, x'))``,
 
 where ``c_a e_ai = alpha_a^2 det(Sigma Ht_a^{-1} + I)^{-1/2} exp(-1/2 (theta_i - mu)^T (Sigma + Ht_a)^{-1} (theta_i - mu))``
 (so ``q_ai = c_a e_ai kx_a(x, x_i)``) and ``Q_ab`` is the belief-only factor of
@@ -21,24 +21,31 @@ where ``c_a e_ai = alpha_a^2 det(Sigma Ht_a^{-1} + I)^{-1/2} exp(-1/2 (theta_i -
 the L distinct training thetas (one per object) and expanded. These belief factors are the
 parameter vector ``p`` of the CasADi Functions, so one symbolic graph serves every belief.
 
-Parameter layout (:meth:`InformationModel.pack`). Only the blocks ``W_ab`` with a <= b are used
-(``W`` is symmetric). With ``E`` the (N, L) theta indicator, the mean part is
+Parameter layout (:meth:`InformationModel.pack`). Only the blocks a <= b are used (``Wm`` is
+symmetric). With ``E`` the (N, L) theta indicator, the mean part is
 ``Wm_ab = B_a Q_ab B_b^T - v_a v_b^T = B_a (Q_ab - ce_a ce_b^T) B_b^T`` with
 ``B_a = P^T diag(beta_a) E`` (G, L) and ``v_a = B_a ce_a`` (``ce_a`` = c_a e_a on the L thetas;
 the (L, L) difference is formed first, so the covariance of the means does not cancel at the
-(G, G) level), and the epistemic part is zero for a != b, so an off-diagonal block has rank
-<= r = L: ``W_ab = U_ab R_b^T`` with ``U_ab = B_a (Q_ab - ce_a ce_b^T)`` and ``R_b = B_b`` (G, r).
-When ``2 r < G`` (``InformationModel.lowrank``; the arm: r = 3, G = 225) p holds the diagonal blocks
-and these factors, and ``Phi_ab = sum1((U_ab^T k_a) o (R_b^T k_b))`` costs two (r, G) x (G, T)
-products instead of a (G, G) x (G, T) one; otherwise it holds the dense blocks a < b. For the
-arm p shrinks from 4 G^2 to 2 G^2 + 3 G r numbers (every CasADi call copies p).
+(G, G) level), so every mean block has rank <= r = L: ``Wm_ab = U_ab R_b^T`` with
+``U_ab = B_a (Q_ab - ce_a ce_b^T)`` and ``R_b = B_b`` (G, r). When ``2 r < G``
+(``InformationModel.lowrank``; the arm: r = 3, G = 225) p holds these factors, and
+``sum1((U_ab^T k_a) o (R_b^T k_b))`` costs two (r, G) x (G, T) products instead of a (G, G) x (G, T)
+one; otherwise it holds the dense blocks.
 
-The trace term ``Tr((K_a + sigma_a^2 I)^{-1} Lambda_aa)`` of the single-state moments (the
-planning graph) needs the entries of ``(K_a + sigma_a^2 I)^{-1}``; they are formed once per GP by
-Cholesky solves against I, because the graph must stay bilinear in the kernel vectors. The
-trajectory covariance of the belief update is numeric and takes the epistemic part from the
-Cholesky factors instead (:meth:`InformationModel.epistemic`): there the explicit inverse loses
-the small latent variances of a large-alpha output to cancellation.
+The explained part at one state, ``epistemic_a(x, x) = sum_j s_j |E_aj k_a(x)|^2``, comes from
+whitened factors, not from the explicit inverse: with ``Q_aa = C C^T`` and the whitening terms
+``F_j`` of ``(K_a + sigma_a^2 I)^{-1} = sum_j s_j F_j^T F_j`` (full GP: ``L_a^{-1}``; FITC:
+two terms), ``E_aj`` is the (G, G) triangular QR factor of the stacked ``[F_j diag(E C_l) P]_l``
+(:meth:`InformationModel._epistemic_factors`, once per belief). A sum of squares of accurate
+numbers stays accurate where ``alpha_a^2 - epistemic_a`` is a small latent variance of a
+large-alpha output; the quadratic form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` that the graph used
+before lost it to cancellation. Measured on the arm (f1: alpha = 115, sigma = 0.048): under
+perturbations of x by 1e-12, the MI moved by up to 5.7e-3 (belief N(2.9, 0.023)) and 6.8e-2
+(N(3, 1e-3)) with the explicit inverse, 6.1e-8 and 7.9e-7 with the factors; the latent variance at
+one state was 0.03882 against 0.03921 from per-state Cholesky solves (factors: 0.0392104493), and
+6 of 68 plans of an arm evaluation ended "diverged" on line searches that the noise defeated
+(none now). The trajectory covariance of the belief update takes the epistemic part from the same
+whitening (:meth:`InformationModel.epistemic`), per pair of samples.
 
 Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
 ``I[theta, y | x] = 1/2 logdet Phi - 1/2 logdet(Phi - Ch^T Ch)``
@@ -54,11 +61,12 @@ s = t) behind ``form="paper"``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, solve_triangular
+from scipy.linalg import cho_solve, cholesky, qr, solve_triangular
 
 from . import blas
 from .gp import GaussianProcess
@@ -151,17 +159,18 @@ def _logdet_entries(A) -> ca.MX:
 class BeliefFactors:
     """Belief-only factors of the moments (see the module docstring).
 
-    Shapes (n = dy G): ``Wm``, ``We`` (n, n) (``p`` holds blocks of their sum ``W``); ``v`` (n,);
+    Shapes (n = dy G): ``Wm`` (n, n) the mean part; ``Ep`` (dy, n_terms, G, G) the epistemic
+    factors ``E_aj`` (``Tr(Kinv_a Lambda_aa) = sum_j s_j |E_aj k_a|^2``); ``v`` (n,);
     ``V`` (n, dtheta) (C^T = Kx^T V); ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta)
-    Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a < b and ``R`` (dy, G, r): the factors
-    ``W_ab = U_ab R_b^T`` of the off-diagonal blocks (module docstring).
+    Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a <= b and ``R`` (dy, G, r): the factors
+    ``Wm_ab = U_ab R_b^T`` of the mean blocks (low-rank layout; module docstring).
     """
 
     mu: np.ndarray
     Sigma: np.ndarray
     Ls: np.ndarray
     Wm: np.ndarray
-    We: np.ndarray
+    Ep: np.ndarray | None
     v: np.ndarray
     V: np.ndarray
     Vh: np.ndarray
@@ -169,20 +178,25 @@ class BeliefFactors:
     R: np.ndarray | None = None
 
 
-def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The inputs, weights and trace matrices the moments are built on: ``(X (N, dx), Theta
-    (N, dtheta), beta (dy, N), Kinv (dy, N, N))``.
+def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
+    """The inputs, weights and whitening of the trace matrices the moments are built on:
+    ``(X (N, dx), Theta (N, dtheta), beta (dy, N), whiten)``.
 
-    A GP object with a ``moment_inputs()`` method provides them itself (the sparse FITC GP of
-    :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and ``Kmm^{-1} - Sigma^{-1}``);
-    the full GP gives its training inputs, ``beta`` and ``(K_a + sigma_a^2 I)^{-1}``.
+    ``whiten(a, B)`` for B (N, k) returns the terms ``[(s_j, F_j)]`` with
+    ``B^T Kinv_a B = sum_j s_j F_j^T F_j``, each ``F_j`` from triangular solves: the full GP's
+    ``Kinv_a = (K_a + sigma_a^2 I)^{-1}`` gives ``[(+1, L_a^{-1} B)]``. A GP object with a
+    ``moment_inputs()`` method provides all four itself (the sparse FITC GP of
+    :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and the two terms of
+    ``Kmm^{-1} - Sigma^{-1}``).
     """
     provide = getattr(gp, "moment_inputs", None)
     if provide is not None:
         return provide()
-    N = gp.N
-    Kinv = np.stack([cho_solve((gp.L[a], True), np.eye(N)) for a in range(gp.dy)])
-    return gp.X, gp.Theta, gp.beta, Kinv
+
+    def whiten(a: int, B: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        return [(1.0, solve_triangular(gp.L[a], B, lower=True))]
+
+    return gp.X, gp.Theta, gp.beta, whiten
 
 
 class InformationModel:
@@ -190,13 +204,14 @@ class InformationModel:
 
     Args:
         gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
-        lowrank: the layout of the off-diagonal blocks in p (module docstring); None: low rank
+        lowrank: the layout of the mean blocks ``Wm_ab`` in p (module docstring); None: low rank
             when ``2 L < G`` (the factors have rank L).
 
     Attributes:
         G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
         :mod:`infoctl.sparse_gp`, the inducing inputs take the training inputs' place).
-        beta (dy, N), Kinv (dy, N, N): weights and trace matrices (``_moment_inputs``).
+        beta (dy, N): weights; whiten: the trace matrices' whitening (``_moment_inputs``);
+        signs: the signs s_j of its terms (one for the full GP, two for FITC).
         n_params: length of the parameter vector ``p`` (:meth:`pack`).
         moments_fn: CasADi Function ``(x (dx,1), p) -> (m (dy,1), Phi (dy,dy), C (dtheta,dy), I)``.
         mi_fn: CasADi Function ``(x, p) -> I``.
@@ -205,7 +220,7 @@ class InformationModel:
     def __init__(self, gp: GaussianProcess, lowrank: bool | None = None) -> None:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
-        X, Theta, self.beta, self.Kinv = _moment_inputs(gp)
+        X, Theta, self.beta, self.whiten = _moment_inputs(gp)
         self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
         self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
@@ -220,17 +235,21 @@ class InformationModel:
         self.diag_const = gp.signal_std**2 + gp.noise_std**2
         n, dt = self.n, self.dtheta
         dy, G = self.dy, self.G
-        self.pairs = [(a, b) for a in range(dy) for b in range(a + 1, dy)]
+        self.pairs = [(a, b) for a in range(dy) for b in range(a, dy)]  # the blocks a <= b
         self.rank = self.L
-        self.lowrank = bool(self.pairs) and (2 * self.rank < G if lowrank is None else bool(lowrank))
+        self.lowrank = 2 * self.rank < G if lowrank is None else bool(lowrank)
         # (N, L) theta indicator; B_a = P^T diag(beta_a) E (G, L) does not depend on the belief.
         E = np.zeros((N, self.L))
         E[np.arange(N), self.ti] = 1.0
+        self._E = E
         self._B = np.stack([self._P.T @ (self.beta[a][:, None] * E) for a in range(dy)])
-        off = ("U", len(self.pairs) * G * self.rank) if self.lowrank else ("Wo", len(self.pairs) * G * G)
-        self._sizes = [("Wd", dy * G * G), off]
+        self.signs = [sgn for sgn, _ in self.whiten(0, np.zeros((N, 1)))]
+        ne = len(self.signs)
+        self._sizes = [("Ep", dy * ne * G * G)]
         if self.lowrank:
-            self._sizes.append(("R", dy * G * self.rank))
+            self._sizes += [("U", len(self.pairs) * G * self.rank), ("R", dy * G * self.rank)]
+        else:
+            self._sizes += [("W", len(self.pairs) * G * G)]
         self._sizes += [("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
         self.n_params = sum(s for _, s in self._sizes)
         x = ca.MX.sym("x", self.dx)
@@ -239,13 +258,33 @@ class InformationModel:
         self.moments_fn = ca.Function("moments", [x, p], [m, Phi, C, I], ["x", "p"], ["m", "Phi", "C", "I"])
         self.mi_fn = ca.Function("mi", [x, p], [I], ["x", "p"], ["I"])
         self._traj_fns: dict = {}
+        self._factor_cache: dict = {}
 
     # ------------------------------------------------------------------ belief factors
-    def factors(self, mu, Sigma) -> BeliefFactors:
-        """Belief-only factors for ``theta ~ N(mu, Sigma)`` (computed once per belief)."""
-        gp = self.gp
+    def factors(self, mu, Sigma, epistemic: bool = True) -> BeliefFactors:
+        """Belief-only factors for ``theta ~ N(mu, Sigma)`` (computed once per belief).
+
+        ``epistemic=False`` leaves out the planning graph's epistemic factors ``Ep`` (two thirds
+        of the cost on the arm, 44 of 59 ms): the trajectory covariance of the belief update does
+        not use them, and :meth:`pack` refuses such factors. The last two beliefs' factors are
+        kept, because one recognition update asks for the same belief's factors three times
+        (plan, MI of the executed motion, belief update); the returned arrays are shared, do not
+        modify them."""
         mu, Sigma, Ls = check_belief(mu, Sigma, self.dtheta)
+        key = (mu.tobytes(), Sigma.tobytes())
+        hit = self._factor_cache.get(key)
+        if hit is not None and (hit.Ep is not None or not epistemic):
+            return hit
+        fac = self._factors(mu, Sigma, Ls, epistemic)
+        self._factor_cache[key] = fac
+        while len(self._factor_cache) > 2:
+            self._factor_cache.pop(next(iter(self._factor_cache)))
+        return fac
+
+    def _factors(self, mu, Sigma, Ls, epistemic: bool) -> BeliefFactors:
+        gp = self.gp
         dy, G, dt = self.dy, self.G, self.dtheta
+        U: dict = {}
         Tu, ti, P = self.Tu, self.ti, self._P
         ce = np.empty((dy, self.L))  # c_a e_a on distinct thetas
         S_pre = np.empty((dy, self.L, dt))  # rows (theta_l - mu)^T (Sigma + Ht_a)^{-1} Sigma
@@ -262,7 +301,6 @@ class InformationModel:
             S_pre[a] = (Sigma @ sol).T
         n = self.n
         Wm = np.zeros((n, n))
-        We = np.zeros((n, n))
         v = np.zeros(n)
         V = np.zeros((n, dt))
         beta = self.beta
@@ -281,20 +319,40 @@ class InformationModel:
                 blk = self._B[a] @ (Qs - np.outer(ce[a], ce[b])) @ self._B[b].T
                 Wm[sa, sb] = blk
                 Wm[sb, sa] = blk.T
-                if a == b:
-                    QN = Qs[np.ix_(ti, ti)]
-                    We[sa, sa] = -(P.T @ ((self.Kinv[a] * QN) @ P))
+                if self.lowrank:
+                    U[(a, b)] = self._B[a] @ (Qs - np.outer(ce[a], ce[b]))
         Wm = 0.5 * (Wm + Wm.T)
-        We = 0.5 * (We + We.T)
         Vh = solve_triangular(Ls, V.T, lower=True).T  # V Ls^{-T}
-        U, R = None, None
-        if self.lowrank:
-            R = self._B.copy()
-            U = {
-                (a, b): self._B[a] @ (self._Q(a, b, mu, Sigma, Ls) - np.outer(ce[a], ce[b]))
-                for a, b in self.pairs
-            }
-        return BeliefFactors(mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, We=We, v=v, V=V, Vh=Vh, U=U, R=R)
+        Ep = np.stack([self._epistemic_factors(a, mu, Sigma, Ls) for a in range(dy)]) if epistemic else None
+        R = self._B.copy() if self.lowrank else None
+        return BeliefFactors(
+            mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, Ep=Ep, v=v, V=V, Vh=Vh, U=U if self.lowrank else None, R=R
+        )
+
+    def _epistemic_factors(self, a: int, mu, Sigma, Ls) -> np.ndarray:
+        """(n_terms, G, G) upper-triangular ``E_aj`` with ``sum_j s_j |E_aj k_a(x)|^2 =
+        Tr(Kinv_a Lambda_aa(x, x))`` (the expected explained variance of output a at x).
+
+        With ``Q_aa = C C^T`` (:meth:`_Q_factor`), ``Lambda_aa(x, x) = sum_l b_l b_l^T`` with
+        ``b_l = diag(E C_l) P k_a(x)``, so the trace is ``sum_j s_j sum_l |F_j diag(E C_l) P k_a|^2``
+        with the whitening terms ``F_j`` of ``Kinv_a``; the QR factor of the stacked
+        ``[F_j diag(E C_l) P]_l`` (L r, G) compresses them to one (G, G) matrix per term.
+        """
+        D = self._E @ self._Q_factor(a, mu, Sigma, Ls)  # (N, L): E C
+        N, G, L = D.shape[0], self.G, self.L
+        rhs = (D[:, :, None] * self._P[:, None, :]).reshape(N, L * G)  # columns l G + g
+        out = np.zeros((len(self.signs), G, G))
+        for j, (_, F) in enumerate(self.whiten(a, rhs)):
+            stacked = F.reshape(-1, L, G).transpose(1, 0, 2).reshape(-1, G)  # (L r, G)
+            Rf = qr(stacked, mode="r", check_finite=False)[0]
+            out[j, : min(Rf.shape[0], G)] = Rf[:G]
+        return out
+
+    def _Q_factor(self, a: int, mu, Sigma, Ls) -> np.ndarray:
+        """C (L, L) with ``Q_aa = C C^T``: an eigen-factor of the Gram matrix Q_aa, whose negative
+        eigenvalues are round-off and clipped to 0."""
+        w, U = np.linalg.eigh(self._Q(a, a, mu, Sigma, Ls))
+        return U * np.sqrt(np.maximum(w, 0.0))
 
     def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
         """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
@@ -316,38 +374,38 @@ class InformationModel:
 
     def pack(self, fac: BeliefFactors) -> np.ndarray:
         """The parameter vector p (n_params,) of the CasADi Functions (column-major blocks, in
-        the order of ``_sizes``: diagonal blocks W_aa, then the off-diagonal blocks W_ab (a < b)
+        the order of ``_sizes``: the epistemic factors E_aj, then the mean blocks Wm_ab (a <= b)
         as the factors U_ab and R_a (``lowrank``) or dense, then v, Vh, Ls)."""
-        W = fac.Wm + fac.We
         G = self.G
-
-        def blk(a, b):
-            return W[a * G : (a + 1) * G, b * G : (b + 1) * G].ravel("F")
-
-        parts = [blk(a, a) for a in range(self.dy)]
+        if fac.Ep is None:
+            raise ValueError("pack: the factors lack the epistemic factors Ep (made with epistemic=False)")
+        if fac.Ep.shape != (self.dy, len(self.signs), G, G):
+            raise ValueError("pack: the factors do not fit this model (made by another InformationModel?)")
+        parts = [fac.Ep[a, j].ravel("F") for a in range(self.dy) for j in range(len(self.signs))]
         if self.lowrank:
             if fac.U is None or fac.R is None:
                 raise ValueError("pack: the factors lack U, R (made by another InformationModel?)")
             parts += [fac.U[ab].ravel("F") for ab in self.pairs]
             parts += [fac.R[a].ravel("F") for a in range(self.dy)]
         else:
-            parts += [blk(a, b) for a, b in self.pairs]
+            parts += [fac.Wm[a * G : (a + 1) * G, b * G : (b + 1) * G].ravel("F") for a, b in self.pairs]
         parts += [fac.v, fac.Vh.ravel("F"), fac.Ls.ravel("F")]
         return np.concatenate(parts)
 
     def _unpack(self, p):
-        """Symbolic pieces of p: ``Wd`` [W_aa (G, G)], ``Wo`` {(a, b): W_ab} (dense layout) or ``U``
-        {(a, b): U_ab (G, r)} and ``R`` [R_a (G, r)] (low-rank layout), ``v`` (n, 1), ``Vh``
-        (n, dtheta), ``Ls``."""
+        """Symbolic pieces of p: ``Ep`` [[E_aj (G, G)]_j]_a, the mean blocks as ``U``
+        {(a, b): U_ab (G, r)} and ``R`` [R_a (G, r)] (low-rank layout) or ``W`` {(a, b): Wm_ab}
+        (dense), ``v`` (n, 1), ``Vh`` (n, dtheta), ``Ls``."""
         out, k = {}, 0
-        n, dt, G, r, dy = self.n, self.dtheta, self.G, self.rank, self.dy
+        n, dt, G, r, dy, ne = self.n, self.dtheta, self.G, self.rank, self.dy, len(self.signs)
         for name, size in self._sizes:
             seg = p[k : k + size]
             k += size
-            if name == "Wd":
-                out[name] = [ca.reshape(seg[a * G * G : (a + 1) * G * G], G, G) for a in range(dy)]
-            elif name in ("Wo", "U"):
-                c = G if name == "Wo" else r
+            if name == "Ep":
+                blocks = [ca.reshape(seg[i * G * G : (i + 1) * G * G], G, G) for i in range(dy * ne)]
+                out[name] = [blocks[a * ne : (a + 1) * ne] for a in range(dy)]
+            elif name in ("W", "U"):
+                c = G if name == "W" else r
                 out[name] = {
                     ab: ca.reshape(seg[i * G * c : (i + 1) * G * c], G, c) for i, ab in enumerate(self.pairs)
                 }
@@ -356,14 +414,6 @@ class InformationModel:
             else:
                 out[name] = ca.reshape(seg, *{"v": (n, 1), "Vh": (n, dt), "Ls": (dt, dt)}[name])
         return out
-
-    def _block(self, q, a: int, b: int):
-        """W_ab (G, G) from the unpacked p (dense; for the few-sample trajectory moments)."""
-        if a == b:
-            return q["Wd"][a]
-        if a > b:
-            return self._block(q, b, a).T
-        return ca.mtimes(q["U"][(a, b)], q["R"][b].T) if self.lowrank else q["Wo"][(a, b)]
 
     # ------------------------------------------------------------------ symbolic graph
     def _kx_sym(self, a: int, x):
@@ -397,19 +447,25 @@ class InformationModel:
         K = [self._kx_sym(a, X) for a in range(dy)]
         m = [ca.mtimes(q["v"][a * G : (a + 1) * G].T, K[a]) for a in range(dy)]
         ChT = [ca.mtimes(q["Vh"][a * G : (a + 1) * G, :].T, K[a]) for a in range(dy)]
+        RK = [blas.mtimes(q["R"][b].T, K[b]) for b in range(dy)] if self.lowrank else None
         Phi = [[None] * dy for _ in range(dy)]
         S = [[None] * dy for _ in range(dy)]
-        for a in range(dy):
-            for b in range(a, dy):
-                if a == b:
-                    ph = ca.sum1(K[a] * blas.mtimes(q["Wd"][a], K[a])) + float(self.diag_const[a])
-                elif self.lowrank:
-                    # W_ab = U_ab R_b^T: two skinny products, an (r, T) elementwise product
-                    ph = ca.sum1(blas.mtimes(q["U"][(a, b)].T, K[a]) * blas.mtimes(q["R"][b].T, K[b]))
-                else:
-                    ph = ca.sum1(K[a] * blas.mtimes(q["Wo"][(a, b)], K[b]))
-                Phi[a][b] = Phi[b][a] = ph
-                S[a][b] = S[b][a] = ph - ca.sum1(ChT[a] * ChT[b])
+        for a, b in self.pairs:
+            if self.lowrank:
+                # Wm_ab = U_ab R_b^T: two skinny products, an (r, T) elementwise product
+                ph = ca.sum1(blas.mtimes(q["U"][(a, b)].T, K[a]) * RK[b])
+            else:
+                ph = ca.sum1(K[a] * blas.mtimes(q["W"][(a, b)], K[b]))
+            if a == b:
+                # alpha^2 + sigma^2 - Tr(Kinv Lambda) from whitened factors: a sum of squares
+                # that is accurate to round-off, where the quadratic form in the explicit inverse
+                # loses the small latent variance of a large-alpha output (module docstring).
+                explained = 0
+                for sgn, Ej in zip(self.signs, q["Ep"][a], strict=True):
+                    explained = explained + sgn * ca.sum1(blas.mtimes(Ej, K[a]) ** 2)
+                ph = (float(self.diag_const[a]) - explained) + ph
+            Phi[a][b] = Phi[b][a] = ph
+            S[a][b] = S[b][a] = ph - ca.sum1(ChT[a] * ChT[b])
         return {"m": m, "Phi": Phi, "ChT": ChT, "S": S, "Ls": q["Ls"]}
 
     def moments_expr(self, x, p):
@@ -435,7 +491,7 @@ class InformationModel:
         return 0.5 * (_logdet_entries(e["Phi"]) - _logdet_entries(e["S"]))
 
     def trajectory_fn(self, n_samples: int) -> ca.Function:
-        """CasADi Function ``(Xt (dx, n_samples), p, Wm) -> (M (dy n,1), Cn (dtheta, dy n), Sm (dy n, dy n))``.
+        """CasADi Function ``(Xt (dx, n_samples), v (n,1), Vh (n,dtheta), Ls, Wm) -> (M (dy n,1), Cn (dtheta, dy n), Sm (dy n, dy n))``.
 
         Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``Sm`` is
         the belief part of the covariance, ``Cov_theta(m(x_s, theta), m(x_t, theta)) = Kx_s^T Wm
@@ -446,9 +502,8 @@ class InformationModel:
             return self._traj_fns[n_samples]
         dy, dx, nt = self.dy, self.dx, n_samples
         Xt = ca.MX.sym("Xt", dx, nt)
-        p = ca.MX.sym("p", self.n_params)
-        Wm = ca.MX.sym("Wm", self.n, self.n)
-        q = self._unpack(p)
+        v, Ls = ca.MX.sym("v", self.n), ca.MX.sym("Ls", self.dtheta, self.dtheta)
+        Vh, Wm = ca.MX.sym("Vh", self.n, self.dtheta), ca.MX.sym("Wm", self.n, self.n)
         blocks = []
         for a in range(dy):
             Xs = ca.DM(self.Xu / self.ellx[a])
@@ -462,20 +517,24 @@ class InformationModel:
         Kbig = ca.diagcat(*blocks)  # (n, dy nt), columns output-major: a nt + t
         perm = [a * nt + t for t in range(nt) for a in range(dy)]  # to time-major: t dy + a
         Kbig = Kbig[:, perm]
-        M = ca.mtimes(Kbig.T, q["v"])
-        Cn = ca.mtimes(q["Ls"], ca.mtimes(Kbig.T, q["Vh"]).T)
+        M = ca.mtimes(Kbig.T, v)
+        Cn = ca.mtimes(Ls, ca.mtimes(Kbig.T, Vh).T)
         Sm = ca.mtimes(Kbig.T, ca.mtimes(Wm, Kbig))
         Sm = 0.5 * (Sm + Sm.T)
-        fn = ca.Function("trajectory_moments", [Xt, p, Wm], [M, Cn, Sm], ["Xt", "p", "Wm"], ["M", "Cn", "Sm"])
+        fn = ca.Function(
+            "trajectory_moments",
+            [Xt, v, Vh, Ls, Wm],
+            [M, Cn, Sm],
+            ["Xt", "v", "Vh", "Ls", "Wm"],
+            ["M", "Cn", "Sm"],
+        )
         self._traj_fns[n_samples] = fn
         return fn
 
     def epistemic(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact") -> np.ndarray:
         """``E_theta[Cov_f(f(x_s, theta), f(x_t, theta))]`` (dy n, dy n), time-major, no noise.
 
-        Computed from Cholesky factors, not from the explicit inverse in p: with ``Q_aa = C C^T``
-        (an eigen-factor of the (L, L) belief factor, a Gram matrix, so negative eigenvalues are
-        round-off and clipped to 0) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
+        Computed from Cholesky factors (:meth:`whiten`): with ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
         points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``, so
 
         - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``):
@@ -495,22 +554,21 @@ class InformationModel:
         sparse = hasattr(gp, "Lm")
         out = np.zeros((nt * dy, nt * dy))
         for a in range(dy):
-            w, U = np.linalg.eigh(self._Q(a, a, fac.mu, fac.Sigma, fac.Ls))
-            C = U * np.sqrt(np.maximum(w, 0.0))  # (L, L)
+            C = self._Q_factor(a, fac.mu, fac.Sigma, fac.Ls)
             d2 = np.sum(((xs[:, None, :] - self.Xu[None, :, :]) / self.ellx[a]) ** 2, -1)  # (nt, G)
             kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)
             B = kx[:, :, None] * C[self.ti][None, :, :]  # (nt, N, L)
             Nn = B.shape[1]
             rhs = B.transpose(1, 0, 2).reshape(Nn, -1)  # (N, nt L)
+            terms = self.whiten(a, rhs)
             if sparse:
-                V = solve_triangular(gp.Lm[a], rhs, lower=True)
-                Wv = solve_triangular(gp.La[a], V, lower=True)
+                (_, V), (_, Wv) = terms  # V = Lm^{-1} B, Wv = La^{-1} V
                 Wf = Wv.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
                 Ea = Wf @ Wf.T
                 Vf = V.reshape(Nn, nt, -1)
                 Ea[np.diag_indices(nt)] += gp.signal_std[a] ** 2 - np.sum(Vf**2, axis=(0, 2))
             else:
-                F = solve_triangular(gp.L[a], rhs, lower=True)
+                ((_, F),) = terms  # F = L^{-1} B
                 Ff = F.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
                 dd = np.sum(((xs[:, None, :] - xs[None, :, :]) / self.ellx[a]) ** 2, -1)
                 Ea = gp.signal_std[a] ** 2 * np.exp(-0.5 * dd) - Ff @ Ff.T
@@ -519,12 +577,12 @@ class InformationModel:
             out[a::dy, a::dy] = 0.5 * (Ea + Ea.T)
         return out
 
-    def trajectory_covariance(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact", p=None):
+    def trajectory_covariance(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact"):
         """Stacked moments of the observations at xs (n, dx): ``M`` (dy n,), ``Cn`` (dtheta, dy n),
         ``S`` (dy n, dy n) = belief part (:meth:`trajectory_fn`) + epistemic part
-        (:meth:`epistemic`) + observation noise. ``p``: ``pack(fac)`` when the caller has it."""
-        p = ca.DM(self.pack(fac)) if p is None else p
-        M, Cn, Sm = self.trajectory_fn(xs.shape[0])(xs.T, p, fac.Wm)
+        (:meth:`epistemic`) + observation noise. ``fac`` may lack the planning graph's epistemic
+        factors (``factors(..., epistemic=False)``)."""
+        M, Cn, Sm = self.trajectory_fn(xs.shape[0])(xs.T, fac.v, fac.Vh, fac.Ls, fac.Wm)
         S = np.asarray(Sm) + self.epistemic(xs, fac, form)
         S[np.diag_indices_from(S)] += np.tile(self.gp.noise_std**2, xs.shape[0])
         return np.asarray(M).reshape(-1), np.asarray(Cn), 0.5 * (S + S.T)
@@ -556,10 +614,9 @@ def information_model(gp: GaussianProcess) -> InformationModel:
     return model
 
 
-def _params(gp, mu, Sigma) -> tuple[InformationModel, ca.DM, BeliefFactors]:
+def _params(gp, mu, Sigma) -> tuple[InformationModel, ca.DM]:
     model = information_model(gp)
-    fac = model.factors(mu, Sigma)
-    return model, ca.DM(model.pack(fac)), fac
+    return model, ca.DM(model.pack(model.factors(mu, Sigma)))
 
 
 def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -568,7 +625,7 @@ def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, 
     Args: x (dx,), mu (dtheta,), Sigma (dtheta, dtheta) symmetric positive definite.
     Returns: m (dy,), Phi (dy, dy) including the observation noise, C (dtheta, dy) = Cov[theta, y].
     """
-    model, p, _ = _params(gp, mu, Sigma)
+    model, p = _params(gp, mu, Sigma)
     x = model.check_x(x)
     m, Phi, C, _ = model.moments_fn(x, p)
     return np.asarray(m).reshape(-1), np.asarray(Phi), np.asarray(C).reshape(model.dtheta, model.dy)
@@ -576,7 +633,7 @@ def moments(gp: GaussianProcess, x, mu, Sigma) -> tuple[np.ndarray, np.ndarray, 
 
 def mutual_information(gp: GaussianProcess, x, mu, Sigma) -> float:
     """I[theta, y | x] in nats, for x (dx,), mu (dtheta,), Sigma (dtheta, dtheta)."""
-    model, p, _ = _params(gp, mu, Sigma)
+    model, p = _params(gp, mu, Sigma)
     x = model.check_x(x)
     return float(model.mi_fn(x, p))
 
@@ -587,9 +644,10 @@ def cross_covariance(gp: GaussianProcess, x, x2, mu, Sigma, form: str = "exact")
     ``form="exact"`` keeps the GP's epistemic cross-covariance; ``"paper"`` drops it (the paper's
     delta_xx'). Both treat x and x2 as two different samples.
     """
-    model, p, fac = _params(gp, mu, Sigma)
+    model = information_model(gp)
+    fac = model.factors(mu, Sigma, epistemic=False)
     xs = np.stack([model.check_x(x, "x"), model.check_x(x2, "x2")])
-    _, _, S = model.trajectory_covariance(xs, fac, form, p)
+    _, _, S = model.trajectory_covariance(xs, fac, form)
     dy = model.dy
     return S[:dy, dy:]
 
@@ -601,6 +659,7 @@ def trajectory_moments(gp: GaussianProcess, xs, mu, Sigma, form: str = "exact"):
     Returns: M (n dy,), Cn (dtheta, n dy), S (n dy, n dy), time-major ``[y_0; y_1; ...]``,
     S with the observation noise.
     """
-    model, p, fac = _params(gp, mu, Sigma)
+    model = information_model(gp)
+    fac = model.factors(mu, Sigma, epistemic=False)
     xs = model.check_xs(xs)
-    return model.trajectory_covariance(xs, fac, form, p)
+    return model.trajectory_covariance(xs, fac, form)

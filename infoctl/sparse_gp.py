@@ -35,8 +35,8 @@ the explicit R (entries up to 8.9e3; the full GP's inverse: up to 422) it erred 
 and 2 of 3 recognition episodes stopped on an indefinite joint covariance; from the Cholesky
 factors (:meth:`infoctl.information.InformationModel.epistemic`) it agrees with
 :meth:`SparseGaussianProcess.predict` to 4e-10 and all three episodes complete. The planning
-graph's single-state moments keep the explicit R (bilinear in the kernel vector, which is what
-makes them fast); along the arm's plan their MI is within 0.029 % of the full GP's.
+graph's single-state moments take the same two whitened terms (:meth:`SparseGaussianProcess.whiten`),
+compressed once per belief to (G, G) QR factors (``InformationModel._epistemic_factors``).
 
 Numerics (Cholesky solves only, PILCO's scaling): ``Lm = chol(Kmm)``, ``V = Lm^{-1} Kmn``,
 ``Vs = V Lambda^{-1/2}``, ``A = I + Vs Vs^T = La La^T``, so that ``Sigma = Lm A Lm^T``; then
@@ -51,6 +51,8 @@ optimised (it is reported by :meth:`~SparseGaussianProcess.log_marginal_likeliho
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
@@ -204,11 +206,17 @@ class SparseGaussianProcess:
         ell = self.lengthscales[a]
         return self.signal_std[a] ** 2 * np.exp(-0.5 * sqdist(Z1 / ell, Z2 / ell))
 
-    def moment_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """What :class:`infoctl.information.InformationModel` needs: ``(X_u, Theta_u, beta, R)``,
-        the inducing inputs in place of the training inputs and ``R_a = Kmm_a^{-1} - Sigma_a^{-1}``
-        in place of ``(K_a + sigma_a^2 I)^{-1}``."""
-        return self.Xu, self.Thetau, self.beta, self.R
+    def moment_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
+        """What :class:`infoctl.information.InformationModel` needs: ``(X_u, Theta_u, beta,
+        whiten)``, the inducing inputs in place of the training inputs and ``whiten`` giving
+        ``B^T R_a B`` as whitened terms (:meth:`whiten`) in place of ``(K_a + sigma_a^2 I)^{-1}``."""
+        return self.Xu, self.Thetau, self.beta, self.whiten
+
+    def whiten(self, a: int, B: np.ndarray) -> list[tuple[float, np.ndarray]]:
+        """``[(+1, V), (-1, W)]`` with ``V = Lm_a^{-1} B``, ``W = La_a^{-1} V`` (B (M, k)), so that
+        ``B^T R_a B = V^T V - W^T W``: both terms from triangular solves, not from the explicit R."""
+        V = solve_triangular(self.Lm[a], B, lower=True)
+        return [(1.0, V), (-1.0, solve_triangular(self.La[a], V, lower=True))]
 
     # ------------------------------------------------------------------ prediction
     def predict(self, x, theta) -> tuple[np.ndarray, np.ndarray]:

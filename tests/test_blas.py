@@ -49,3 +49,17 @@ def test_uses_callbacks_only_for_large_dense_products():
     assert isinstance(blas.mtimes(ca.DM.ones(2, 2), ca.DM.ones(2, 2)), ca.DM)
     with pytest.raises(ValueError, match="inner dimensions"):
         blas.mtimes(A, ca.MX.sym("C", 99, 10))
+
+
+def test_limit_threads_sets_numpy_and_scipy_openblas():
+    apis = {pkg: blas._openblas_threads(pkg) for pkg in ("numpy", "scipy")}
+    found = [pkg for pkg, api in apis.items() if api is not None]
+    old = {pkg: apis[pkg][0]() for pkg in found}
+    try:
+        assert blas.limit_threads(1) == found
+        assert all(apis[pkg][0]() == 1 for pkg in found)
+        with pytest.raises(ValueError, match="limit_threads"):
+            blas.limit_threads(0)
+    finally:
+        for pkg in found:
+            apis[pkg][1](old[pkg])

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from scipy.linalg import solve_triangular
 
 from infoctl import reference
+from infoctl.gp import GaussianProcess
 from infoctl.information import (
     cross_covariance,
     information_model,
@@ -383,3 +384,55 @@ def test_property_phi_spd_and_mi_nonnegative(
     I = mutual_information(g, np.array(x), mu, Sigma)
     assert I >= 0
     assert abs(I - mi_logdet_ratio(Phi, C, Sigma)) < 1e-8
+
+
+# ------------------------------------------------------------------ large signal-to-noise ratio
+
+
+def _linear_trend_gp() -> GaussianProcess:
+    """The arm's f1 in miniature: an output linear in a state (f = theta qdot) fitted by an SE
+    kernel with a large signal std and a long length-scale (alpha / sigma = 2400, as the arm's)."""
+    q, qd, th = np.meshgrid(
+        np.linspace(-1.5, 1.5, 6), np.linspace(-15, 15, 8), [1.0, 3.0, 5.0], indexing="ij"
+    )
+    X = np.column_stack([q.ravel(), qd.ravel()])
+    Theta = th.reshape(-1, 1)
+    Y = (Theta[:, 0] * X[:, 1] * 0.1)[:, None] + 0.05 * np.random.default_rng(0).standard_normal(
+        (X.shape[0], 1)
+    )
+    return GaussianProcess(X, Theta, Y, [[1.9, 90.0, 5.5]], [115.0], [0.048])
+
+
+def test_moments_of_a_large_alpha_output_against_quadrature():
+    """Phi = sigma^2 + E_theta[var_f] + Var_theta[m_f] by 60-node Gauss-Hermite quadrature over
+    theta, with var_f from the GP's Cholesky factor (GaussianProcess.predict): the small latent
+    variance next to the data must not be lost to cancellation against alpha^2 = 13225."""
+    gp = _linear_trend_gp()
+    nodes, weights = np.polynomial.hermite_e.hermegauss(60)
+    weights = weights / weights.sum()
+    for mu, var in [(2.9, 0.023), (3.0, 1e-3), (1.2, 0.05)]:
+        ths = mu + np.sqrt(var) * nodes
+        for x in ([-0.9, 2.4], [0.3, -7.5], [1.5, 15.0]):
+            m_f, v_f = gp.predict(np.tile(x, (ths.size, 1)), ths[:, None])
+            mean = weights @ m_f[:, 0]
+            phi = gp.noise_std[0] ** 2 + weights @ v_f[:, 0] + weights @ (m_f[:, 0] - mean) ** 2
+            cov = weights @ ((ths - mu) * (m_f[:, 0] - mean))
+            m, Phi, C = moments(gp, np.array(x), [mu], [[var]])
+            assert m[0] == pytest.approx(mean, rel=1e-9, abs=1e-9)
+            # alpha^2 1e-12: the quadrature's own var_f carries about that round-off
+            assert Phi[0, 0] == pytest.approx(phi, abs=1e-8), (mu, var, x)
+            assert C[0, 0] == pytest.approx(cov, rel=1e-7, abs=1e-12)
+
+
+def test_information_of_a_large_alpha_output_is_smooth_in_x():
+    """Perturbing x by 1e-12 moves the MI by round-off only (the explicit-inverse quadratic form
+    moved it by 1e-4 to 1e-2 on the arm at narrow beliefs)."""
+    gp = _linear_trend_gp()
+    rng = np.random.default_rng(1)
+    for mu, var in [(2.9, 0.023), (3.0, 1e-3)]:
+        for _ in range(5):
+            x = rng.uniform([-1.5, -15.0], [1.5, 15.0])
+            values = [
+                mutual_information(gp, x + 1e-12 * rng.standard_normal(2), [mu], [[var]]) for _ in range(4)
+            ]
+            assert np.ptp(values) < 1e-8 * max(1.0, abs(values[0])), (mu, var, x, values)
