@@ -32,11 +32,12 @@ the (L, L) difference is formed first, so the covariance of the means does not c
 ``sum1((U_ab^T k_a) o (R_b^T k_b))`` costs two (r, G) x (G, T) products instead of a (G, G) x (G, T)
 one; otherwise it holds the dense blocks.
 
-The explained part at one state, ``epistemic_a(x, x) = sum_j s_j |E_aj k_a(x)|^2``, comes from
-whitened factors, not from the explicit inverse: with ``Q_aa = C C^T`` and the whitening terms
-``F_j`` of ``(K_a + sigma_a^2 I)^{-1} = sum_j s_j F_j^T F_j`` (full GP: ``L_a^{-1}``; FITC:
-two terms), ``E_aj`` is the (G, G) triangular QR factor of the stacked ``[F_j diag(E C_l) P]_l``
-(:meth:`InformationModel._epistemic_factors`, once per belief). A sum of squares of accurate
+The explained part at one state, ``epistemic_a(x, x) = |E_a k_a(x)|^2``, comes from whitened
+factors, not from the explicit inverse: with ``Q_aa = C C^T`` and a square root ``F`` of the
+trace matrix, ``F^T F = (K_a + sigma_a^2 I)^{-1}`` (full GP: ``L_a^{-1}``; FITC:
+:meth:`~infoctl.sparse_gp.SparseGaussianProcess.trace_factor`), ``E_a`` is the (G, G) triangular
+QR factor of the stacked ``[F diag(E C_l) P]_l`` (:meth:`InformationModel._epistemic_factors`,
+once per belief). A sum of squares of accurate
 numbers stays accurate where ``alpha_a^2 - epistemic_a`` is a small latent variance of a
 large-alpha output; the quadratic form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` that the graph used
 before lost it to cancellation. Measured on the arm (f1: alpha = 115, sigma = 0.048): under
@@ -44,8 +45,8 @@ perturbations of x by 1e-12, the MI moved by up to 5.7e-3 (belief N(2.9, 0.023))
 (N(3, 1e-3)) with the explicit inverse, 6.1e-8 and 7.9e-7 with the factors; the latent variance at
 one state was 0.03882 against 0.03921 from per-state Cholesky solves (factors: 0.0392104493), and
 6 of 68 plans of an arm evaluation ended "diverged" on line searches that the noise defeated
-(none now). The trajectory covariance of the belief update takes the epistemic part from the same
-whitening (:meth:`InformationModel.epistemic`), per pair of samples.
+(none now). The trajectory covariance of the belief update takes the epistemic part from
+Cholesky solves too (:meth:`InformationModel.epistemic`), per pair of samples.
 
 Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
 ``I[theta, y | x] = 1/2 logdet Phi - 1/2 logdet(Phi - Ch^T Ch)``
@@ -159,8 +160,8 @@ def _logdet_entries(A) -> ca.MX:
 class BeliefFactors:
     """Belief-only factors of the moments (see the module docstring).
 
-    Shapes (n = dy G): ``Wm`` (n, n) the mean part; ``Ep`` (dy, n_terms, G, G) the epistemic
-    factors ``E_aj`` (``Tr(Kinv_a Lambda_aa) = sum_j s_j |E_aj k_a|^2``); ``v`` (n,);
+    Shapes (n = dy G): ``Wm`` (n, n) the mean part; ``Ep`` (dy, G, G) the epistemic
+    factors ``E_a`` (``Tr(Kinv_a Lambda_aa) = |E_a k_a|^2``); ``v`` (n,);
     ``V`` (n, dtheta) (C^T = Kx^T V); ``Vh`` (n, dtheta) = ``V Ls^{-T}``; ``Ls`` (dtheta, dtheta)
     Cholesky factor of Sigma; ``U`` {(a, b): (G, r)} for a <= b and ``R`` (dy, G, r): the factors
     ``Wm_ab = U_ab R_b^T`` of the mean blocks (low-rank layout; module docstring).
@@ -179,24 +180,23 @@ class BeliefFactors:
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
-    """The inputs, weights and whitening of the trace matrices the moments are built on:
-    ``(X (N, dx), Theta (N, dtheta), beta (dy, N), whiten)``.
+    """The inputs, weights and a square root of the trace matrices the moments are built on:
+    ``(X (N, dx), Theta (N, dtheta), beta (dy, N), trace_factor)``.
 
-    ``whiten(a, B)`` for B (N, k) returns the terms ``[(s_j, F_j)]`` with
-    ``B^T Kinv_a B = sum_j s_j F_j^T F_j``, each ``F_j`` from triangular solves: the full GP's
-    ``Kinv_a = (K_a + sigma_a^2 I)^{-1}`` gives ``[(+1, L_a^{-1} B)]``. A GP object with a
-    ``moment_inputs()`` method provides all four itself (the sparse FITC GP of
-    :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and the two terms of
-    ``Kmm^{-1} - Sigma^{-1}``).
+    ``trace_factor(a, B)`` for B (N, k) returns F (r, k) with ``F^T F = B^T Kinv_a B``, from
+    triangular solves: for the full GP ``Kinv_a = (K_a + sigma_a^2 I)^{-1}`` and
+    ``F = L_a^{-1} B``. A GP object with a ``moment_inputs()`` method provides all four itself
+    (the sparse FITC GP of :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and a square
+    root of ``Kmm^{-1} - Sigma^{-1}``).
     """
     provide = getattr(gp, "moment_inputs", None)
     if provide is not None:
         return provide()
 
-    def whiten(a: int, B: np.ndarray) -> list[tuple[float, np.ndarray]]:
-        return [(1.0, solve_triangular(gp.L[a], B, lower=True))]
+    def trace_factor(a: int, B: np.ndarray) -> np.ndarray:
+        return solve_triangular(gp.L[a], B, lower=True)
 
-    return gp.X, gp.Theta, gp.beta, whiten
+    return gp.X, gp.Theta, gp.beta, trace_factor
 
 
 class InformationModel:
@@ -210,8 +210,7 @@ class InformationModel:
     Attributes:
         G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
         :mod:`infoctl.sparse_gp`, the inducing inputs take the training inputs' place).
-        beta (dy, N): weights; whiten: the trace matrices' whitening (``_moment_inputs``);
-        signs: the signs s_j of its terms (one for the full GP, two for FITC).
+        beta (dy, N): weights; trace_factor: square roots of the trace matrices (``_moment_inputs``).
         n_params: length of the parameter vector ``p`` (:meth:`pack`).
         moments_fn: CasADi Function ``(x (dx,1), p) -> (m (dy,1), Phi (dy,dy), C (dtheta,dy), I)``.
         mi_fn: CasADi Function ``(x, p) -> I``.
@@ -220,7 +219,7 @@ class InformationModel:
     def __init__(self, gp: GaussianProcess, lowrank: bool | None = None) -> None:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
-        X, Theta, self.beta, self.whiten = _moment_inputs(gp)
+        X, Theta, self.beta, self.trace_factor = _moment_inputs(gp)
         self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
         self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
@@ -243,9 +242,7 @@ class InformationModel:
         E[np.arange(N), self.ti] = 1.0
         self._E = E
         self._B = np.stack([self._P.T @ (self.beta[a][:, None] * E) for a in range(dy)])
-        self.signs = [sgn for sgn, _ in self.whiten(0, np.zeros((N, 1)))]
-        ne = len(self.signs)
-        self._sizes = [("Ep", dy * ne * G * G)]
+        self._sizes = [("Ep", dy * G * G)]
         if self.lowrank:
             self._sizes += [("U", len(self.pairs) * G * self.rank), ("R", dy * G * self.rank)]
         else:
@@ -330,22 +327,22 @@ class InformationModel:
         )
 
     def _epistemic_factors(self, a: int, mu, Sigma, Ls) -> np.ndarray:
-        """(n_terms, G, G) upper-triangular ``E_aj`` with ``sum_j s_j |E_aj k_a(x)|^2 =
-        Tr(Kinv_a Lambda_aa(x, x))`` (the expected explained variance of output a at x).
+        """(G, G) upper-triangular ``E_a`` with ``|E_a k_a(x)|^2 = Tr(Kinv_a Lambda_aa(x, x))``
+        (the expected explained variance of output a at x).
 
         With ``Q_aa = C C^T`` (:meth:`_Q_factor`), ``Lambda_aa(x, x) = sum_l b_l b_l^T`` with
-        ``b_l = diag(E C_l) P k_a(x)``, so the trace is ``sum_j s_j sum_l |F_j diag(E C_l) P k_a|^2``
-        with the whitening terms ``F_j`` of ``Kinv_a``; the QR factor of the stacked
-        ``[F_j diag(E C_l) P]_l`` (L r, G) compresses them to one (G, G) matrix per term.
+        ``b_l = diag(E C_l) P k_a(x)``, so the trace is ``sum_l |F diag(E C_l) P k_a|^2`` with
+        ``F^T F = Kinv_a`` (``trace_factor``); the QR factor of the stacked
+        ``[F diag(E C_l) P]_l`` (L r, G) compresses it to one (G, G) matrix.
         """
         D = self._E @ self._Q_factor(a, mu, Sigma, Ls)  # (N, L): E C
         N, G, L = D.shape[0], self.G, self.L
         rhs = (D[:, :, None] * self._P[:, None, :]).reshape(N, L * G)  # columns l G + g
-        out = np.zeros((len(self.signs), G, G))
-        for j, (_, F) in enumerate(self.whiten(a, rhs)):
-            stacked = F.reshape(-1, L, G).transpose(1, 0, 2).reshape(-1, G)  # (L r, G)
-            Rf = qr(stacked, mode="r", check_finite=False)[0]
-            out[j, : min(Rf.shape[0], G)] = Rf[:G]
+        F = self.trace_factor(a, rhs)
+        stacked = F.reshape(-1, L, G).transpose(1, 0, 2).reshape(-1, G)  # (L r, G)
+        Rf = qr(stacked, mode="r", check_finite=False)[0]
+        out = np.zeros((G, G))
+        out[: min(Rf.shape[0], G)] = Rf[:G]
         return out
 
     def _Q_factor(self, a: int, mu, Sigma, Ls) -> np.ndarray:
@@ -379,9 +376,9 @@ class InformationModel:
         G = self.G
         if fac.Ep is None:
             raise ValueError("pack: the factors lack the epistemic factors Ep (made with epistemic=False)")
-        if fac.Ep.shape != (self.dy, len(self.signs), G, G):
+        if fac.Ep.shape != (self.dy, G, G):
             raise ValueError("pack: the factors do not fit this model (made by another InformationModel?)")
-        parts = [fac.Ep[a, j].ravel("F") for a in range(self.dy) for j in range(len(self.signs))]
+        parts = [fac.Ep[a].ravel("F") for a in range(self.dy)]
         if self.lowrank:
             if fac.U is None or fac.R is None:
                 raise ValueError("pack: the factors lack U, R (made by another InformationModel?)")
@@ -393,17 +390,16 @@ class InformationModel:
         return np.concatenate(parts)
 
     def _unpack(self, p):
-        """Symbolic pieces of p: ``Ep`` [[E_aj (G, G)]_j]_a, the mean blocks as ``U``
+        """Symbolic pieces of p: ``Ep`` [E_a (G, G)], the mean blocks as ``U``
         {(a, b): U_ab (G, r)} and ``R`` [R_a (G, r)] (low-rank layout) or ``W`` {(a, b): Wm_ab}
         (dense), ``v`` (n, 1), ``Vh`` (n, dtheta), ``Ls``."""
         out, k = {}, 0
-        n, dt, G, r, dy, ne = self.n, self.dtheta, self.G, self.rank, self.dy, len(self.signs)
+        n, dt, G, r, dy = self.n, self.dtheta, self.G, self.rank, self.dy
         for name, size in self._sizes:
             seg = p[k : k + size]
             k += size
             if name == "Ep":
-                blocks = [ca.reshape(seg[i * G * G : (i + 1) * G * G], G, G) for i in range(dy * ne)]
-                out[name] = [blocks[a * ne : (a + 1) * ne] for a in range(dy)]
+                out[name] = [ca.reshape(seg[a * G * G : (a + 1) * G * G], G, G) for a in range(dy)]
             elif name in ("W", "U"):
                 c = G if name == "W" else r
                 out[name] = {
@@ -460,9 +456,7 @@ class InformationModel:
                 # alpha^2 + sigma^2 - Tr(Kinv Lambda) from whitened factors: a sum of squares
                 # that is accurate to round-off, where the quadratic form in the explicit inverse
                 # loses the small latent variance of a large-alpha output (module docstring).
-                explained = 0
-                for sgn, Ej in zip(self.signs, q["Ep"][a], strict=True):
-                    explained = explained + sgn * ca.sum1(blas.mtimes(Ej, K[a]) ** 2)
+                explained = ca.sum1(blas.mtimes(q["Ep"][a], K[a]) ** 2)
                 ph = (float(self.diag_const[a]) - explained) + ph
             Phi[a][b] = Phi[b][a] = ph
             S[a][b] = S[b][a] = ph - ca.sum1(ChT[a] * ChT[b])
@@ -534,7 +528,7 @@ class InformationModel:
     def epistemic(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact") -> np.ndarray:
         """``E_theta[Cov_f(f(x_s, theta), f(x_t, theta))]`` (dy n, dy n), time-major, no noise.
 
-        Computed from Cholesky factors (:meth:`whiten`): with ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
+        Computed from Cholesky factors: with ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
         points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``, so
 
         - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``):
@@ -560,15 +554,15 @@ class InformationModel:
             B = kx[:, :, None] * C[self.ti][None, :, :]  # (nt, N, L)
             Nn = B.shape[1]
             rhs = B.transpose(1, 0, 2).reshape(Nn, -1)  # (N, nt L)
-            terms = self.whiten(a, rhs)
             if sparse:
-                (_, V), (_, Wv) = terms  # V = Lm^{-1} B, Wv = La^{-1} V
+                V = solve_triangular(gp.Lm[a], rhs, lower=True)
+                Wv = solve_triangular(gp.La[a], V, lower=True)
                 Wf = Wv.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
                 Ea = Wf @ Wf.T
                 Vf = V.reshape(Nn, nt, -1)
                 Ea[np.diag_indices(nt)] += gp.signal_std[a] ** 2 - np.sum(Vf**2, axis=(0, 2))
             else:
-                ((_, F),) = terms  # F = L^{-1} B
+                F = solve_triangular(gp.L[a], rhs, lower=True)
                 Ff = F.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
                 dd = np.sum(((xs[:, None, :] - xs[None, :, :]) / self.ellx[a]) ** 2, -1)
                 Ea = gp.signal_std[a] ** 2 * np.exp(-0.5 * dd) - Ff @ Ff.T

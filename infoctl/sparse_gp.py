@@ -35,8 +35,10 @@ the explicit R (entries up to 8.9e3; the full GP's inverse: up to 422) it erred 
 and 2 of 3 recognition episodes stopped on an indefinite joint covariance; from the Cholesky
 factors (:meth:`infoctl.information.InformationModel.epistemic`) it agrees with
 :meth:`SparseGaussianProcess.predict` to 4e-10 and all three episodes complete. The planning
-graph's single-state moments take the same two whitened terms (:meth:`SparseGaussianProcess.whiten`),
-compressed once per belief to (G, G) QR factors (``InformationModel._epistemic_factors``).
+graph's single-state moments take R as ``(S Lm^{-1})^T (S Lm^{-1})`` with S the eigen-factor of
+``I - A^{-1}`` (:meth:`SparseGaussianProcess.trace_factor`; A >= I, so I - A^{-1} has entries
+bounded by 1 and is formed to round-off), compressed once per belief to (G, G) QR factors
+(``InformationModel._epistemic_factors``).
 
 Numerics (Cholesky solves only, PILCO's scaling): ``Lm = chol(Kmm)``, ``V = Lm^{-1} Kmn``,
 ``Vs = V Lambda^{-1/2}``, ``A = I + Vs Vs^T = La La^T``, so that ``Sigma = Lm A Lm^T``; then
@@ -140,7 +142,8 @@ class SparseGaussianProcess:
     Attributes:
         the :class:`~infoctl.gp.GaussianProcess` ones (X, Theta, Y, Z, N, dx, dtheta, dy,
         lengthscales, signal_std, noise_std) and Xu, Thetau, Zu, M, jitter; beta (dy, M);
-        R (dy, M, M) trace matrices ``Kmm^{-1} - Sigma^{-1}``; Lm, La (dy, M, M) Cholesky factors
+        R (dy, M, M) trace matrices ``Kmm^{-1} - Sigma^{-1}``; S (dy, M, M) with
+        ``R = (S Lm^{-1})^T (S Lm^{-1})`` (:meth:`trace_factor`); Lm, La (dy, M, M) Cholesky factors
         of ``Kmm`` and ``A``; Lam (dy, N) the FITC diagonal ``Lambda``.
     """
 
@@ -166,6 +169,7 @@ class SparseGaussianProcess:
         self.Lm = np.empty((dy, M, M))
         self.La = np.empty((dy, M, M))
         self.R = np.empty((dy, M, M))
+        self.S = np.empty((dy, M, M))
         self.beta = np.empty((dy, M))
         self.Lam = np.empty((dy, N))
         self._lml = np.empty(dy)
@@ -191,6 +195,12 @@ class SparseGaussianProcess:
             B = solve_triangular(La, Li, lower=True)  # La^{-1} Lm^{-1}
             Ra = Li.T @ Li - B.T @ B
             self.R[a] = 0.5 * (Ra + Ra.T)
+            # R = Lm^{-T} (I - A^{-1}) Lm^{-1}; A >= I, so La^{-1} has norm <= 1 and I - A^{-1}
+            # (eigenvalues in [0, 1)) is formed to round-off in absolute terms: its eigen-factor S
+            # keeps the moments' explained variance accurate where R's entries (up to 1e4) do not.
+            Ai = solve_triangular(La, eye, lower=True)
+            ev, U = np.linalg.eigh(eye - Ai.T @ Ai)
+            self.S[a] = np.sqrt(np.clip(ev, 0.0, 1.0))[:, None] * U.T
             self.Lm[a], self.La[a], self.Lam[a] = Lm, La, lam
             # log N(y | 0, Qnn + Lambda): logdet = sum log Lambda + logdet A (determinant lemma)
             self._lml[a] = (
@@ -208,15 +218,14 @@ class SparseGaussianProcess:
 
     def moment_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
         """What :class:`infoctl.information.InformationModel` needs: ``(X_u, Theta_u, beta,
-        whiten)``, the inducing inputs in place of the training inputs and ``whiten`` giving
-        ``B^T R_a B`` as whitened terms (:meth:`whiten`) in place of ``(K_a + sigma_a^2 I)^{-1}``."""
-        return self.Xu, self.Thetau, self.beta, self.whiten
+        trace_factor)``, the inducing inputs in place of the training inputs and a square root
+        of ``R_a`` (:meth:`trace_factor`) in place of one of ``(K_a + sigma_a^2 I)^{-1}``."""
+        return self.Xu, self.Thetau, self.beta, self.trace_factor
 
-    def whiten(self, a: int, B: np.ndarray) -> list[tuple[float, np.ndarray]]:
-        """``[(+1, V), (-1, W)]`` with ``V = Lm_a^{-1} B``, ``W = La_a^{-1} V`` (B (M, k)), so that
-        ``B^T R_a B = V^T V - W^T W``: both terms from triangular solves, not from the explicit R."""
-        V = solve_triangular(self.Lm[a], B, lower=True)
-        return [(1.0, V), (-1.0, solve_triangular(self.La[a], V, lower=True))]
+    def trace_factor(self, a: int, B: np.ndarray) -> np.ndarray:
+        """``S_a Lm_a^{-1} B`` (M, k) for B (M, k): ``F^T F = B^T R_a B``, from a triangular solve and
+        the (M, M) factor ``S_a`` of ``I - A_a^{-1}`` (attribute ``S``), not from the explicit R."""
+        return self.S[a] @ solve_triangular(self.Lm[a], B, lower=True)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, x, theta) -> tuple[np.ndarray, np.ndarray]:

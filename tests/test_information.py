@@ -30,6 +30,7 @@ from infoctl.information import (
     mutual_information,
     trajectory_moments,
 )
+from infoctl.sparse_gp import SparseGaussianProcess
 
 X_TEST = [np.array([0.2, -0.3]), np.array([-0.9, 0.6]), np.array([1.1, 1.0])]
 
@@ -403,11 +404,17 @@ def _linear_trend_gp() -> GaussianProcess:
     return GaussianProcess(X, Theta, Y, [[1.9, 90.0, 5.5]], [115.0], [0.048])
 
 
-def test_moments_of_a_large_alpha_output_against_quadrature():
+@pytest.mark.parametrize("sparse", [False, True])
+def test_moments_of_a_large_alpha_output_against_quadrature(sparse):
     """Phi = sigma^2 + E_theta[var_f] + Var_theta[m_f] by 60-node Gauss-Hermite quadrature over
-    theta, with var_f from the GP's Cholesky factor (GaussianProcess.predict): the small latent
-    variance next to the data must not be lost to cancellation against alpha^2 = 13225."""
+    theta, with var_f from the GP's Cholesky factors (``predict``): the small latent variance next
+    to the data must not be lost to cancellation against alpha^2 = 13225. Also for FITC with half
+    the training inputs as inducing inputs (its explicit trace matrix has entries up to 1e4)."""
     gp = _linear_trend_gp()
+    if sparse:
+        gp = SparseGaussianProcess.from_hyperparameters(
+            gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, n_inducing=gp.N // 2
+        )
     nodes, weights = np.polynomial.hermite_e.hermegauss(60)
     weights = weights / weights.sum()
     for mu, var in [(2.9, 0.023), (3.0, 1e-3), (1.2, 0.05)]:

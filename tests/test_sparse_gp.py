@@ -37,9 +37,9 @@ def test_inducing_equal_to_training_inputs_reproduce_full_gp(seed, structured):
     Kinv = np.stack([np.linalg.inv(gp.L[a] @ gp.L[a].T) for a in range(gp.dy)])
     np.testing.assert_allclose(sg.R, Kinv, atol=1e-5 * np.abs(sg.R).max())
     eye = np.eye(sg.M)
-    for a in range(gp.dy):  # the whitened terms the planning graph uses are R's
-        Ra = sum(sgn * F.T @ F for sgn, F in sg.whiten(a, eye))
-        np.testing.assert_allclose(Ra, sg.R[a], atol=1e-9 * np.abs(sg.R[a]).max())
+    for a in range(gp.dy):  # the square root the planning graph uses is R's
+        F = sg.trace_factor(a, eye)
+        np.testing.assert_allclose(F.T @ F, sg.R[a], atol=1e-9 * np.abs(sg.R[a]).max())
     mu, Sigma = random_belief(seed + 1)
     for x in xs[:3]:
         for a, b in zip(inf.moments(sg, x, mu, Sigma), inf.moments(gp, x, mu, Sigma), strict=True):
