@@ -37,10 +37,9 @@ factors, not from the explicit inverse: with ``Q_aa = C C^T`` and a square root 
 trace matrix, ``F^T F = (K_a + sigma_a^2 I)^{-1}`` (full GP: ``L_a^{-1}``; FITC:
 :meth:`~infoctl.sparse_gp.SparseGaussianProcess.trace_factor`), ``E_a`` is the (G, G) triangular
 QR factor of the stacked ``[F diag(E C_l) P]_l`` (:meth:`InformationModel._epistemic_factors`,
-once per belief). A sum of squares of accurate
-numbers stays accurate where ``alpha_a^2 - epistemic_a`` is a small latent variance of a
-large-alpha output; the quadratic form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` that the graph used
-before lost it to cancellation. Measured on the arm (f1: alpha = 115, sigma = 0.048): under
+once per belief). A sum of squares of accurate numbers stays accurate where
+``alpha_a^2 - epistemic_a`` is a small latent variance of a large-alpha output; the quadratic
+form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` that the graph used before lost it to cancellation. Measured on the arm (f1: alpha = 115, sigma = 0.048): under
 perturbations of x by 1e-12, the MI moved by up to 5.7e-3 (belief N(2.9, 0.023)) and 6.8e-2
 (N(3, 1e-3)) with the explicit inverse, 6.1e-8 and 7.9e-7 with the factors; the latent variance at
 one state was 0.03882 against 0.03921 from per-state Cholesky solves (factors: 0.0392104493), and
