@@ -70,3 +70,33 @@ def test_executed_plan_matches_the_predicted_information_and_energy(plans, which
     assert e_plan > 1.0 and e_exec == pytest.approx(e_plan, rel=0.01)
     assert np.all(np.abs(us) <= 10.0)
     assert np.all(np.abs(xs[:, 0]) <= np.pi / 2 + 1e-12)  # the plant's hard end stop
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_recognition_loop_warm_start_option(plans, monkeypatch, warm):
+    """``[solver] warm_start``: the plans after the first start from the previous update's plan
+    (its inputs and multipliers); off (the default), every plan starts from u_init."""
+    import copy
+    import dataclasses
+
+    from infoctl import recognition
+
+    s = plans[0]
+    cfg = copy.deepcopy(s.config)
+    assert cfg["solver"]["warm_start"] is False  # the shipped default
+    cfg["solver"]["warm_start"] = warm
+    sc = dataclasses.replace(s, config=cfg)
+    seen, real = [], recognition.plan
+
+    def spy(scenario, belief, n, solver="ilqr", r=None, warm_start=None, **kw):
+        sol = real(scenario, belief, n, solver, r, warm_start=warm_start, **kw)
+        seen.append((warm_start, sol))
+        return sol
+
+    monkeypatch.setattr(recognition, "plan", spy)
+    ep = recognition.run_episode(sc, "D=5", seed=0, n_max=2)
+    assert ep.updates == 2 and seen[0][0] is None
+    if warm:
+        assert seen[1][0] is seen[0][1] and "al_multipliers" in seen[0][1].info
+    else:
+        assert seen[1][0] is None
