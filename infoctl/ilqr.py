@@ -459,6 +459,7 @@ _DEFAULTS: dict[str, object] = {
     "final_gains": True,
     "gains": "plain",
     "regularization": "control",
+    "state_fallback": True,
 }
 
 #: Tassa's MATLAB option names, accepted as aliases.
@@ -638,6 +639,8 @@ class _ILQR:
         self.p_f = ocp.dynamics_p()
         self.lam = float(opt["lambda_init"])
         self.dlam = float(opt["dlambda_init"])
+        self.regularization = str(opt["regularization"])
+        self.switched_at: int | None = None  # iteration of the switch to the state regularisation
         self.iterations = 0
         self.al: _AugmentedLagrangian | None = None
         self.us = us
@@ -699,7 +702,7 @@ class _ILQR:
         self.counts["backward"] += 1
         res = backward_pass(
             d, self.us, self.ocp.u_min, self.ocp.u_max, reg, self.k,
-            regularization=self.opt["regularization"],
+            regularization=self.regularization,
         )  # fmt: skip
         self.timings["backward"] += time.perf_counter() - t0
         if res is None:
@@ -775,6 +778,12 @@ class _ILQR:
                 if res is not None:
                     break
                 if not self.increase():
+                    if self.regularization == "control" and opt["state_fallback"]:
+                        # lambda on Quu cannot bound the growth of Vxx through locally unstable
+                        # dynamics and a concave cost; the proximal term on the states can.
+                        self.regularization, self.switched_at = "state", self.iterations
+                        self.lam, self.dlam = float(opt["lambda_init"]), float(opt["dlambda_init"])
+                        continue
                     self.message = "lambda > lambda_max in the backward pass (Quu not positive definite)"
                     return "diverged"
             k, K, dV = res
@@ -906,6 +915,10 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
                                               regType 1) or "state" (lambda/2 |dx_t|^2 on x_1..x_T,
                                               a proximal term on the state trajectory; arm at
                                               T = 400: 40 instead of 99 iterations)
+    state_fallback    True                    with "control": when the backward pass fails at
+                                              lambda_max, go on with "state" from the current
+                                              iterate (``info["regularization_switched_at"]``)
+                                              instead of stopping "diverged"
     ================  ======================  ==========================================================
 
     Algorithm (Tassa et al. 2014, with the choices where it is silent):
@@ -943,7 +956,9 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
         ``timings`` (seconds in ``derivatives``, ``backward``, ``forward``), and ``info`` with
         ``lambda``, ``outer_iterations``, ``mu_al``, ``al_history`` (violation after each outer
         iteration), ``al_multipliers`` (``{"lower", "upper"}``, (T, nx) each, the multipliers of
-        x_min <= x_t and x_t <= x_max for t = 1..T, 0 where a bound is infinite) and call counts.
+        x_min <= x_t and x_t <= x_max for t = 1..T, 0 where a bound is infinite),
+        ``regularization`` (the one in use at the end) and ``regularization_switched_at``
+        (``state_fallback``'s iteration, or None) and call counts.
 
     Raises:
         ValueError: ``u_init`` of the wrong shape or not finite; an invalid option value; a
@@ -972,6 +987,10 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
         violation = ocp.violation(s.xs, s.us)
     cost = s.J if status != "failed" else s.true_cost(s.xs, s.us)
     info["lambda"] = s.lam
+    info["regularization"] = s.regularization
+    info["regularization_switched_at"] = s.switched_at
+    if s.switched_at is not None:
+        s.message = f"{s.message} (state regularisation from iteration {s.switched_at})"
     info.update({f"n_{name}": n for name, n in s.counts.items()})
     return Solution(
         x=s.xs,

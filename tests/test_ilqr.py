@@ -239,6 +239,38 @@ def test_state_regularization_is_the_proximal_term_on_the_states(nu):
         backward_pass(d, us, u_min, u_max, 1.0, regularization="states")
 
 
+def test_state_fallback_when_quu_cannot_be_made_positive_definite():
+    """x+ = 1.5 x + 0.1 u with the concave cost -x^2 / 2: Vxx grows like -2.25^t, so at T = 32
+    no lambda <= lambda_max on Quu gives a positive-definite Quu at the first iteration. The
+    optimum is known: u = u_max at every step but the last (whose input only costs energy)."""
+    x, u = ca.SX.sym("x", 1), ca.SX.sym("u")
+    T = 32
+    ocp = OCP(
+        x,
+        u,
+        1.5 * x + 0.1 * u,
+        0.05 * u**2 - 0.5 * x[0] ** 2,
+        0 * x[0],
+        x0=[0.1],
+        horizon=T,
+        u_min=[-1],
+        u_max=[1],
+    )
+    stopped = solve_ilqr(ocp, np.zeros((T, 1)), state_fallback=False)
+    assert stopped.status == "diverged" and "backward pass" in stopped.message
+    sol = solve_ilqr(ocp, np.zeros((T, 1)))
+    assert sol.status == "converged", sol.message
+    assert sol.info["regularization"] == "state" and sol.info["regularization_switched_at"] == 1
+    assert "state regularisation from iteration 1" in sol.message
+    best = np.r_[np.ones(T - 1), 0.0][:, None]
+    np.testing.assert_allclose(sol.u[:-1], best[:-1], atol=1e-9)
+    assert abs(sol.u[-1, 0]) < 1e-3
+    assert sol.cost == pytest.approx(ocp.cost(ocp.rollout(best), best), rel=1e-9)
+    # A problem the control regularisation solves never switches.
+    ok = solve_ilqr(double_integrator(), np.zeros((30, 1)))
+    assert ok.info["regularization"] == "control" and ok.info["regularization_switched_at"] is None
+
+
 def test_state_regularization_solves_reach_the_same_optimum():
     T = 20
     ocp, A, B, Q, R, S, Qf = lqr_problem(T, seed=3)
