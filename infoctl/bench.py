@@ -392,7 +392,7 @@ def run_bench(
     Ts = (50, 100) if quick else (50, 100, 200, 400)
     duration = T * s.dt
     rows_by_key: dict = {}
-    plan_reps = 1 if quick else 3  # timed solves per plan (median), after the building one
+    plan_reps = 1 if quick else 5  # timed solves per plan (median), after the building one
     for series in ("fixed dt", "fixed duration"):
         for Tn in Ts:
             dt_n = s.dt if series == "fixed dt" else duration / Tn
