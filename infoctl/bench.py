@@ -256,6 +256,7 @@ def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
         "solver": solver,
         "T": ocp.horizon,
         "plan_s": t,
+        "plan_min_s": float(min(times)),  # the least disturbed solve, on a shared machine
         "first_call_s": first,
         "rtf": t / (ocp.horizon * scenario.dt),
         "iterations": sol.iterations,
@@ -458,7 +459,8 @@ def format_bench(result: dict) -> str:
         f"{'  ocp.costs':<44}{tr['per_stage']['costs_s'] * 1e3:>10.1f}ms"
         f"{tr['fast']['costs_s'] * 1e3:>10.1f}ms{tr['speedup_costs']:>7.1f}x",
         "",
-        f"{'plan':<20}{'time':>10}{'RTF':>8}{'iters':>7}{'status':>16}{'per-stage':>12}{'ratio':>8}",
+        f"{'plan':<20}{'time':>10}{'RTF':>8}{'iters':>7}{'status':>16}{'per-stage':>12}{'ratio':>8}"
+        f"{'fastest':>10}",
     ]
     for solver, d in result["plans"].items():
         if not isinstance(d, dict):
@@ -468,6 +470,7 @@ def format_bench(result: dict) -> str:
         lines.append(
             f"{solver:<20}{f['plan_s']:>9.2f}s{f['rtf']:>8.2f}{f['iterations']:>7}{f['status']:>16}"
             + (f"{ps['plan_s']:>11.1f}s{d['speedup']:>7.1f}x" if ps else f"{'-':>12}{'-':>8}")
+            + (f"{f['plan_min_s']:>9.2f}s" if "plan_min_s" in f else "")
         )
     if "ipopt_vs_ilqr" in result["plans"]:
         lines.append(f"IPOPT plan time / iLQR plan time: {result['plans']['ipopt_vs_ilqr']:.2f}")

@@ -208,7 +208,17 @@ def test_bench_quick_tiny(tmp_path):
             "speedup_derivatives": 2.0,
             "speedup_costs": 10.0,
         },
-        "plans": {"ilqr": {"fast": {"plan_s": 1.0, "rtf": 1.0, "iterations": 3, "status": "converged"}}},
+        "plans": {
+            "ilqr": {
+                "fast": {
+                    "plan_s": 1.0,
+                    "plan_min_s": 0.75,
+                    "rtf": 1.0,
+                    "iterations": 3,
+                    "status": "converged",
+                }
+            }
+        },
         "scaling": [
             {"N": gp.N, "T": 4, "derivatives_s": 0.1, "costs_s": 0.01},
             {
@@ -229,6 +239,7 @@ def test_bench_quick_tiny(tmp_path):
     }
     text = bench.format_bench(res)
     assert "iLQR" in text and "(iLQR max_iterations)" in text
+    assert "fastest" in text and "0.75s" in text  # the fastest of the timed solves, next to the median
     # the full run's finger section, with its FITC plan
     plan = {"plan_s": 2.0, "rtf": 2.0, "iterations": 20, "status": "converged"}
     res["finger"] = {
