@@ -414,19 +414,32 @@ class InformationModel:
     def _kx_sym(self, a: int, x):
         """kx_a over the G distinct training x rows: (G, T) for x (dx, T) (T = 1: one state).
 
-        Differences per coordinate (not the expanded ``|a|^2 + |b|^2 - 2 a^T b``), so the values
-        and their derivatives are as accurate as for a single state.
+        One state: differences per coordinate. T states: the expanded
+        ``|X_i|^2 + |x_t|^2 - 2 X_i^T x_t`` (in inputs scaled by the length-scales), one (G, dx) x
+        (dx, T) product instead of dx rounds of (G, T) elementwise differences and squares, which
+        with their derivatives dominated the finger's (dx = 4) derivative time: 40.5 instead of
+        61.2 ms per trajectory (arm, dx = 2: 6.65 against 6.85 ms); the derivatives agree to
+        1e-12 relative. It is not clipped at 0: a round-off negative distance (1e-15) changes the
+        kernel by as much, where a clip would zero its curvature at a training state.
         """
         T = x.shape[1]
+        if T > 1:
+            Xs = self.Xu / self.ellx[a]  # (G, dx)
+            xs = x / ca.repmat(ca.DM(self.ellx[a]), 1, T)  # (dx, T)
+            ones = ca.DM.ones(self.G, 1)
+            # a row spread over G rows as the outer product ones (G, 1) row (1, T): one node (MX
+            # repmat of a row makes G nodes, and G adds in reverse)
+            d2 = (
+                ca.repmat(ca.DM(np.sum(Xs**2, 1)), 1, T)
+                + ca.mtimes(ones, ca.sum1(xs**2))
+                - 2 * ca.mtimes(ca.DM(Xs), xs)
+            )
+            return ca.exp(-0.5 * d2)
         d2 = 0
-        ones = ca.DM.ones(self.G, 1)
         for j in range(self.dx):
             col = ca.DM(self.Xu[:, j] / self.ellx[a, j])
             row = x[j, :] / float(self.ellx[a, j])
-            # The row spread over G rows as the outer product ones (G, 1) row (1, T): one node,
-            # bit-identical values. MX ``repmat`` of a row makes G nodes (and G adds in reverse).
-            diff = (ca.repmat(col, 1, T) - ca.mtimes(ones, row)) if T > 1 else col - row
-            d2 = d2 + diff**2
+            d2 = d2 + (col - row) ** 2
         return ca.exp(-0.5 * d2)
 
     def _moment_entries(self, X, p):

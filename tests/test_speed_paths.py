@@ -299,3 +299,32 @@ def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
     o2 = ocp.with_parameters(pv2)
     x1 = np.asarray(ocp.f(ocp.x0, us[0], pv2)).reshape(-1)
     np.testing.assert_allclose(o2.rollout(us)[1], x1, rtol=1e-14)
+
+
+def test_trajectory_kernel_derivatives_equal_the_single_state_ones(make_gp, belief):
+    """The T-state path expands |X_i - x|^2 (one product); the single-state path takes
+    differences. At training states themselves (kernel 1, largest curvature) and next to them,
+    with dx = 4 and inputs far from the origin (20 length-scales: |X|^2 ~ 1e3, where the
+    expansion cancels most), MI values, gradients and Hessians agree."""
+    base = make_gp(7, dx=4, dtheta=2, dy=3, n_x=6, n_theta=3)
+    gp = GaussianProcess(
+        base.X + 20.0, base.Theta, base.Y, base.lengthscales, base.signal_std, base.noise_std
+    )
+    m = information_model(gp)
+    p = m.pack(m.factors(*belief))
+    xs = np.vstack([gp.X[:3], gp.X[3:6] + 1e-7, gp.X[:2] + 0.3])  # (T, 4)
+    T = xs.shape[0]
+    X = ca.MX.sym("X", 4, T)
+    P = ca.MX.sym("p", m.n_params)
+    total = ca.sum2(m.mi_expr(X, P))
+    g, H = ca.gradient(total, X), ca.hessian(total, X)[0]
+    row, grad, hess = ca.Function("f", [X, P], [m.mi_expr(X, P), g, H])(xs.T, p)
+    x1 = ca.MX.sym("x", 4)
+    i1 = m.mi_expr(x1, P)
+    single = ca.Function("s", [x1, P], [i1, ca.gradient(i1, x1), ca.hessian(i1, x1)[0]])
+    hess = np.asarray(hess)
+    for t, x in enumerate(xs):
+        v, gt, Ht = (np.asarray(a) for a in single(x, p))
+        assert np.asarray(row)[0, t] == pytest.approx(v.item(), rel=1e-10, abs=1e-12)
+        np.testing.assert_allclose(np.asarray(grad)[:, t], gt.ravel(), rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(hess[4 * t : 4 * t + 4, 4 * t : 4 * t + 4], Ht, rtol=1e-8, atol=1e-9)
