@@ -492,18 +492,21 @@ def format_bench(result: dict) -> str:
             lines.append(update_line("finger", result["finger"]["update"]))
     if "finger" in result:
         fr = result["finger"]
-        il = fr["ilqr"]
+
+        def plan_text(il: dict) -> str:
+            return (
+                f"iLQR plan {il['plan_s']:.2f} s (RTF {il['rtf']:.2f}, {il['iterations']} iterations, "
+                f"{il['status']}"
+            )
+
         lines.append(
             f"finger (N = {fr['N']}, T = {fr['T']}): derivatives {fr['derivatives_s'] * 1e3:.1f} ms, "
-            f"costs {fr['costs_s'] * 1e3:.1f} ms, iLQR plan {il['plan_s']:.2f} s (RTF {il['rtf']:.2f}, "
-            f"{il['iterations']} iterations, {il['status']})"
+            f"costs {fr['costs_s'] * 1e3:.1f} ms, {plan_text(fr['ilqr'])})"
         )
         if "sparse" in fr:
             sp = fr["sparse"]
-            si = sp["ilqr"]
             lines.append(
-                f"finger, {sp['gp']}: derivatives {sp['derivatives_s'] * 1e3:.1f} ms, iLQR plan "
-                f"{si['plan_s']:.2f} s (RTF {si['rtf']:.2f}, {si['iterations']} iterations, {si['status']}; "
+                f"finger, {sp['gp']}: derivatives {sp['derivatives_s'] * 1e3:.1f} ms, {plan_text(sp['ilqr'])}; "
                 f"{sp['plan_vs_full']:.2f}x the full plan), MI vs full along its plan: "
                 f"{100 * sp['mi_vs_full_rel_sum']:.1f} % (sum)"
             )

@@ -311,6 +311,11 @@ def _backward_fast(
     return k, K, dV
 
 
+def _check_regularization(value) -> None:
+    if value not in ("control", "state"):
+        raise ValueError(f"regularization: expected 'control' or 'state', got {value!r}")
+
+
 def backward_pass(
     d: Derivatives,
     us: np.ndarray,
@@ -352,8 +357,7 @@ def backward_pass(
     us = np.asarray(us, dtype=float)
     T, nu = us.shape
     nx = d.hx.shape[0]
-    if regularization not in ("control", "state"):
-        raise ValueError(f"regularization: expected 'control' or 'state', got {regularization!r}")
+    _check_regularization(regularization)
     if regularization == "state" and reg > 0:
         lxx = d.lxx.copy()
         lxx[1:] += reg * np.eye(nx)  # x_0 is given: no deviation to penalise
@@ -490,8 +494,7 @@ def _options(given: dict) -> dict:
     opt["max_iter"] = int(opt["max_iter"])
     if opt["gains"] not in ("plain", "augmented"):
         raise ValueError(f"gains: expected 'plain' or 'augmented', got {opt['gains']!r}")
-    if opt["regularization"] not in ("control", "state"):
-        raise ValueError(f"regularization: expected 'control' or 'state', got {opt['regularization']!r}")
+    _check_regularization(opt["regularization"])
     opt["alphas"] = tuple(float(a) for a in np.atleast_1d(np.asarray(opt["alphas"], dtype=float)))
     if not opt["alphas"] or min(opt["alphas"]) <= 0:
         raise ValueError(f"alphas: expected positive step sizes, got {opt['alphas']!r}")

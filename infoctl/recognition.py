@@ -192,7 +192,7 @@ def run_episode(
         prev, sol = sol, None
         t0 = time.perf_counter()
         if controller == "info":
-            start = prev if warm and prev is not None and prev.solver == solver else None
+            start = prev if warm else None  # prev: this episode's last plan (same solver), or None
             sol = plan(scenario, belief, n, solver, r, warm_start=start, **(solver_options or {}))
             if not (np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x))):
                 ep.stop_reason = f"plan {n} is not finite (solver status {sol.status}: {sol.message})"

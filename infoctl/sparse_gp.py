@@ -191,16 +191,14 @@ class SparseGaussianProcess:
             self.beta[a] = solve_triangular(
                 Lm, solve_triangular(La, w, lower=True, trans="T"), lower=True, trans="T"
             )
-            Li = solve_triangular(Lm, eye, lower=True)  # Lm^{-1}
-            B = solve_triangular(La, Li, lower=True)  # La^{-1} Lm^{-1}
-            Ra = Li.T @ Li - B.T @ B
-            self.R[a] = 0.5 * (Ra + Ra.T)
             # R = Lm^{-T} (I - A^{-1}) Lm^{-1}; A >= I, so La^{-1} has norm <= 1 and I - A^{-1}
             # (eigenvalues in [0, 1)) is formed to round-off in absolute terms: its eigen-factor S
             # keeps the moments' explained variance accurate where R's entries (up to 1e4) do not.
             Ai = solve_triangular(La, eye, lower=True)
             ev, U = np.linalg.eigh(eye - Ai.T @ Ai)
             self.S[a] = np.sqrt(np.clip(ev, 0.0, 1.0))[:, None] * U.T
+            F = self.S[a] @ solve_triangular(Lm, eye, lower=True)  # S Lm^{-1}
+            self.R[a] = F.T @ F
             self.Lm[a], self.La[a], self.Lam[a] = Lm, La, lam
             # log N(y | 0, Qnn + Lambda): logdet = sum log Lambda + logdet A (determinant lemma)
             self._lml[a] = (
