@@ -5,20 +5,20 @@ theta and the touch's observations (GP observation model) while spending little 
 them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
-__version__ = "0.1.0"
-
-from .belief import GaussianBelief, update  # noqa: E402
-from .gp import GaussianProcess  # noqa: E402
-from .information import (  # noqa: E402
+from .inference.belief import GaussianBelief, update
+from .inference.gp import GaussianProcess
+from .inference.information import (
     InformationModel,
     cross_covariance,
     moments,
     mutual_information,
     trajectory_moments,
 )
-from .ocp import OCP, Solution  # noqa: E402
+from .ocp import OCP, Solution
+from .version import __version__
 
 __all__ = [
+    "__version__",
     "GaussianProcess",
     "InformationModel",
     "moments",
@@ -40,15 +40,15 @@ def __getattr__(name):
     # Solvers, scenarios and the loop are imported on first use: they pull in more of casadi's
     # machinery (and mujoco for the finger) than the core needs.
     if name == "solve_ilqr":
-        from .ilqr import solve_ilqr
+        from .solvers.ilqr import solve_ilqr
 
         return solve_ilqr
     if name == "solve_ipopt":
-        from .shooting import solve_ipopt
+        from .solvers.shooting import solve_ipopt
 
         return solve_ipopt
     if name == "load_scenario":
-        from .scenario import load
+        from .scenarios.base import load
 
         return load
     if name == "run_episode":

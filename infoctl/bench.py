@@ -5,7 +5,7 @@ measured in the same run:
 
 1. MI value + gradient + Hessian per state: the fast whole-trajectory graph
    (:meth:`InformationModel.mi_expr` on a (dx, T) matrix, derivatives by the OCP's block-diagonal
-   scheme) against the naive reference :mod:`infoctl.reference` (the formulas as written, Lambda
+   scheme) against the naive reference :mod:`infoctl.inference.reference` (the formulas as written, Lambda
    rebuilt per state), whose gradient and Hessian are central finite differences of the naive MI
    (2 dx^2 + 1 evaluations per state; the naive code has no derivatives of its own).
 2. A whole iLQR plan and a whole IPOPT plan of Experiment 1 (median of the solves after the first,
@@ -17,7 +17,7 @@ measured in the same run:
    of the same motion); iLQR plan time, iterations and J per T (full run: also IPOPT, and iLQR
    with ``regularization="state"`` at fixed dt), and the ratios to T = 100.
 4. Scaling in N (a denser training grid of the arm, GP with the 675-point fit's fixed
-   hyper-parameters), the sparse FITC GP (:mod:`infoctl.sparse_gp`, M = 300) at N = 2028 (MI
+   hyper-parameters), the sparse FITC GP (:mod:`infoctl.inference.sparse_gp`, M = 300) at N = 2028 (MI
    against the full GP along its plan) and N = 10092 (plan time against the N = 675 full plan;
    no full GP at that size), and the peak resident memory (``resource.getrusage``).
 """
@@ -34,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .information import information_model
+from .inference.information import information_model
 
 __all__ = [
     "run_bench",
@@ -61,7 +61,7 @@ def _peak_mb() -> float:
 # ---------------------------------------------------------------------- the trajectory path
 def info_energy_stage_cost_batch(scenario):
     """Whole-trajectory builder ``(X, U, p) -> (1, T)`` of the scenario's info-energy running
-    cost (built once, by :class:`infoctl.scenario.PlanningProblem`)."""
+    cost (built once, by :class:`infoctl.scenarios.base.PlanningProblem`)."""
     return scenario.problem.cost_row
 
 
@@ -87,9 +87,7 @@ def attach_trajectory_path(scenario, check: bool = True) -> None:
 
 
 def _detach(scenario) -> None:
-    c = scenario.problem.ocp._cache
-    for k in ("stage_cost_batch", "derivative_functions", "lmap", "batch_functions", "shooting"):
-        c.pop(k, None)
+    scenario.problem.ocp.clear_stage_cost_batch()
 
 
 def _with_horizon(scenario, T: int, gp=None, dt: float | None = None):
@@ -101,25 +99,17 @@ def _with_horizon(scenario, T: int, gp=None, dt: float | None = None):
 
 
 def _dense_gp(scenario, grid: int, n_inducing: int = 0):
-    """The arm's GP on a denser (grid x grid) training grid, hyper-parameters of the 675 fit;
-    ``n_inducing`` > 0: the sparse FITC GP with that many inducing inputs (no N x N matrix)."""
-    from .dynamics import arm_training_data
-    from .gp import GaussianProcess
-    from .scenario import _arm_params
+    """The scenario's GP on a denser training grid (``grid`` points per state axis, the kind's
+    ``denser_training``), hyper-parameters of the scenario's own fit; ``n_inducing`` > 0: the
+    sparse FITC GP with that many inducing inputs (no N x N matrix)."""
+    from .inference.gp import GaussianProcess
 
-    c = scenario.config
+    if scenario.spec.denser_training is None:
+        raise ValueError(f"{scenario.path}: bench: the {scenario.kind} scenario has no denser training set")
     gp = scenario.gp
-    X, Th, Y = arm_training_data(
-        _arm_params(c),
-        c["object"]["database"],
-        [grid, grid],
-        c["training"]["q_range"],
-        c["training"]["qdot_range"],
-        c["object"]["sensor_noise"],
-        np.random.default_rng(0),
-    )
+    X, Th, Y = scenario.spec.denser_training(scenario, grid)
     if n_inducing > 0:
-        from .sparse_gp import SparseGaussianProcess
+        from .inference.sparse_gp import SparseGaussianProcess
 
         return SparseGaussianProcess.from_hyperparameters(
             X, Th, Y, gp.lengthscales, gp.signal_std, gp.noise_std, n_inducing, seed=0
@@ -170,7 +160,7 @@ def _mi_derivative_fn(model, T: int) -> ca.Function:
 
 def naive_mi_derivatives(gp, x, mu, Sigma, h: float = 1e-4):
     """Naive MI, gradient and Hessian at x by central differences of the naive formulas."""
-    from .reference import mutual_information_naive
+    from .inference.reference import mutual_information_naive
 
     x = np.asarray(x, float)
     dx = x.size
@@ -230,9 +220,9 @@ def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -
 
 # ---------------------------------------------------------------------- plans
 def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
-    from .ilqr import solve_ilqr
     from .recognition import solver_options
-    from .shooting import solve_ipopt
+    from .solvers.ilqr import solve_ilqr
+    from .solvers.shooting import solve_ipopt
 
     # The scenario's own solver options (as `infoctl plan` and the recognition loop use them).
     ocp = scenario.plan_ocp(scenario.prior(), 0)
@@ -282,7 +272,7 @@ def _update_time(scenario, reps: int, obj: str | None = None) -> dict:
     """One recognition update from the prior (issue 6, item 3): the plan (iLQR, the scenario's
     options), its execution on the plant with sensor noise, and the belief update, each timed
     (medians over ``reps`` after one warm-up update that builds the Functions)."""
-    from .belief import update
+    from .inference.belief import update
     from .recognition import plan
 
     obj = scenario.names[0] if obj is None else obj
@@ -318,11 +308,11 @@ def _finger_bench(path, reps: int, n_inducing: int = 150) -> dict:
     recognition update (N = 400, dy = 3, dx = 4, nu = 2); and the same plan with the FITC GP of
     ``n_inducing`` inducing inputs and the full GP's hyper-parameters (``[gp] sparse_inducing``),
     with the MI of both GPs along the FITC plan."""
-    from . import scenario as scen
+    from .inference.sparse_gp import SparseGaussianProcess
     from .recognition import plan
-    from .sparse_gp import SparseGaussianProcess
+    from .scenarios.base import load
 
-    f = scen.load(path)  # its planning OCP has the whole-trajectory cost already
+    f = load(path)  # its planning OCP has the whole-trajectory cost already
     out = {"scenario": str(f.path), "N": f.gp.N, "T": f.horizon, "dt": f.dt}
     out.update(_derivs_time(f, reps))
     out["ilqr"] = _plan(f, "ilqr", reps)
@@ -351,9 +341,9 @@ def run_bench(
 
     The full run also benchmarks the finger scenario (``finger_path``; default ``finger.toml``
     next to the scenario when it exists; ``False``: skip it)."""
-    from . import scenario as scen
+    from .scenarios.base import load
 
-    s = scenario if scenario is not None else scen.load(scenario_path)
+    s = scenario if scenario is not None else load(scenario_path)
     reps = 3 if quick else 5
     out: dict = {"quick": bool(quick), "scenario": str(s.path), "N": s.gp.N, "T": s.horizon, "dt": s.dt}
     t_all = time.perf_counter()

@@ -1,7 +1,6 @@
 """Dense matrix products by BLAS inside CasADi graphs, with exact derivatives of every order.
 
-CasADi evaluates ``mtimes`` of dense MX matrices with its own sparse loops (measured about
-1.5 GFlop/s here), and the MI graph of :mod:`infoctl.information` spends nearly all of its time in
+CasADi evaluates ``mtimes`` of dense MX matrices with its own sparse loops, and the MI graph of :mod:`infoctl.inference.information` spends nearly all of its time in
 the products ``W_ab Kx`` of the (G, G) belief blocks with the (G, T) kernel matrix of a whole
 trajectory. :func:`mtimes` computes such a product ``Y = A B`` (``A (m, k)``, ``B (k, n)``, both
 dense) as a CasADi :class:`~casadi.Callback` that calls numpy's BLAS.
@@ -20,11 +19,8 @@ Callbacks are kept alive in a module-level cache keyed by shape and transpositio
 holds only a weak reference to a Python callback.
 
 Threads. The products run on :data:`THREADS` BLAS threads (default 1; numpy's OpenBLAS is set for
-the duration of each product and restored). On this 2-core machine, shared with other work, a
-2-thread OpenBLAS product of (225, 225) x (225, 100) took 15-25 ms instead of 0.25 ms whenever the
-other core was busy (its threads spin-wait for each other), making ``OCP.derivatives`` of
-Experiment 1 200 ms instead of 10 ms; on the idle machine one thread measured 9.6 ms against
-8.7 ms for two. Results may differ in the last bits between thread counts (the plan
+the duration of each product and restored): a multi-threaded OpenBLAS spin-waits for a core
+that other work holds. Results may differ in the last bits between thread counts (the plan
 cost of Experiment 1 moved by 1e-10 relative).
 """
 
@@ -98,8 +94,7 @@ def limit_threads(n: int | None = None) -> list[str]:
     The callback products set numpy's OpenBLAS only while they run; everything else (scipy's
     Cholesky, QR and triangular solves of the belief factors and the belief update, numpy's
     small products in the solvers) would run on every core, and a multi-threaded OpenBLAS
-    spin-waits for the core another worker holds. Measured (`infoctl evaluate models/arm.toml
-    --controllers info --trials 3 --workers 2`): 41.6 s with the default threads, 16.0 s with one.
+    spin-waits for the core another worker holds.
     """
     n = THREADS if n is None else int(n)
     if n is None:

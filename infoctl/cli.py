@@ -28,49 +28,27 @@ EXAMPLES = """examples:
 """
 
 
+#: The names ``--solver`` and ``--controller`` take: those of :mod:`infoctl.recognition`
+#: (``SOLVERS``, ``CONTROLLERS``; a test checks that they agree), spelled out here so that the
+#: parser does not import the solvers.
+SOLVER_NAMES = ("ilqr", "ipopt")
+CONTROLLER_NAMES = ("info", "pd-high", "pd-low", "open-loop")
+
+
 class UsageError(ValueError):
     pass
 
 
 def _load(path, refit=False):
-    from . import scenario
+    from .scenarios.base import load
 
-    return scenario.load(path, refit=refit)
+    return load(path, refit=refit)
 
 
 def _provenance(sc, seed=None, extra=None) -> dict:
-    from .results import versions
+    from .recognition import provenance
 
-    out = {
-        "scenario": str(sc.path),
-        "config": sc.resolved(),
-        "versions": versions(),
-        "solver_options": _solver_options(sc),
-    }
-    if seed is not None:
-        out["seed"] = seed
-    if extra:
-        out |= extra
-    return out
-
-
-def _solver_options(sc) -> dict:
-    """Every option of both solvers as a plan of this scenario uses them (defaults included)."""
-    import inspect
-
-    from .ilqr import _options
-    from .recognition import solver_options
-    from .shooting import solve_ipopt
-
-    ipopt = {
-        k: v.default
-        for k, v in inspect.signature(solve_ipopt).parameters.items()
-        if v.kind is v.KEYWORD_ONLY and k != "warm_start"
-    }
-    return {
-        "ilqr": _options(solver_options(sc, "ilqr")),
-        "ipopt": ipopt | solver_options(sc, "ipopt"),
-    }
+    return provenance(sc, seed, extra)
 
 
 def _timing_free(a, obj):
@@ -113,44 +91,19 @@ def cmd_train(a) -> int:
 
 
 def cmd_mi_map(a) -> int:
-    from . import plots
-    from .information import information_model
-    from .results import write_json, write_npz
+    from .mi_map import FILES, write_mi_map
 
     out = Path(a.out)
-    for f in (out / "mi_map.png", out / "mi_map.pdf", out / "mi_map.npz", out / "mi_map.json"):
-        if f.exists() and not a.force:
-            raise UsageError(f"{f}: exists (use --force to overwrite)")
+    for f in FILES:
+        if (out / f).exists() and not a.force:
+            raise UsageError(f"{out / f}: exists (use --force to overwrite)")
     sc = _load(a.scenario)
-    if sc.kind != "arm":
-        raise UsageError(f"{sc.path}: mi-map draws the (q, qdot) map of the arm scenario")
-    t = sc.config["training"]
-    q = np.linspace(t["q_range"][0], t["q_range"][1], a.grid)
-    qd = np.linspace(t["qdot_range"][0], t["qdot_range"][1], a.grid)
-    b = sc.prior()
-    model = information_model(sc.gp)
-    import casadi as ca
-
-    p = ca.DM(model.pack(model.factors(b.mean, b.cov)))
-    Qg, Vg = np.meshgrid(q, qd, indexing="ij")
-    pts = np.c_[Qg.ravel(), Vg.ravel()]
-    mi = np.array([float(model.mi_fn(x, p)) for x in pts]).reshape(Qg.shape)
-    write_npz({"q": q, "qdot": qd, "mi": mi}, out / "mi_map.npz")
-    plots.mi_map(q, qd, mi, out / "mi_map.png", pdf=True)
-    near0 = mi[np.abs(q) <= 0.25].mean()
-    edge = mi[np.abs(q) >= np.pi / 2 - 0.25].mean()
-    summary = {
-        "mi_max": float(mi.max()),
-        "mi_mean_abs_q_le_0.25": float(near0),
-        "mi_mean_abs_q_ge_pi/2-0.25": float(edge),
-        "argmax_q_qdot": [float(Qg.flat[mi.argmax()]), float(Vg.flat[mi.argmax()])],
-        "files": [str(out / "mi_map.png"), str(out / "mi_map.npz")],
-    }
+    s = write_mi_map(sc, out, a.grid, force=a.force)
+    near0, edge = s["mi_mean_abs_q_le_0.25"], s["mi_mean_abs_q_ge_pi/2-0.25"]
     _say(
-        f"MI map ({a.grid} x {a.grid}) under the prior: max {mi.max():.3f} nats at q = {summary['argmax_q_qdot'][0]:.2f}, "
-        f"qdot = {summary['argmax_q_qdot'][1]:.2f}; mean {near0:.3f} for |q| <= 0.25, {edge:.3f} for |q| >= pi/2 - 0.25"
+        f"MI map ({a.grid} x {a.grid}) under the prior: max {s['mi_max']:.3f} nats at q = {s['argmax_q_qdot'][0]:.2f}, "
+        f"qdot = {s['argmax_q_qdot'][1]:.2f}; mean {near0:.3f} for |q| <= 0.25, {edge:.3f} for |q| >= pi/2 - 0.25"
     )
-    write_json(summary | _provenance(sc), out / "mi_map.json")
     return 0
 
 
@@ -248,45 +201,8 @@ def cmd_compare(a) -> int:
     if a.json:
         write_json(_timing_free(a, out | _provenance(sc)), a.json)
     if a.plot:
-        labels = ["q (rad)", "qdot (rad/s)"] if sc.kind == "arm" else None
-        plots.compare_plot(sols, sc.dt, a.plot, labels)
+        plots.compare_plot(sols, sc.dt, a.plot, sc.spec.state_labels)
     return 0 if all(np.all(np.isfinite(s.u)) for s in sols.values()) else 3
-
-
-def episode_json(ep, sc) -> dict:
-    """The JSON record of an episode (one entry per belief: the prior, then after each update)."""
-    recs = ep.records
-    return {
-        "object": ep.object,
-        "controller": ep.controller,
-        "solver": ep.solver,
-        "r": ep.r,
-        "seed": ep.seed,
-        "recognized": ep.recognized,
-        "correct": bool(ep.correct),
-        "updates": ep.updates,
-        "updates_to_recognition": ep.updates_to_recognition(sc),
-        "stop_reason": ep.stop_reason,
-        "belief": [
-            {"mean": b.mean.tolist(), "std": b.std.tolist(), "cov": b.cov.tolist()} for b in ep.beliefs
-        ],
-        "energy": {"per_update": [r.energy for r in recs], "total": ep.energy},
-        "max_abs_gain": ep.max_abs_gain,
-        "planning_time_s": ep.planning_time_s,
-        "plans": [
-            {
-                "n": r.n,
-                "status": r.status,
-                "iterations": r.iterations,
-                "cost": r.cost,
-                "planning_time_s": r.planning_time_s,
-                "mi_plan_sum": None if r.mi_plan is None else float(np.sum(r.mi_plan)),
-                "mi_executed_sum": float(np.sum(r.mi_executed)),
-                "max_abs_gain": r.max_abs_gain,
-            }
-            for r in recs
-        ],
-    }
 
 
 def _episode_arrays(ep) -> dict:
@@ -302,7 +218,7 @@ def _episode_arrays(ep) -> dict:
 
 def cmd_recognize(a) -> int:
     from . import plots
-    from .recognition import run_episode
+    from .recognition import episode_json, run_episode
     from .results import check_writable, write_json, write_npz
 
     check_writable(a.json, a.force)
@@ -347,7 +263,7 @@ _WORKER_SC = {}
 
 
 def _eval_one(job):
-    from .recognition import run_episode
+    from .recognition import episode_json, run_episode
 
     path, obj, controller, solver, r, seed, n_max = job
     sc = _WORKER_SC.get(path)
@@ -408,7 +324,7 @@ def cmd_evaluate(a) -> int:
     objects = a.objects or sc.names
     for o in objects:
         sc.object_index(o)
-    controllers = a.controllers or ["info", "pd-high", "pd-low", "open-loop"]
+    controllers = a.controllers or list(CONTROLLER_NAMES)
     jobs = []
     for obj in objects:
         for ctl in controllers:
@@ -450,36 +366,12 @@ def cmd_evaluate(a) -> int:
 
 
 def cmd_figures(a) -> int:
-    from . import plots
-    from .recognition import run_episode
-    from .results import write_json
-
-    out = Path(a.out)
     sc = _load(a.scenario)
-    files = []
-    if sc.kind == "arm":
-        ns = argparse.Namespace(scenario=a.scenario, out=str(out), grid=61, force=True)
-        cmd_mi_map(ns)
-        files.append(str(out / "mi_map.png"))
-        obj = a.object or sc.names[0]
-        rv = list(sc.config["planning"]["r_values"])
-        eps = {}
-        for label, ctl, r in [
-            (f"(a) info, r = {rv[0]:g}", "info", rv[0]),
-            (f"(b) info, r = {rv[-1]:g}", "info", rv[-1]),
-            ("(c) high-gain PD", "pd-high", None),
-            ("(d) low-gain PD", "pd-low", None),
-        ]:
-            _say(f"figures: {label} on {obj}")
-            eps[label] = run_episode(sc, obj, ctl, a.solver, r, a.seed, n_max=a.n_max)
-        files += [str(p) for p in plots.fig4(eps, sc, out / "fig4.png", pdf=True)]
-        write_json(
-            {k: episode_json(e, sc) for k, e in eps.items()} | _provenance(sc, a.seed), out / "fig4.json"
-        )
-    else:
-        from .finger_scenario import finger_figures
-
-        files += finger_figures(sc, out, a.seed, a.solver, a.n_max, progress=_say)
+    if sc.spec.figures is None:
+        raise UsageError(f"{sc.path}: figures: the {sc.kind} scenario has no figures of its own")
+    if a.object is not None:
+        sc.object_index(a.object)
+    files = sc.spec.figures(sc, Path(a.out), a.seed, a.solver, a.n_max, progress=_say, obj=a.object)
     _say("wrote " + ", ".join(files))
     return 0
 
@@ -571,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp = add(name, fn, h, ex)
         sp.add_argument("scenario")
         if name == "plan":
-            sp.add_argument("--solver", choices=["ilqr", "ipopt"], default="ilqr")
+            sp.add_argument("--solver", choices=SOLVER_NAMES, default="ilqr")
         sp.add_argument("--r", type=float, help="energy weight (default: the scenario's planning.r)")
         sp.add_argument("--json", help="write the result as JSON to FILE, or - for stdout")
         sp.add_argument("--plot", help="write a figure (PNG) to FILE")
@@ -585,8 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("scenario")
     sp.add_argument("--object", required=True, help="object name from the scenario's database")
-    sp.add_argument("--controller", choices=["info", "pd-high", "pd-low", "open-loop"], default="info")
-    sp.add_argument("--solver", choices=["ilqr", "ipopt"], default="ilqr")
+    sp.add_argument("--controller", choices=CONTROLLER_NAMES, default="info")
+    sp.add_argument("--solver", choices=SOLVER_NAMES, default="ilqr")
     sp.add_argument("--r", type=float, help="energy weight (default: the scenario's planning.r)")
     sp.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
     sp.add_argument("--n-max", type=int, help="override belief.n_max")
@@ -607,9 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--trials", type=int, default=3, help="seeds per (object, controller) (default 3)")
     sp.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     sp.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    sp.add_argument("--solver", choices=["ilqr", "ipopt"], default="ilqr")
+    sp.add_argument("--solver", choices=SOLVER_NAMES, default="ilqr")
     sp.add_argument("--objects", nargs="+", help="subset of objects (default all)")
-    sp.add_argument("--controllers", nargs="+", choices=["info", "pd-high", "pd-low", "open-loop"])
+    sp.add_argument("--controllers", nargs="+", choices=CONTROLLER_NAMES)
     sp.add_argument(
         "--r", type=float, nargs="+", help="r values of the info controller (default planning.r_values)"
     )
@@ -627,7 +519,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("scenario")
     sp.add_argument("--out", required=True, help="output directory")
     sp.add_argument("--object", help="object of the episodes (default: the first)")
-    sp.add_argument("--solver", choices=["ilqr", "ipopt"], default="ilqr")
+    sp.add_argument("--solver", choices=SOLVER_NAMES, default="ilqr")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--n-max", type=int, help="override belief.n_max")
 
@@ -666,7 +558,7 @@ def main(argv=None) -> int:
 
     parser = build_parser()
     a = parser.parse_args(argv)
-    limit_threads()  # one BLAS thread per process (see there: 2.6x faster on two busy cores)
+    limit_threads()  # one BLAS thread per process (infoctl.blas.limit_threads says why)
     try:
         _check_args(a)
         return a.fn(a)

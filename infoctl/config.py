@@ -1,11 +1,11 @@
-"""Scenario files (``models/*.toml``): schema, validation, and the error users see.
+"""Scenario files (``models/*.toml``): the schema machinery, validation, and the error users see.
 
-A scenario is a TOML file with a top-level ``kind`` (``"arm"`` or ``"finger"``) and sections
-whose keys are checked against :data:`SCHEMAS` on load: unknown keys, missing keys, wrong types,
-wrong lengths, non-finite numbers and out-of-range values each raise :class:`ConfigError`, whose
-message has the form ``<file>: <section.key>: <what is wrong>``. The CLI prints it as
-``error: ...`` with exit status 2. The schema is the reference of the file format (the README's
-"Scenario file reference" is generated from the same table by ``infoctl schema``).
+A scenario is a TOML file with a top-level ``kind`` and sections whose keys are checked on load
+against a schema: the sections every kind has (:data:`COMMON`) and the kind's own
+(``ScenarioKind.schema``, see :mod:`infoctl.scenarios.base`). Unknown keys, missing keys, wrong
+types, wrong lengths, non-finite numbers and out-of-range values each raise :class:`ConfigError`,
+whose message has the form ``<file>: <section.key>: <what is wrong>``. The CLI prints it as
+``error: ...`` with exit status 2. This module knows no kind.
 """
 
 from __future__ import annotations
@@ -20,7 +20,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ConfigError", "Field", "SCHEMAS", "load_scenario_file", "validate", "content_hash"]
+__all__ = [
+    "ConfigError",
+    "Field",
+    "COMMON",
+    "validate",
+    "read_toml",
+    "content_hash",
+    "MAX_TRAINING_POINTS",
+    "MAX_SPARSE_TRAINING_POINTS",
+    "MAX_INDUCING",
+    "POSITIVE",
+    "NONNEGATIVE",
+]
 
 
 class ConfigError(ValueError):
@@ -53,39 +65,40 @@ MAX_SPARSE_TRAINING_POINTS = 50000
 #: Largest number of inducing inputs of the sparse GP.
 MAX_INDUCING = 2000
 
-_POS = {"low": 0.0, "strict": True}
-_NONNEG = {"low": 0.0}
+POSITIVE = {"low": 0.0, "strict": True}
+NONNEGATIVE = {"low": 0.0}
 
-_COMMON = {
+#: The sections every scenario kind has.
+COMMON: dict[str, dict[str, Field]] = {
     "planning": {
         "horizon": Field("int", "T, number of control steps of one exploratory action", low=1),
-        "dt": Field("float", "control period (s)", **_POS),
+        "dt": Field("float", "control period (s)", **POSITIVE),
         "x0": Field("vector", "initial state", length="__nx__"),
         "u_init": Field("vector", "initial guess of the input, held over the horizon", length="__nu__"),
         "u_min": Field("vector", "input lower bound", length="__nu__"),
         "u_max": Field("vector", "input upper bound", length="__nu__"),
         "x_min": Field("vector", "state lower bound (may be -inf)", length="__nx__", finite=False),
         "x_max": Field("vector", "state upper bound (may be inf)", length="__nx__", finite=False),
-        "r": Field("float", "energy weight: R = r I in the running cost", **_NONNEG),
+        "r": Field("float", "energy weight: R = r I in the running cost", **NONNEGATIVE),
         "r_values": Field("vector", "the small and large r compared by evaluate/figures", low=0.0),
-        "rho0": Field("float", "rho(n) = rho0 exp(-rho_decay n^2)", **_POS),
-        "rho_decay": Field("float", "decay of rho(n) over the updates n", **_NONNEG),
-        "info_weight": Field("float", "weight of exp(-rho I) in the running cost", **_POS),
-        "barrier_weight": Field("float", "weight of the exponential barriers", **_NONNEG),
-        "barrier_slope": Field("float", "slope of the exponential barriers", **_POS),
+        "rho0": Field("float", "rho(n) = rho0 exp(-rho_decay n^2)", **POSITIVE),
+        "rho_decay": Field("float", "decay of rho(n) over the updates n", **NONNEGATIVE),
+        "info_weight": Field("float", "weight of exp(-rho I) in the running cost", **POSITIVE),
+        "barrier_weight": Field("float", "weight of the exponential barriers", **NONNEGATIVE),
+        "barrier_slope": Field("float", "slope of the exponential barriers", **POSITIVE),
     },
     "belief": {
         "prior_mean": Field("vector", "mu_0", length="__dtheta__"),
         "prior_cov": Field("matrix", "Sigma_0 (symmetric positive definite)", length="__dtheta__"),
         "form": Field("str", "trajectory cross-covariance form", choices=("exact", "paper")),
-        "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **_POS),
+        "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
-        "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **_POS),
+        "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **POSITIVE),
         "ilqr_mu_al": Field(
             "float",
             "initial penalty of iLQR's augmented-Lagrangian state-bound loop",
@@ -117,7 +130,7 @@ _COMMON = {
             required=False,
             default="control",
         ),
-        "ipopt_tol": Field("float", "IPOPT tolerance", **_POS),
+        "ipopt_tol": Field("float", "IPOPT tolerance", **POSITIVE),
         "warm_start": Field(
             "bool",
             "start each plan after the first from the previous update's plan and multipliers "
@@ -129,69 +142,16 @@ _COMMON = {
     "gp": {
         "restarts": Field("int", "hyper-parameter restarts", low=1),
         "seed": Field("int", "seed of the restarts and the training noise", low=0),
-        "min_noise_ratio": Field("float", "lower bound of noise_std / std(y)", **_POS),
+        "min_noise_ratio": Field("float", "lower bound of noise_std / std(y)", **POSITIVE),
         "sparse_inducing": Field(
             "int",
-            "0: full GP; M > 0: sparse FITC GP with M inducing inputs (infoctl.sparse_gp)",
+            "0: full GP; M > 0: sparse FITC GP with M inducing inputs (infoctl.inference.sparse_gp)",
             low=0,
             high=MAX_INDUCING,
             required=False,
             default=0,
         ),
     },
-}
-
-SCHEMAS: dict[str, dict[str, dict[str, Field]]] = {
-    "arm": {
-        **_COMMON,
-        "arm": {
-            "mass": Field("float", "link mass (kg), uniform rod", **_POS),
-            "length": Field("float", "link length, joint to tip (m)", **_POS),
-            "damping": Field("float", "joint damping b (N m s/rad)", **_NONNEG),
-            "gravity": Field("float", "gravity along -y (m/s^2)", **_NONNEG),
-            "friction_smoothing": Field(
-                "float", "smoothing of sign/|.| in the planning model (m/s, N)", **_POS
-            ),
-        },
-        "object": {
-            "stiffness": Field("float", "K (N/m)", **_NONNEG),
-            "friction": Field("float", "mu'", **_NONNEG),
-            "names": Field("strings", "object names (used by --object)"),
-            "database": Field("vector", "theta = D of each object (N s/m)", length="object.names"),
-            "sensor_noise": Field("vector", "std of the f1, f2 sensor noise (N)", length=2, **_POS),
-        },
-        "training": {
-            "grid": Field("vector", "grid points in (q, qdot)", length=2, low=2),
-            "q_range": Field("vector", "q range of the grid (rad)", length=2),
-            "qdot_range": Field("vector", "qdot range of the grid (rad/s)", length=2),
-        },
-        "controllers": {
-            "target": Field("vector", "x_d of the PD baselines", length=2),
-            "pd_high": Field("vector", "[kp, kd] of the high-gain PD", length=2, low=0.0),
-            "pd_low": Field("vector", "[kp, kd] of the low-gain PD", length=2, low=0.0),
-        },
-    },
-    "finger": {
-        **_COMMON,
-        "finger": {
-            "data": Field(
-                "str", "artefact with the GP training set, NARX model and manifold (relative to the file)"
-            ),
-            "sensor_noise": Field(
-                "vector", "std of the tactile features (pressure, stiffness, rubbing)", length=3, **_POS
-            ),
-        },
-        "controllers": {
-            "target": Field("vector", "x_d of the PD baselines", length=4),
-            "pd_high": Field("vector", "[kp, kd] of the high-gain PD (per joint)", length=2, low=0.0),
-            "pd_low": Field("vector", "[kp, kd] of the low-gain PD (per joint)", length=2, low=0.0),
-        },
-    },
-}
-
-_DIMS = {
-    "arm": {"__nx__": 2, "__nu__": 1, "__dtheta__": 1},
-    "finger": {"__nx__": 4, "__nu__": 2, "__dtheta__": 2},
 }
 
 
@@ -260,14 +220,18 @@ def _key(k) -> str:
     return k if bare else repr(k)
 
 
-def validate(raw: dict, source: str = "<scenario>") -> dict:
-    """Check a parsed scenario against its schema; returns sections of numpy-typed values."""
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{source}: expected a table")
-    kind = raw.get("kind")
-    if not isinstance(kind, str) or kind not in SCHEMAS:
-        raise ConfigError(f"{source}: kind: expected one of {', '.join(SCHEMAS)}, got {kind!r}")
-    schema = SCHEMAS[kind]
+def validate(
+    raw: dict,
+    source: str,
+    kind: str,
+    schema: dict[str, dict[str, Field]],
+    dims: dict[str, int],
+    checks=None,
+) -> dict:
+    """Check a parsed scenario of ``kind`` against its ``schema`` (every section, common ones
+    included); ``dims`` gives the lengths ``__nx__``, ``__nu__``, ``__dtheta__``; ``checks(out,
+    source)`` runs the kind's own cross-field checks after the common ones. Returns sections of
+    numpy-typed values."""
     known_top = {"kind", "name", "description", *schema}
     for k in raw:
         if k not in known_top:
@@ -290,7 +254,6 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
             if k not in fields:
                 raise ConfigError(f"{source}: {section}.{_key(k)}: unknown key (known: {', '.join(fields)})")
         out[section] = {}
-    dims = _DIMS[kind]
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
@@ -315,6 +278,8 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
                         length = len(out[s2][k2])
                 out[section][k] = _check(where, sec[k], f, length)
     _cross_checks(out, source)
+    if checks is not None:
+        checks(out, source)
     return out
 
 
@@ -341,38 +306,19 @@ def _cross_checks(c: dict, source: str) -> None:
     # and of every later belief must succeed)
     if not np.all(np.isfinite(w)) or w.min() <= 1e-12 * w.max():
         raise ConfigError(f"{source}: belief.prior_cov: not positive definite (eigenvalues {w})")
-    grid = c.get("training", {}).get("grid")
-    if grid is not None and not all(float(g).is_integer() for g in grid):
-        raise ConfigError(f"{source}: training.grid: expected integers, got {grid.tolist()}")
-    if grid is not None:
-        n = int(grid[0]) * int(grid[1]) * len(c["object"]["database"])
-        sparse = c.get("gp", {}).get("sparse_inducing", 0) > 0
-        cap = MAX_SPARSE_TRAINING_POINTS if sparse else MAX_TRAINING_POINTS
-        if n > cap:
-            raise ConfigError(
-                f"{source}: training.grid: {int(grid[0])} x {int(grid[1])} x {len(c['object']['database'])} "
-                f"objects = {n} training points, more than the {'sparse ' if sparse else ''}GP handles ({cap})"
-            )
-    for k in ("q_range", "qdot_range"):
-        rng = c.get("training", {}).get(k)
-        if rng is not None and not rng[0] < rng[1]:
-            raise ConfigError(
-                f"{source}: training.{k}: expected [low, high] with low < high, got {rng.tolist()}"
-            )
 
 
-def load_scenario_file(path) -> tuple[dict, dict]:
-    """Read and validate a scenario file: returns (validated config, raw TOML dict)."""
+def read_toml(path) -> dict:
+    """The parsed TOML of a scenario file; ConfigError when it is missing or not TOML."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: no such scenario file")
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML ({e})") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a text file") from None
-    return validate(raw, str(path)), raw
 
 
 def content_hash(obj) -> str:

@@ -1,6 +1,6 @@
 """One symbolic optimal-control problem, shared by every transcription.
 
-Notation (fixed for the whole package, as in ``MATH.md``):
+Notation (fixed for the whole package, as in ``docs/method.md``):
 
 - ``x`` state (nx,), ``u`` input (nu,), ``p`` parameters (np,) that are constant over one plan
   (for the info-energy cost: the belief-only matrices and rho(n)).
@@ -9,8 +9,8 @@ Notation (fixed for the whole package, as in ``MATH.md``):
   ``h(x, p)`` terminal cost; ``J = h(x_T) + sum_{t<T} l(x_t, u_t)``.
 - Bounds ``u_min <= u_t <= u_max`` and ``x_min <= x_t <= x_max`` (t = 1..T; x_0 is given).
 
-The problem is a set of CasADi Functions built once; solvers (``infoctl.ilqr``,
-``infoctl.shooting``) only ever call these Functions and never see the physics. Derivatives
+The problem is a set of CasADi Functions built once; solvers (``infoctl.solvers.ilqr``,
+``infoctl.solvers.shooting``) only ever call these Functions and never see the physics. Derivatives
 over a whole trajectory are evaluated by ``Function.map`` over the time steps, not by Python
 loops over symbolic expressions.
 """
@@ -25,7 +25,16 @@ import numpy as np
 
 from . import blas
 
-__all__ = ["OCP", "Solution", "Derivatives", "STATUSES"]
+__all__ = [
+    "OCP",
+    "Solution",
+    "Derivatives",
+    "STATUSES",
+    "MAPACCUM_MAX_P",
+    "map_shared_p",
+    "map_used_p",
+    "p_entries",
+]
 
 #: Statuses a solver may report. ``converged`` is the only one that certifies optimality.
 STATUSES = ("converged", "max_iterations", "diverged", "infeasible", "failed")
@@ -33,7 +42,7 @@ STATUSES = ("converged", "max_iterations", "diverged", "infeasible", "failed")
 
 #: Largest number of dynamics parameters that a rollout ``mapaccum`` repeats per time step; with
 #: more, the rollout is unrolled so that they are shared.
-_MAPACCUM_MAX_P = 256
+MAPACCUM_MAX_P = 256
 
 
 def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
@@ -52,13 +61,13 @@ def _as_bound(value, n: int, name: str, default: float) -> np.ndarray:
     return arr
 
 
-def _map_shared_p(fn: ca.Function, T: int, p_index: int) -> ca.Function:
+def map_shared_p(fn: ca.Function, T: int, p_index: int) -> ca.Function:
     """``fn`` mapped over T time steps with input ``p_index`` (the parameters) shared, not
     repeated: a plain ``map`` would copy p T times, which for the belief factors is 1e7+ numbers."""
     return fn.map(f"{fn.name()}_map", "serial", T, [p_index], [])
 
 
-def _p_entries(fn: ca.Function) -> list[int]:
+def p_entries(fn: ca.Function) -> list[int]:
     """Indices of the entries of input 2 (p) of ``fn(x, u, p)`` that its outputs read (CasADi's
     sparsity analysis, on the SX expansion when ``fn`` expands)."""
     if not fn.size1_in(2):
@@ -73,22 +82,22 @@ def _p_entries(fn: ca.Function) -> list[int]:
     return sorted(set(ca.jacobian_sparsity(ca.vertcat(*[ca.vec(o) for o in outs]), args[2]).get_col()))
 
 
-def _map_used_p(fn: ca.Function, T: int) -> ca.Function:
+def map_used_p(fn: ca.Function, T: int) -> ca.Function:
     """``fn(x, u, p)`` mapped over T steps, passed only the entries of p it depends on.
 
     Mapping a Function with the full p (the belief factors, ~1e5 numbers) costs a copy of p per
     time step even when the function (e.g. the dynamics) reads one entry. Expanded to SX, the
     used entries are found and the map gets those alone; a function that does not expand falls
-    back to :func:`_map_shared_p`.
+    back to :func:`map_shared_p`.
     """
     n_p = fn.size1_in(2)
     try:
         fs = fn.expand()
     except RuntimeError:
-        return _map_shared_p(fn, T, 2)
-    dep = _p_entries(fs)
+        return map_shared_p(fn, T, 2)
+    dep = p_entries(fs)
     if len(dep) > n_p // 2:
-        return _map_shared_p(fn, T, 2)
+        return map_shared_p(fn, T, 2)
     xs, us, ps = (ca.SX.sym(n, fn.size1_in(i)) for i, n in enumerate(("x", "u", "p")))
     outs = fs(xs, us, ps)
     outs = list(outs) if isinstance(outs, list | tuple) else [outs]
@@ -116,7 +125,7 @@ def _hessian(expr, z):
 
     MX: forward over reverse with the identity as the n seeds (``jtimes``), dense. ``hessian``
     colours the Hessian's sparsity pattern first, which through the BLAS callbacks of
-    :mod:`infoctl.blas` is dense and huge (4.6 GB and 12 s for the terminal MI cost at N = 2028).
+    :mod:`infoctl.blas` is dense and huge.
     """
     if not isinstance(expr, ca.MX):
         return ca.hessian(expr, z)
@@ -297,7 +306,7 @@ class OCP:
 
         ``builder(X, U, p)`` returns the (1, T) row ``[l(X[:, t], U[:, t], p)]_t`` for symbols X
         (nx, T), U (nu, T) of the same type as ``x`` (it must equal the running cost column by
-        column; e.g. the MI of :meth:`~infoctl.information.InformationModel.mi_expr` accepts a
+        column; e.g. the MI of :meth:`~infoctl.inference.information.InformationModel.mi_expr` accepts a
         (dx, T) matrix). CasADi then sees matrix-matrix products over the trajectory instead of T
         matrix-vector products; the Hessian stays block-diagonal (the cost is separable in t), so
         it is taken by nx + nu forward sweeps over the reverse gradient, one per coordinate of
@@ -307,9 +316,13 @@ class OCP:
             raise TypeError(
                 f"stage_cost_batch: expected a callable (X, U, p) -> (1, T), got {type(builder).__name__}"
             )
+        self.clear_stage_cost_batch()
+        self._cache["stage_cost_batch"] = builder
+
+    def clear_stage_cost_batch(self) -> None:
+        """Back to the per-stage path: drop the trajectory cost and every Function built on it."""
         for k in ("stage_cost_batch", "derivative_functions", "lmap", "batch_functions", "shooting"):
             self._cache.pop(k, None)
-        self._cache["stage_cost_batch"] = builder
 
     @property
     def stage_cost_batch(self):
@@ -381,7 +394,7 @@ class OCP:
             lh_xu = ca.Function("lhess_batch_xu", [Xi, Ui, p], lh.call([Zi, p], True, False))
             return lrow_xu, lh_xu
 
-        return self._mapped("batch_functions", make)
+        return self.cached("batch_functions", make)
 
     # ------------------------------------------------------------------ parameters
     def with_parameters(self, p_value) -> OCP:
@@ -427,7 +440,7 @@ class OCP:
         """Open-loop simulation of the model: (T, nu) inputs -> (T+1, nx) states."""
         us = self.check_inputs(us, "us")
         x0 = self.x0 if x0 is None else _as_bound(x0, self.nx, "x0", 0.0)
-        X = self._mapped("rollout", self._rollout_function)(x0, us.T, self.dynamics_p())
+        X = self.cached("rollout", self._rollout_function)(x0, us.T, self.dynamics_p())
         return np.vstack([x0, np.asarray(X).T])
 
     def dynamics_p_entries(self) -> list[int]:
@@ -437,7 +450,7 @@ class OCP:
         factors: a Function of the dynamics alone is passed these, not p (a call with the whole
         p costs a copy of it)."""
 
-        return self._mapped("dynamics_p_entries", lambda: _p_entries(self.f))
+        return self.cached("dynamics_p_entries", lambda: p_entries(self.f))
 
     def dynamics_p(self) -> np.ndarray:
         """The values of :meth:`dynamics_p_entries` in this problem's p."""
@@ -459,14 +472,14 @@ class OCP:
             except RuntimeError:
                 return step
 
-        return self._mapped("dynamics_step", make)
+        return self.cached("dynamics_step", make)
 
     def _rollout_function(self) -> ca.Function:
         """``(x0 (nx,), U (nu, T), p_f) -> X[1..T] (nx, T)``: one C-level loop (``mapaccum``)."""
         T, nf = self.horizon, len(self.dynamics_p_entries())
         X0, U, Pf = ca.MX.sym("x0", self.nx), ca.MX.sym("U", self.nu, T), ca.MX.sym("p_f", nf)
         step = self.dynamics_step()
-        if nf <= _MAPACCUM_MAX_P:
+        if nf <= MAPACCUM_MAX_P:
             X = step.mapaccum("rollout_acc", T)(X0, U, ca.repmat(Pf, 1, T))
         else:
             # mapaccum would copy p_f once per step; the unrolled graph shares it.
@@ -483,7 +496,7 @@ class OCP:
         if self.stage_cost_batch is not None:
             L = self._batch_functions()[0]
         else:
-            L = self._mapped("lmap", lambda: _map_shared_p(self.l, T, 2))
+            L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
         lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm)).reshape(-1)
         return np.append(lt, float(np.asarray(self.h(xs[T], self.p_dm)).reshape(-1)[0]))
 
@@ -500,7 +513,9 @@ class OCP:
             v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
         return float(max(0.0, np.nanmax(v)))
 
-    def _mapped(self, key, make):
+    def cached(self, key: str, make):
+        """``make()``, built once per problem and shared by its :meth:`with_parameters` and
+        :meth:`with_x0` copies (the solvers keep their compiled Functions here)."""
         if key not in self._cache:
             self._cache[key] = make()
         return self._cache[key]
@@ -530,10 +545,10 @@ class OCP:
             th = ca.Function("thess", [x, p], [tc, gh, Hh])
             T = self.horizon
             if self.stage_cost_batch is not None:
-                return _map_used_p(fj, T), self._batch_functions()[1], th
-            return _map_used_p(fj, T), _map_shared_p(lh, T, 2), th
+                return map_used_p(fj, T), self._batch_functions()[1], th
+            return map_used_p(fj, T), map_shared_p(lh, T, 2), th
 
-        return self._mapped("derivative_functions", make)
+        return self.cached("derivative_functions", make)
 
     def derivatives(self, xs, us) -> Derivatives:
         """All derivatives along (xs (T+1, nx), us (T, nu)), by the mapped Functions."""

@@ -1,6 +1,7 @@
-"""Figures: the paper's Fig. 3 (MI map), Fig. 4 (actions, arm motion, belief convergence), the
-solver comparison, the evaluation summary, and the finger's figures. Matplotlib, Agg backend;
-every figure is written atomically as PNG (and PDF where asked), with titles, labels and units.
+"""Figures every scenario kind shares: the MI map (the paper's Fig. 3), plans, the solver
+comparison, an episode's belief, and the evaluation summary. Matplotlib, Agg backend; every
+figure is written atomically as PNG (and PDF where asked), with titles, labels and units. A
+kind's own figures (the arm's Fig. 4, the finger's Figs. 6-8) live in its package.
 """
 
 from __future__ import annotations
@@ -14,11 +15,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
 
-from .results import _umask  # noqa: E402
+from .results import umask  # noqa: E402
 
-__all__ = ["save", "mi_map", "compare_plot", "plan_plot", "fig4", "episode_plot", "evaluate_plot"]
+__all__ = ["save", "mi_map", "compare_plot", "plan_plot", "belief_axis", "episode_plot", "evaluate_plot"]
 
 
 def save(fig, path, pdf: bool = False) -> list[Path]:
@@ -33,7 +33,7 @@ def save(fig, path, pdf: bool = False) -> list[Path]:
         os.close(fd)
         try:
             fig.savefig(tmp, format=fmt, dpi=120, bbox_inches="tight")
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600 files; results are for sharing
+            os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600 files; results are for sharing
             os.replace(tmp, p)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -43,13 +43,14 @@ def save(fig, path, pdf: bool = False) -> list[Path]:
     return out
 
 
-def mi_map(q, qdot, MI, path, title="Mutual information under the prior belief", pdf=False):
-    """Fig. 3: MI over (q, qdot). q (nq,), qdot (nv,), MI (nq, nv) in nats."""
+def mi_map(q, qdot, MI, path, title="Mutual information under the prior belief", pdf=False, labels=None):
+    """Fig. 3: MI over two state coordinates. q (nq,), qdot (nv,), MI (nq, nv) in nats; ``labels``:
+    the axes' labels (default ``x[0]``, ``x[1]``)."""
     fig, ax = plt.subplots(figsize=(6, 4.5))
     im = ax.pcolormesh(q, qdot, MI.T, shading="auto", cmap="viridis")
     fig.colorbar(im, ax=ax, label="I[theta, y | x] (nats)")
-    ax.set_xlabel("q (rad)")
-    ax.set_ylabel("qdot (rad/s)")
+    ax.set_xlabel(labels[0] if labels else "x[0]")
+    ax.set_ylabel(labels[1] if labels else "x[1]")
     ax.set_title(title)
     return save(fig, path, pdf)
 
@@ -99,26 +100,7 @@ def plan_plot(sol, mi, dt: float, path, state_labels=None, pdf=False):
     return save(fig, path, pdf)
 
 
-def _arm_plane(ax, qs, length: float, dt: float):
-    """The arm drawn in the plane every few steps, tip path coloured by time."""
-    tips = np.c_[length * np.cos(qs), length * np.sin(qs)]
-    t = _time(len(qs), dt)
-    for k in range(0, len(qs), max(1, len(qs) // 12)):
-        ax.plot([0, tips[k, 0]], [0, tips[k, 1]], color="0.75", lw=1)
-    seg = np.stack([tips[:-1], tips[1:]], 1)
-    lc = LineCollection(seg, cmap="plasma", array=t[:-1], lw=2.5)
-    ax.add_collection(lc)
-    ax.scatter(tips[:, 0], tips[:, 1], c=t, cmap="plasma", s=8, zorder=3)
-    ax.axvline(0, color="k", lw=0.8, ls=":")
-    ax.set_aspect("equal")
-    ax.set_xlim(-0.1 * length, 1.15 * length)
-    ax.set_ylim(-1.15 * length, 1.15 * length)
-    ax.set_xlabel("xi_x (m)")
-    ax.set_ylabel("xi_y (m)")
-    return lc
-
-
-def _belief_axis(ax, episode, true_theta, j: int = 0, label="theta"):
+def belief_axis(ax, episode, true_theta, j: int = 0, label="theta"):
     means = np.array([b.mean[j] for b in episode.beliefs])
     stds = np.array([b.std[j] for b in episode.beliefs])
     n = np.arange(len(means))
@@ -127,31 +109,6 @@ def _belief_axis(ax, episode, true_theta, j: int = 0, label="theta"):
     ax.axhline(true_theta, color="tab:cyan", lw=2, label="true")
     ax.set_xlabel("update n")
     ax.set_ylabel(label)
-
-
-def fig4(episodes: dict, scenario, path, pdf=True):
-    """Fig. 4: per controller (label -> Episode): torque at n = 0, arm motion, belief over n."""
-    k = len(episodes)
-    fig, axes = plt.subplots(3, k, figsize=(3.8 * k, 11), squeeze=False, layout="constrained")
-    length = float(scenario.config["arm"]["length"])
-    dt = scenario.dt
-    lc = None
-    for c, (label, ep) in enumerate(episodes.items()):
-        rec = ep.records[0]
-        axes[0, c].step(_time(len(rec.us), dt), rec.us[:, 0], where="post")
-        axes[0, c].set_title(f"{label}\ninput at n = 0 (E = {rec.energy:.2f})")
-        axes[0, c].set_xlabel("t (s)")
-        axes[0, c].set_ylabel("u (N m)")
-        lc = _arm_plane(axes[1, c], rec.xs[:, 0], length, dt)
-        axes[1, c].set_title("arm motion, tip by time")
-        true = scenario.thetas[scenario.object_index(ep.object), 0]
-        _belief_axis(axes[2, c], ep, true, label="D (belief)")
-        axes[2, c].set_title(f"belief, recognised {ep.recognized}")
-    axes[2, 0].legend(fontsize=8)
-    if lc is not None:
-        fig.colorbar(lc, ax=axes[1, :].tolist(), label="t (s)", shrink=0.8)
-    fig.suptitle("Experiment 1: exploratory actions and belief convergence")
-    return save(fig, path, pdf)
 
 
 def episode_plot(episode, scenario, path, pdf=False):
@@ -170,7 +127,7 @@ def episode_plot(episode, scenario, path, pdf=False):
         a.set_xlabel("t (s)")
     true = scenario.thetas[scenario.object_index(episode.object)]
     for j in range(dth):
-        _belief_axis(axes[2 + j], episode, true[j], j, label=f"theta[{j}]")
+        belief_axis(axes[2 + j], episode, true[j], j, label=f"theta[{j}]")
     axes[2].legend(fontsize=8)
     fig.suptitle(f"{episode.controller} on {episode.object}: recognised {episode.recognized}")
     fig.tight_layout()

@@ -4,7 +4,7 @@ For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` a
 (controller ``info``), or take a baseline controller (``pd-high``, ``pd-low``, ``open-loop``);
 execute it on the plant (the simulator with sensor noise, not the planning model) as the
 feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
-update of :mod:`infoctl.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
+update of :mod:`infoctl.inference.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
 The result is the database object nearest to the final mean. Every plan starts from the
 scenario's ``u_init`` (the paper's); with ``[solver] warm_start = true`` the plans after the
 first start from the previous update's plan and its multipliers instead.
@@ -16,17 +16,32 @@ with ``stop_reason`` saying why.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .belief import BeliefUpdateError, GaussianBelief, update
+from .inference.belief import BeliefUpdateError, GaussianBelief, update
 from .ocp import Solution
-from .scenario import Scenario
+from .results import versions
+from .scenarios.base import Scenario
+from .solvers.ilqr import ILQROptions, solve_ilqr
+from .solvers.shooting import IpoptOptions, solve_ipopt
 
-__all__ = ["CONTROLLERS", "UpdateRecord", "Episode", "run_episode", "plan"]
+__all__ = [
+    "CONTROLLERS",
+    "SOLVERS",
+    "UpdateRecord",
+    "Episode",
+    "run_episode",
+    "plan",
+    "solver_options",
+    "solver_settings",
+    "provenance",
+    "episode_json",
+]
 
 CONTROLLERS = ("info", "pd-high", "pd-low", "open-loop")
 SOLVERS = ("ilqr", "ipopt")
@@ -113,9 +128,6 @@ def plan(
 
     ``warm_start``: a previous plan of the same solver and scenario (another belief or n) to start
     from, its inputs (and for IPOPT its states) with its multipliers; None: from ``u_init``."""
-    from .ilqr import solve_ilqr
-    from .shooting import solve_ipopt
-
     if solver not in SOLVERS:
         raise ValueError(f"solver: expected one of {', '.join(SOLVERS)}, got {solver!r}")
     ocp = scenario.plan_ocp(belief, n, r)
@@ -140,6 +152,31 @@ def solver_options(scenario: Scenario, solver: str) -> dict:
             "regularization": s["ilqr_regularization"],
         }
     return {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]}
+
+
+def solver_settings(scenario: Scenario) -> dict:
+    """Every option of both solvers as a plan of this scenario uses them (defaults included): the
+    provenance recorded with every result."""
+    return {
+        "ilqr": dataclasses.asdict(ILQROptions.from_options(solver_options(scenario, "ilqr"))),
+        "ipopt": dataclasses.asdict(IpoptOptions.from_options(solver_options(scenario, "ipopt"))),
+    }
+
+
+def provenance(scenario: Scenario, seed: int | None = None, extra: dict | None = None) -> dict:
+    """What every result file records: the scenario file and its resolved configuration, the
+    package versions, the solver options and, where given, the seed."""
+    out = {
+        "scenario": str(scenario.path),
+        "config": scenario.resolved(),
+        "versions": versions(),
+        "solver_options": solver_settings(scenario),
+    }
+    if seed is not None:
+        out["seed"] = seed
+    if extra:
+        out |= extra
+    return out
 
 
 def _pd_policy(scenario: Scenario, which: str) -> tuple[Callable, float]:
@@ -252,3 +289,39 @@ def run_episode(
     ep.recognized = scenario.names[idx]
     ep.correct = idx == true_idx
     return ep
+
+
+def episode_json(ep: Episode, sc: Scenario) -> dict:
+    """The JSON record of an episode (one entry per belief: the prior, then after each update)."""
+    recs = ep.records
+    return {
+        "object": ep.object,
+        "controller": ep.controller,
+        "solver": ep.solver,
+        "r": ep.r,
+        "seed": ep.seed,
+        "recognized": ep.recognized,
+        "correct": bool(ep.correct),
+        "updates": ep.updates,
+        "updates_to_recognition": ep.updates_to_recognition(sc),
+        "stop_reason": ep.stop_reason,
+        "belief": [
+            {"mean": b.mean.tolist(), "std": b.std.tolist(), "cov": b.cov.tolist()} for b in ep.beliefs
+        ],
+        "energy": {"per_update": [r.energy for r in recs], "total": ep.energy},
+        "max_abs_gain": ep.max_abs_gain,
+        "planning_time_s": ep.planning_time_s,
+        "plans": [
+            {
+                "n": r.n,
+                "status": r.status,
+                "iterations": r.iterations,
+                "cost": r.cost,
+                "planning_time_s": r.planning_time_s,
+                "mi_plan_sum": None if r.mi_plan is None else float(np.sum(r.mi_plan)),
+                "mi_executed_sum": float(np.sum(r.mi_executed)),
+                "max_abs_gain": r.max_abs_gain,
+            }
+            for r in recs
+        ],
+    }

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["versions", "to_jsonable", "write_json", "write_npz", "check_writable", "OutputExists"]
+__all__ = ["versions", "to_jsonable", "write_json", "write_npz", "check_writable", "OutputExists", "umask"]
 
 
 class OutputExists(ValueError):
@@ -30,7 +30,7 @@ def versions() -> dict[str, str]:
     import matplotlib
     import scipy
 
-    from . import __version__
+    from .version import __version__
 
     out = {
         "infoctl": __version__,
@@ -73,7 +73,8 @@ def check_writable(path: str | Path | None, force: bool) -> None:
         p.parent.mkdir(parents=True, exist_ok=True)
 
 
-def _umask() -> int:
+def umask() -> int:
+    """The process's umask (read without changing it)."""
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
@@ -84,7 +85,7 @@ def _atomic(path: Path, write) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         # mkstemp makes the file private (0600); a result gets the mode any new file would.
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~umask())
         with os.fdopen(fd, "wb") as fh:
             write(fh)
         os.replace(tmp, path)

@@ -22,8 +22,8 @@ import casadi as ca
 import numpy as np
 
 from infoctl import blas
-from infoctl import scenario as scen
 from infoctl.bench import attach_trajectory_path
+from infoctl.scenarios import base as scen
 
 JIT = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False}}
 

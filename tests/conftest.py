@@ -1,7 +1,7 @@
 """Shared small random GPs and beliefs for the tests of gp, information and belief.
 
 Every draw comes from ``numpy.random.default_rng(seed)`` with an explicit seed. Shapes follow
-:mod:`infoctl.gp`: X (N, dx), Theta (N, dtheta), Y (N, dy), lengthscales (dy, dx + dtheta).
+:mod:`infoctl.inference.gp`: X (N, dx), Theta (N, dtheta), Y (N, dy), lengthscales (dy, dx + dtheta).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from infoctl.gp import GaussianProcess
+from infoctl.inference.gp import GaussianProcess
 
 
 def smooth_targets(Z: np.ndarray, dy: int, rng: np.random.Generator) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Tests of infoctl.belief: the trajectory update against brute-force Gaussian conditioning.
+"""Tests of infoctl.inference.belief: the trajectory update against brute-force Gaussian conditioning.
 
 Shapes: xs (T+1, dx), ys (T+1, dy) stacked time-major into Y_n ((T+1) dy); mu (dtheta,),
 Sigma (dtheta, dtheta).
@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_triangular
 
-from infoctl import reference
-from infoctl.belief import GaussianBelief, update
-from infoctl.information import mutual_information, trajectory_moments
+from infoctl.inference import reference
+from infoctl.inference.belief import GaussianBelief, update
+from infoctl.inference.information import mutual_information, trajectory_moments
 
 
 def condition(mean, cov, k, y):

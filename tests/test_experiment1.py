@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from infoctl import scenario
-from infoctl.ilqr import solve_ilqr
-from infoctl.shooting import solve_ipopt
+from infoctl.scenarios import base as scenario
+from infoctl.solvers.ilqr import solve_ilqr
+from infoctl.solvers.shooting import solve_ipopt
 
 ARM = Path(__file__).resolve().parents[1] / "models" / "arm.toml"
 

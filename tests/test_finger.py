@@ -7,9 +7,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from infoctl.finger import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml, random_inputs
-from infoctl.manifold import descriptor, fit_manifold, most_similar_pair
-from infoctl.sysid import NarxModel, evaluate_fit, record_excitation
+from infoctl.scenarios.finger.manifold import descriptor, fit_manifold, most_similar_pair
+from infoctl.scenarios.finger.plant import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml, random_inputs
+from infoctl.scenarios.finger.sysid import NarxModel, evaluate_fit, record_excitation
 
 DATA = DEFAULT_XML.parent / "finger_data.npz"
 
@@ -157,7 +157,7 @@ def test_artefact_keys_and_shapes(data):
 
 def test_rubbing_ratio_is_zero_while_the_tip_sticks():
     # pushing without rubbing: contact force but no sliding, so R = 0 on the stiff objects (the
-    # gate of infoctl.finger); on the compliant ones flexing slides the tip along x while it
+    # gate of infoctl.scenarios.finger.plant); on the compliant ones flexing slides the tip along x while it
     # sinks in (the paper cup at about 2 mm/s until t = 0.3 s), so they are checked once settled
     for o in OBJECTS:
         _, _, ys = FingerPlant(o).execute(const([0.2, 0.0]), X0, 60, None)
@@ -173,7 +173,7 @@ def test_rubbing_ratio_is_zero_while_the_tip_sticks():
 
 
 def test_pressure_is_a_function_of_the_state():
-    # The contact impedance of infoctl.finger (0.05) makes the force the spring-damper reaction
+    # The contact impedance of infoctl.scenarios.finger.plant (0.05) makes the force the spring-damper reaction
     # of the indentation, not the applied torque: on random trajectories P is explained by a
     # cubic in the indentation angle plus the speeds to 0.16 N (tumbler) and 0.07 N (paper cup),
     # 0.28-0.37 N on the creeping sponge and the ridged cup. With impedance 0.5 (the first

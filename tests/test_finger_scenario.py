@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from infoctl import scenario
 from infoctl.config import ConfigError
+from infoctl.scenarios import base as scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 TOML = ROOT / "models" / "finger.toml"
@@ -69,8 +69,8 @@ def test_scenario_loads(small):
 
 
 def test_shipped_file_matches_the_plant_and_artefact():
-    from infoctl.config import load_scenario_file
-    from infoctl.finger import NOISE_STD, U_MAX, X0, FingerPlant
+    from infoctl.scenarios.base import load_scenario_file
+    from infoctl.scenarios.finger.plant import NOISE_STD, U_MAX, X0, FingerPlant
 
     cfg, _ = load_scenario_file(TOML)
     p = cfg["planning"]
@@ -143,8 +143,7 @@ def test_pd_baseline_episode_runs(small):
 
 
 def test_tip_kinematics_agree_with_mujoco():
-    from infoctl.finger import FingerPlant
-    from infoctl.finger_scenario import tip_positions
+    from infoctl.scenarios.finger.plant import FingerPlant, tip_positions
 
     plant = FingerPlant(None)
     for x in ([np.pi / 12, 0, 0, 0], [0.9, 0, 0.3, 0], [0.1, 0, -0.25, 0]):
@@ -189,8 +188,8 @@ def shipped(tmp_path_factory):
 def test_first_plan_pushes_and_rubs(shipped):
     # issue 5: the planned action both pushes (FFJ3) and rubs (FFJ4). Measured on the shipped
     # artefact: q3 +0.023 rad, q4 0.205 rad, MI 0.55 nats on average against 0.060 at x0.
-    from infoctl.finger_scenario import plan_motion
     from infoctl.recognition import plan
+    from infoctl.scenarios.finger.plant import plan_motion
 
     sc = shipped
     sol = plan(sc, sc.prior(), 0, "ilqr")
@@ -205,7 +204,7 @@ def test_first_plan_pushes_and_rubs(shipped):
 
 def test_sparse_gp_is_selectable_for_the_finger(small, tmp_path, monkeypatch):
     """``[gp] sparse_inducing = M`` gives the finger the FITC GP too (one shared loader)."""
-    from infoctl.sparse_gp import SparseGaussianProcess
+    from infoctl.inference.sparse_gp import SparseGaussianProcess
 
     path, full = small
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))

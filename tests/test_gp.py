@@ -1,4 +1,4 @@
-"""Tests of infoctl.gp.GaussianProcess against closed forms and direct numpy computations.
+"""Tests of infoctl.inference.gp.GaussianProcess against closed forms and direct numpy computations.
 
 Shapes: X (N, dx), Theta (N, dtheta), Y (N, dy), lengthscales (dy, dx + dtheta),
 signal_std / noise_std (dy,).
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from infoctl.gp import GP_FILE_VERSION, GaussianProcess, _neg_lml_and_grad
+from infoctl.inference.gp import GP_FILE_VERSION, GaussianProcess, _neg_lml_and_grad
 
 LOG2PI = np.log(2 * np.pi)
 

@@ -24,14 +24,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_cli import run, small_text
 
-from infoctl import cli, recognition, results, scenario
-from infoctl.belief import BeliefUpdateError, update
-from infoctl.config import ConfigError, validate
-from infoctl.gp import GP_FILE_VERSION, GaussianProcess
-from infoctl.ilqr import solve_ilqr
-from infoctl.information import moments, mutual_information
+from infoctl import cli, recognition, results
+from infoctl.config import ConfigError
+from infoctl.inference.belief import BeliefUpdateError, update
+from infoctl.inference.gp import GP_FILE_VERSION, GaussianProcess
+from infoctl.inference.information import moments, mutual_information
 from infoctl.ocp import OCP, STATUSES, Solution
-from infoctl.shooting import solve_ipopt
+from infoctl.scenarios import base as scenario
+from infoctl.scenarios.base import validate
+from infoctl.solvers.ilqr import solve_ilqr
+from infoctl.solvers.shooting import solve_ipopt
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = [p for p in (ROOT / "models" / "arm.toml", ROOT / "models" / "finger.toml") if p.exists()]
@@ -516,7 +518,7 @@ def test_solver_statuses_in_the_json(env, episode, capsys):
     assert code == 0, err
     j = json.loads(out)
     assert j["solver"] == "ipopt" and j["status"] in STATUSES and j["message"]  # IPOPT's return status
-    ep = cli.episode_json(episode, env[2])
+    ep = recognition.episode_json(episode, env[2])
     assert ep["solver"] == "ilqr" and ep["plans"][0]["status"] in STATUSES
 
 

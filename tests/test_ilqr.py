@@ -1,4 +1,4 @@
-"""Tests of infoctl.ilqr against independent solutions (Riccati, scipy, enumerated active sets)."""
+"""Tests of infoctl.solvers.ilqr against independent solutions (Riccati, scipy, enumerated active sets)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from infoctl.ilqr import backward_pass, boxqp, solve_ilqr
 from infoctl.ocp import OCP, STATUSES
+from infoctl.solvers.ilqr import solve_ilqr
+from infoctl.solvers.lqr import backward_pass, boxqp
 
 # ------------------------------------------------------------------------------------ problems
 

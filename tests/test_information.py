@@ -1,4 +1,4 @@
-"""Tests of infoctl.information against independent computations.
+"""Tests of infoctl.inference.information against independent computations.
 
 References, none of which shares code with the symbolic graph:
 
@@ -7,7 +7,7 @@ References, none of which shares code with the symbolic graph:
   2 x 2 posterior per output), then independent observation noise.
 - Gauss-Hermite quadrature over theta (tensor rule, dtheta = 2) of the same conditional moments:
   the integrands are smooth, so the rule converges to round-off and gives a tight reference.
-- infoctl.reference: the formulas of MATH.md evaluated term by term in numpy.
+- infoctl.inference.reference: the formulas of MATH.md evaluated term by term in numpy.
 
 Shapes: m (dy,), Phi (dy, dy) with noise, C (dtheta, dy), cross_covariance (dy, dy) without noise.
 """
@@ -21,16 +21,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_triangular
 
-from infoctl import reference
-from infoctl.gp import GaussianProcess
-from infoctl.information import (
+from infoctl.inference import reference
+from infoctl.inference.gp import GaussianProcess
+from infoctl.inference.information import (
     cross_covariance,
     information_model,
     moments,
     mutual_information,
     trajectory_moments,
 )
-from infoctl.sparse_gp import SparseGaussianProcess
+from infoctl.inference.sparse_gp import SparseGaussianProcess
 
 X_TEST = [np.array([0.2, -0.3]), np.array([-0.9, 0.6]), np.array([1.1, 1.0])]
 

@@ -1,4 +1,4 @@
-"""Tests of infoctl.shooting.solve_ipopt against independent references (never wall time).
+"""Tests of infoctl.solvers.shooting.solve_ipopt against independent references (never wall time).
 
 Shapes: xs (T+1, nx), us (T, nu), K (T, nu, nx), as in infoctl.ocp.
 """
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from infoctl.ocp import OCP, STATUSES
-from infoctl.shooting import EXPAND_MAX_PARAMS, IPOPT_STATUS, map_status, solve_ipopt
+from infoctl.solvers.shooting import EXPAND_MAX_PARAMS, IPOPT_STATUS, map_status, solve_ipopt
 
 # ---------------------------------------------------------------------------- problems
 
@@ -321,8 +321,8 @@ def test_expand_auto_rule():
 
 def test_gp_information_cost_solves_with_and_without_expansion():
     # The project's MX model: the GP mutual-information cost with the belief factors as p.
-    from infoctl.gp import GaussianProcess
-    from infoctl.information import InformationModel
+    from infoctl.inference.gp import GaussianProcess
+    from infoctl.inference.information import InformationModel
 
     rng = np.random.default_rng(0)
     n = 12
@@ -359,8 +359,8 @@ def test_bad_ipopt_option_fails_without_raising_or_caching():
 def _gp_info_ocp(batch: bool) -> OCP:
     """A small GP-MI problem (MX, p = belief factors + one dynamics gain) with nu = 2, nonlinear
     dynamics that read p, and optionally the trajectory-level cost row."""
-    from infoctl.gp import GaussianProcess
-    from infoctl.information import InformationModel
+    from infoctl.inference.gp import GaussianProcess
+    from infoctl.inference.information import InformationModel
 
     rng = np.random.default_rng(3)
     n = 10
@@ -388,7 +388,7 @@ def _gp_info_ocp(batch: bool) -> OCP:
 def test_supplied_hessian_of_the_lagrangian_equals_casadis(batch):
     # The hand-assembled hess_lag (block-diagonal stage blocks) against CasADi's own Hessian of
     # the Lagrangian of the same transcription, at a random point with random multipliers.
-    from infoctl.shooting import _dynamics_map, _hess_lag
+    from infoctl.solvers.shooting import _dynamics_map, _hess_lag
 
     ocp = _gp_info_ocp(batch)
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu

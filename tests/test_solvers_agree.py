@@ -1,4 +1,4 @@
-"""iLQR (infoctl.ilqr) and direct multiple shooting with IPOPT (infoctl.shooting) agree.
+"""iLQR (infoctl.solvers.ilqr) and direct multiple shooting with IPOPT (infoctl.solvers.shooting) agree.
 
 The two solvers share only the OCP; agreement of their optima is an independent check of both.
 Shapes: xs (T+1, nx), us (T, nu), K (T, nu, nx).
@@ -9,9 +9,9 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from infoctl.ilqr import solve_ilqr
 from infoctl.ocp import OCP
-from infoctl.shooting import solve_ipopt
+from infoctl.solvers.ilqr import solve_ilqr
+from infoctl.solvers.shooting import solve_ipopt
 
 
 def box_double_integrator() -> OCP:

@@ -1,4 +1,4 @@
-"""Sparse FITC GP (infoctl.sparse_gp): equal to the full GP with Z_u = Z, independent formulas,
+"""Sparse FITC GP (infoctl.inference.sparse_gp): equal to the full GP with Z_u = Z, independent formulas,
 Monte Carlo moments, files, and the arm at N = 2028 against the full GP."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import pytest
 from conftest import random_belief, random_gp
 from scipy.stats import multivariate_normal
 
-from infoctl import information as inf
-from infoctl.sparse_gp import SparseGaussianProcess, select_inducing
+from infoctl.inference import information as inf
+from infoctl.inference.sparse_gp import SparseGaussianProcess, select_inducing
 
 
 def _same_inputs(gp, jitter):
@@ -148,8 +148,8 @@ def test_save_load_roundtrip(tmp_path):
 
 
 def test_arm_n2000_mi_close_to_full_gp():
-    from infoctl import scenario as scn
     from infoctl.bench import _dense_gp
+    from infoctl.scenarios import base as scn
 
     s = scn.load("models/arm.toml")
     full = _dense_gp(s, 26)  # 26 x 26 x 3 = 2028 points, hyper-parameters of the 675 fit
@@ -173,9 +173,10 @@ def test_arm_n2000_mi_close_to_full_gp():
 
 
 def test_scenario_selects_sparse_gp(tmp_path, monkeypatch):
-    from infoctl import scenario as scn
-    from infoctl.config import ConfigError, validate
-    from infoctl.gp import GaussianProcess
+    from infoctl.config import ConfigError
+    from infoctl.inference.gp import GaussianProcess
+    from infoctl.scenarios import base as scn
+    from infoctl.scenarios.base import validate
 
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
     text = Path("models/arm.toml").read_text().replace("grid = [15, 15]", "grid = [6, 6]")
@@ -245,7 +246,7 @@ def test_trajectory_covariance_accurate_when_the_signal_is_large(sparse):
     # same quantities erred by up to 1.8 (FITC, N = 2028).
     from scipy.linalg import cho_solve, solve_triangular
 
-    from infoctl.gp import GaussianProcess
+    from infoctl.inference.gp import GaussianProcess
 
     # 90 points, long length-scales (ill-conditioned K, as the arm's ell_qdot = 92). Measured:
     # error here 3e-7; through the explicit inverse 1.7e-4 (full GP) and 0.1 (FITC), against a

@@ -5,10 +5,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from infoctl.gp import GaussianProcess
-from infoctl.information import information_model
+from infoctl.inference.gp import GaussianProcess
+from infoctl.inference.information import information_model
+from infoctl.inference.reference import moments_naive, mutual_information_naive
 from infoctl.ocp import OCP
-from infoctl.reference import moments_naive, mutual_information_naive
 
 
 def small_gp(seed=0, dy=2, dtheta=1, G=12, L=3):
@@ -49,7 +49,7 @@ def test_moments_and_mi_vs_naive(seed, dy, dtheta):
 def test_low_rank_and_dense_layouts_of_p_agree(dy):
     """The off-diagonal blocks W_ab = U_ab R_b^T (low-rank p) against the dense blocks and the
     naive formulas: moments, MI and the trajectory moments (which rebuild the full W)."""
-    from infoctl.information import InformationModel
+    from infoctl.inference.information import InformationModel
 
     gp = small_gp(4, dy, 1)
     mu, Sig = np.array([0.1]), np.array([[0.3]])
@@ -266,7 +266,7 @@ def test_bench_quick_tiny(tmp_path):
 def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
     """ocp.rollout (one mapaccum, or unrolled with many dynamics parameters) and the iLQR forward
     pass get only the entries of p the dynamics read; they equal stepping ocp.f with the whole p."""
-    from infoctl.ilqr import _forward_function
+    from infoctl.solvers.ilqr import _forward_function
 
     x, u = sym.sym("x", 2), sym.sym("u", 1)
     n_cost = 40

@@ -16,7 +16,7 @@ The NLP is::
 All time steps are evaluated by ``Function.map`` (no Python loop over symbolic calls). ``p`` is
 the NLP parameter of ``casadi.nlpsol``, and ``x0`` and the bounds enter only through the variable
 bounds, so one solver object serves every :meth:`OCP.with_parameters` / :meth:`OCP.with_x0` copy
-of a problem: it is built once per set of options and cached in ``ocp._cache["shooting"]``.
+of a problem: it is built once per set of options and cached in ``ocp.cached("shooting", ...)``.
 
 Without expansion (MX models with big parameters, e.g. the GP belief factors) the objective is
 the OCP's trajectory-level cost row when it has one (``OCP.stage_cost_batch``: matrix-matrix
@@ -27,22 +27,24 @@ stages). CasADi's own exact Hessian of that graph took minutes and gigabytes to 
 Experiment 1 (T = 100, ~2e5 parameters); the assembled one takes about a second.
 
 Feedback gains ``K`` (T, nu, nx) are those of the LQR of the linearisation about the returned
-optimum, from :func:`infoctl.ilqr.backward_pass` (the same box-clamped backward pass iLQR uses:
+optimum, from :func:`infoctl.solvers.lqr.backward_pass` (the same box-clamped backward pass iLQR uses:
 rows of inputs that sit on a bound are zero), so both solvers' policies mean the same thing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from infoctl.ilqr import backward_pass
-from infoctl.ocp import OCP, Solution, _map_used_p
+from infoctl.ocp import OCP, Solution, map_used_p
+from infoctl.solvers.lqr import backward_pass
 
-__all__ = ["solve_ipopt", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
+__all__ = ["solve_ipopt", "IpoptOptions", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
 
 #: IPOPT return status (``solver.stats()["return_status"]``) -> our status (``infoctl.ocp.STATUSES``).
 #: Any string not listed here (including CasADi errors) maps to ``"failed"``.
@@ -75,6 +77,42 @@ _HESSIANS = {"exact": "exact", "limited-memory": "limited-memory"}
 
 #: ``expand=None`` expands an MX model only up to this many parameters (see :func:`solve_ipopt`).
 EXPAND_MAX_PARAMS = 10_000
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """Every option of :func:`solve_ipopt` (its docstring says what each does).
+
+    ``dataclasses.asdict(IpoptOptions.from_options(given))`` is the provenance of a solve.
+    Invalid values raise ValueError on creation.
+    """
+
+    hessian: str = "exact"
+    expand: bool | None = None
+    max_iter: int = 1000
+    tol: float = 1e-8
+    verbose: bool = False
+    bound_relax_factor: float = 1e-10
+    ipopt_options: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.hessian not in _HESSIANS:
+            raise ValueError(f"hessian: expected one of {sorted(_HESSIANS)}, got {self.hessian!r}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
+        object.__setattr__(self, "max_iter", int(self.max_iter))
+        object.__setattr__(self, "tol", float(self.tol))
+        object.__setattr__(self, "verbose", bool(self.verbose))
+        object.__setattr__(self, "bound_relax_factor", float(self.bound_relax_factor))
+
+    @classmethod
+    def from_options(cls, given: dict) -> IpoptOptions:
+        """The options of a ``**options`` dict; TypeError naming an unknown key."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        for key in given:
+            if key not in fields:
+                raise TypeError(f"solve_ipopt: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
+        return cls(**given)
 
 
 def map_status(return_status: str) -> str:
@@ -221,7 +259,7 @@ def _dynamics_map(ocp: OCP) -> ca.Function:
     """``F(X (nx, T), U (nu, T), p) -> (nx, T)`` next states, built once per problem. The
     dynamics read few entries of p (the arm: one of ~2e5), and the map is passed only those:
     a map with the whole p shared takes seconds to build for the belief factors."""
-    return ocp._mapped("shooting_fmap", lambda: _map_used_p(ocp.f, ocp.horizon))
+    return ocp.cached("shooting_fmap", lambda: map_used_p(ocp.f, ocp.horizon))
 
 
 def _hess_lag(ocp: OCP, F: ca.Function) -> ca.Function:
@@ -249,7 +287,7 @@ def _hess_lag(ocp: OCP, F: ca.Function) -> ca.Function:
     xa, ula = Sym.sym("x", nx), Sym.sym("ul", nu + nx)
     Hd = ca.Function("dyn_hess_z", [z, lam, ps], [Hd])(ca.vertcat(xa, ula[:nu]), ula[nu:], ps)
     dh = ca.Function("dyn_hess", [xa, ula, ps], [Hd[:nx, :nx], Hd[nx:, nx:], Hd[nx:, :nx]])
-    DH = _map_used_p(dh, T)
+    DH = map_used_p(dh, T)
     _, cost_hess, term_hess = ocp.derivative_functions()
 
     W, P = ca.MX.sym("w", nw), ca.MX.sym("p", ocp.np)
@@ -376,20 +414,15 @@ def solve_ipopt(
     u_init=None,
     x_init=None,
     *,
-    hessian: str = "exact",
-    expand: bool | None = None,
-    max_iter: int = 1000,
-    tol: float = 1e-8,
-    verbose: bool = False,
-    bound_relax_factor: float = 1e-10,
     warm_start: Solution | None = None,
-    ipopt_options: dict[str, Any] | None = None,
+    options: IpoptOptions | None = None,
+    **kw,
 ) -> Solution:
     """Solve ``ocp`` by direct multiple shooting with IPOPT (see the module docstring).
 
     Args:
         ocp: the problem; its ``p_value``, ``x0`` and bounds are read at every call, everything
-            else is compiled once into a cached solver (``ocp._cache["shooting"]``).
+            else is compiled once into a cached solver (``ocp.cached("shooting", ...)``).
         u_init: (T, nu) initial inputs (also (nu,), or (T,) when nu = 1), clipped to the bounds.
             None: zeros clipped to the bounds.
         x_init: (T+1, nx) initial states; ``x_init[0]`` is replaced by ``ocp.x0``. None: the
@@ -402,10 +435,7 @@ def solve_ipopt(
             bigger ``p`` means big matrix parameters (the GP belief factors), where every
             matrix product would become one SX node per scalar operation, replicated over the
             T steps of the map: build time and memory grow like T n^2 while the evaluation gains
-            little over MX's dense products. Measured on the GP MI cost (T = 20): N = 30
-            training points (16k parameters) build 8.4 s expanded vs 1.9 s MX, solve 0.4 s vs
-            0.7 s; at N = 120 (260k parameters) one stage alone takes 2.4 s to expand and its
-            Hessian evaluates no faster than MX's. True: always try (worth it when one problem
+            little over MX's dense products (docs/method.md has the measurements). True: always try (worth it when one problem
             is replanned many times and its build fits in memory);
             False: never. MX nodes without an SX form (linear solves, ``inv``, external
             Functions) make the expansion fail; the solver is then built from MX
@@ -463,8 +493,7 @@ def solve_ipopt(
     ``hessian`` or ``warm_start``.
     """
     t_start = time.perf_counter()
-    if hessian not in _HESSIANS:
-        raise ValueError(f"hessian: expected one of {sorted(_HESSIANS)}, got {hessian!r}")
+    o = options if options is not None else IpoptOptions.from_options(kw)
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
     nw, ng = nx * (T + 1) + nu * T, nx * T
     xs0, us0 = _initial_guess(ocp, u_init, x_init)
@@ -479,20 +508,21 @@ def solve_ipopt(
                 f"got {lam_x0.shape} and {lam_g0.shape}"
             )
 
+    expand = o.expand
     if expand is None:
         expand = isinstance(ocp.symbols[0], ca.SX) or ocp.np <= EXPAND_MAX_PARAMS
     opts = {
-        "hessian": hessian,
+        "hessian": o.hessian,
         "expand": bool(expand),
-        "max_iter": int(max_iter),
-        "tol": float(tol),
-        "verbose": bool(verbose),
-        "bound_relax_factor": float(bound_relax_factor),
+        "max_iter": o.max_iter,
+        "tol": o.tol,
+        "verbose": o.verbose,
+        "bound_relax_factor": o.bound_relax_factor,
         "warm": warm_start is not None,
-        "ipopt_options": dict(ipopt_options or {}),
+        "ipopt_options": dict(o.ipopt_options or {}),
     }
     key = _options_key(horizon=T, **opts)
-    cache = ocp._cache.setdefault("shooting", {})
+    cache = ocp.cached("shooting", dict)
     built = key not in cache
     t0 = time.perf_counter()
     if built:

@@ -1,19 +1,25 @@
-"""Scenarios: from a validated scenario file to the GP, the plant, the prior and the planning OCP.
+"""Scenarios: the kind contract and registry, and from a validated file to the GP, the plant, the
+prior and the planning OCP.
 
-A :class:`Scenario` holds everything one experiment needs; its :class:`PlanningProblem` is the
-info-energy OCP of ``MATH.md`` built once, symbolically, with
+A scenario kind (the arm, the finger, a user's robot) is a :class:`ScenarioKind`: its schema, how
+it loads (GP, objects), its planning problem, its plant and, optionally, its figures. The kinds
+bundled with infoctl are found by name (:data:`BUILTIN_KINDS`, imported on first use), so this
+module imports none of them. A :class:`Scenario` holds everything one experiment needs; its
+:class:`PlanningProblem` is the info-energy OCP built once, symbolically, with
 
 ``l(x, u) = w exp(-rho(n) I[theta, y | x]) + r u^T u + sum_j B (exp(-s (hi_j - x_j)) + exp(-s (x_j - lo_j)))``,
 ``h(x) = l(x, 0)``, ``rho(n) = rho0 exp(-rho_decay n^2)``,
 
-where I is the symbolic MI of :mod:`infoctl.information`. Everything that changes between plans
+where I is the symbolic MI of :mod:`infoctl.inference.information`. Everything that changes between plans
 (the belief factors, rho(n), r, the dynamics' parameter estimate) is the OCP parameter vector
 ``p = [p_info; rho; r; p_dyn]``, so the same CasADi Functions and solver objects serve every plan.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,15 +27,30 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .belief import GaussianBelief
-from .config import ConfigError, content_hash, load_scenario_file
-from .dynamics import ArmParams, ArmPlant, arm_dynamics, arm_training_data
-from .gp import GaussianProcess
-from .information import InformationModel, information_model
-from .ocp import OCP
-from .sparse_gp import SparseGaussianProcess
+from ..config import COMMON, ConfigError, Field, content_hash, read_toml
+from ..config import validate as validate_sections
+from ..inference.belief import GaussianBelief
+from ..inference.gp import GaussianProcess
+from ..inference.information import InformationModel, information_model
+from ..inference.sparse_gp import SparseGaussianProcess
+from ..ocp import OCP
 
-__all__ = ["Scenario", "PlanningProblem", "load", "cache_dir", "fitted_gp"]
+__all__ = [
+    "Scenario",
+    "ScenarioKind",
+    "PlanningProblem",
+    "BUILTIN_KINDS",
+    "register",
+    "get_kind",
+    "kind_names",
+    "load",
+    "load_scenario_file",
+    "validate",
+    "planning_problem",
+    "cache_dir",
+    "fitted_gp",
+    "load_cached",
+]
 
 
 def cache_dir() -> Path:
@@ -157,6 +178,11 @@ class Scenario:
         return self.config["kind"]
 
     @property
+    def spec(self) -> ScenarioKind:
+        """The :class:`ScenarioKind` this scenario is of."""
+        return get_kind(self.kind)
+
+    @property
     def dt(self) -> float:
         return float(self.config["planning"]["dt"])
 
@@ -189,11 +215,11 @@ class Scenario:
     @property
     def problem(self) -> PlanningProblem:
         if self._problem is None:
-            self._problem = _BUILDERS[self.kind]["problem"](self)
+            self._problem = self.spec.problem(self)
         return self._problem
 
     def dynamics_parameters(self, belief: GaussianBelief) -> np.ndarray:
-        return _BUILDERS[self.kind]["p_dyn"](self, belief)
+        return self.spec.p_dyn(self, belief)
 
     def plan_ocp(self, belief: GaussianBelief, n: int = 0, r: float | None = None, x0=None) -> OCP:
         """The info-energy OCP for a belief, update index n and energy weight r (default: the file's)."""
@@ -208,7 +234,7 @@ class Scenario:
         return np.tile(self.config["planning"]["u_init"], (self.horizon, 1))
 
     def plant(self, name: str):
-        return _BUILDERS[self.kind]["plant"](self, self.object_index(name))
+        return self.spec.plant(self, self.object_index(name))
 
     def resolved(self) -> dict:
         """The validated configuration as plain JSON values (recorded with every result)."""
@@ -254,22 +280,6 @@ def planning_problem(
     )
 
 
-# ---------------------------------------------------------------------- the arm (Experiment 1)
-def _arm_params(c: dict) -> ArmParams:
-    a, o, p = c["arm"], c["object"], c["planning"]
-    return ArmParams(
-        mass=a["mass"],
-        length=a["length"],
-        damping=a["damping"],
-        gravity=a["gravity"],
-        stiffness=o["stiffness"],
-        friction=o["friction"],
-        friction_smoothing=a["friction_smoothing"],
-        q_min=float(p["x_min"][0]),
-        q_max=float(p["x_max"][0]),
-    )
-
-
 def fitted_gp(kind: str, key_content: dict, g: dict, data, refit: bool) -> GaussianProcess:
     """The scenario's GP from the cache, or fitted on ``data() -> (X, Theta, Y)`` and cached.
 
@@ -302,77 +312,109 @@ def fitted_gp(kind: str, key_content: dict, g: dict, data, refit: bool) -> Gauss
     return gp
 
 
-def _arm_gp(c: dict, path: Path, refit: bool) -> GaussianProcess:
-    t = c["training"]
-
-    def data():
-        return arm_training_data(
-            _arm_params(c),
-            c["object"]["database"],
-            t["grid"],
-            t["q_range"],
-            t["qdot_range"],
-            c["object"]["sensor_noise"],
-            np.random.default_rng(c["gp"]["seed"]),
-        )
-
-    return fitted_gp("arm", {k: c[k] for k in ("arm", "object", "training")} | {"v": 2}, c["gp"], data, refit)
+# ---------------------------------------------------------------------- the kind contract
+def no_dynamics_parameters(scenario: Scenario, belief: GaussianBelief) -> np.ndarray:
+    """``p_dyn`` of a kind whose planning model does not depend on the belief: empty."""
+    return np.zeros(0)
 
 
-def _arm_problem(s: Scenario) -> PlanningProblem:
-    c = s.config
-    p = c["planning"]
-    params = _arm_params(c)
-    qd = c["training"]["qdot_range"]
-    return planning_problem(
-        s,
-        lambda x, u, pd: arm_dynamics(params, x, u, pd[0], p["dt"]),
-        n_dyn=1,
-        nx=2,
-        nu=1,
-        barrier_lo=np.array([-np.inf, qd[0]]),
-        barrier_hi=np.array([np.inf, qd[1]]),
-    )
+@dataclass(frozen=True)
+class ScenarioKind:
+    """What a scenario kind provides (the contract every kind, bundled or a user's, is written to).
+
+    Attributes:
+        name: the file's ``kind``.
+        schema: the kind's own sections (``{section: {key: Field}}``); the :data:`COMMON`
+            sections (planning, belief, solver, gp) are added to it, and a kind may override one.
+        dims: ``{"__nx__": nx, "__nu__": nu, "__dtheta__": dtheta}``, the lengths of the vectors
+            of the common sections.
+        load: ``(config, path, refit) -> {"gp", "names", "thetas" (L, dtheta), "extras"?}``: the
+            fitted (or cached, :func:`fitted_gp`) GP and the object database.
+        problem: ``Scenario -> PlanningProblem`` (usually through :func:`planning_problem`).
+        plant: ``(Scenario, object index) -> plant`` with ``execute(policy, x0, T, rng) -> (xs
+            (T+1, nx), us (T, nu), ys (T+1, dy))``.
+        p_dyn: ``(Scenario, belief) -> (n_dyn,)``, the planning model's parameters for a belief.
+        check: ``(config, source) -> None``, cross-field checks beyond the schema (ConfigError).
+        figures: ``(Scenario, out, seed, solver, n_max, progress) -> [written paths]``, the kind's
+            own figures (``infoctl figures``); None: the kind has none.
+        state_labels: axis labels of the states in the generic figures (None: ``x[i]``).
+        mi_map_ranges: ``Scenario -> ((lo, hi), (lo, hi))``, the ranges of the first two states of
+            the MI map (``infoctl mi-map``); None: the kind has no MI map.
+        denser_training: ``(Scenario, grid) -> (X, Theta, Y)``, the training set on a denser grid
+            of ``grid`` points per state axis (the bench's scaling in N); None: not available.
+    """
+
+    name: str
+    schema: dict[str, dict[str, Field]]
+    dims: dict[str, int]
+    load: Callable[..., dict]
+    problem: Callable[[Scenario], PlanningProblem]
+    plant: Callable[[Scenario, int], Any]
+    p_dyn: Callable[[Scenario, GaussianBelief], np.ndarray] = no_dynamics_parameters
+    check: Callable[[dict, str], None] | None = None
+    figures: Callable[..., list[str]] | None = None
+    state_labels: tuple[str, ...] | None = None
+    mi_map_ranges: Callable[[Scenario], tuple] | None = None
+    denser_training: Callable[..., tuple] | None = None
+
+    @property
+    def full_schema(self) -> dict[str, dict[str, Field]]:
+        """The common sections, then the kind's own."""
+        return {**COMMON, **self.schema}
 
 
-def _arm_p_dyn(s: Scenario, belief: GaussianBelief) -> np.ndarray:
-    # Certainty-equivalent contact model: the belief mean, kept inside the database range.
-    return np.clip(belief.mean[:1], s.thetas.min(), s.thetas.max())
-
-
-def _arm_plant(s: Scenario, i: int) -> ArmPlant:
-    c = s.config
-    return ArmPlant(
-        _arm_params(c),
-        D=float(s.thetas[i, 0]),
-        dt=c["planning"]["dt"],
-        sensor_noise=c["object"]["sensor_noise"],
-        u_min=c["planning"]["u_min"],
-        u_max=c["planning"]["u_max"],
-    )
-
-
-def _arm_load(c: dict, path: Path, refit: bool) -> dict:
-    gp = _arm_gp(c, path, refit)
-    db = np.asarray(c["object"]["database"], float).reshape(-1, 1)
-    return {"gp": gp, "names": list(c["object"]["names"]), "thetas": db}
-
-
-_BUILDERS: dict[str, dict] = {
-    "arm": {"load": _arm_load, "problem": _arm_problem, "p_dyn": _arm_p_dyn, "plant": _arm_plant},
+#: The kinds that ship with infoctl: name -> module whose ``KIND`` is the :class:`ScenarioKind`.
+#: They are imported when a scenario of that kind is first loaded (the finger imports mujoco).
+BUILTIN_KINDS: dict[str, str] = {
+    "arm": "infoctl.scenarios.arm",
+    "finger": "infoctl.scenarios.finger",
 }
 
+_REGISTRY: dict[str, ScenarioKind] = {}
 
-def register(kind: str, **builders) -> None:
-    """Register the builders (load, problem, p_dyn, plant) of a scenario kind."""
-    _BUILDERS[kind] = builders
+
+def register(kind: ScenarioKind) -> ScenarioKind:
+    """Register a scenario kind under ``kind.name`` (a later registration replaces an earlier one)."""
+    if not isinstance(kind, ScenarioKind):
+        raise TypeError(f"register: expected a ScenarioKind, got {type(kind).__name__}")
+    _REGISTRY[kind.name] = kind
+    return kind
+
+
+def kind_names() -> list[str]:
+    """Every kind a scenario file may name."""
+    return sorted(set(BUILTIN_KINDS) | set(_REGISTRY))
+
+
+def get_kind(name: str) -> ScenarioKind:
+    """The :class:`ScenarioKind` called ``name``; ConfigError listing the known kinds otherwise."""
+    if name not in _REGISTRY and name in BUILTIN_KINDS:
+        register(importlib.import_module(BUILTIN_KINDS[name]).KIND)
+    if name not in _REGISTRY:
+        raise ConfigError(f"kind: expected one of {', '.join(kind_names())}, got {name!r}")
+    return _REGISTRY[name]
+
+
+def validate(raw: dict, source: str = "<scenario>") -> dict:
+    """Check a parsed scenario against its kind's schema; returns sections of numpy-typed values."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a table")
+    name = raw.get("kind")
+    if not isinstance(name, str) or name not in kind_names():
+        raise ConfigError(f"{source}: kind: expected one of {', '.join(kind_names())}, got {name!r}")
+    kind = get_kind(name)
+    return validate_sections(raw, source, name, kind.full_schema, kind.dims, kind.check)
+
+
+def load_scenario_file(path) -> tuple[dict, dict]:
+    """Read and validate a scenario file: returns (validated config, raw TOML dict)."""
+    raw = read_toml(path)
+    return validate(raw, str(path)), raw
 
 
 def load(path, refit: bool = False) -> Scenario:
     """Load a scenario file, validate it, and fit (or load the cached) GP."""
     path = Path(path)
     cfg, raw = load_scenario_file(path)
-    if cfg["kind"] not in _BUILDERS:
-        from . import finger_scenario  # noqa: F401  (registers the finger kind; imports mujoco)
-    parts = _BUILDERS[cfg["kind"]]["load"](cfg, path, refit)
+    parts = get_kind(cfg["kind"]).load(cfg, path, refit)
     return Scenario(path=path, config=cfg, raw=raw, **parts)

@@ -1,6 +1,6 @@
 """Sparse GP observation model: FITC with inducing inputs (as PILCO's gp1), one GP per output a.
 
-Notation as :mod:`infoctl.gp` (``MATH.md``), plus M inducing inputs ``Z_u = [X_u, Theta_u]``
+Notation as :mod:`infoctl.inference.gp` (``docs/method.md``), plus M inducing inputs ``Z_u = [X_u, Theta_u]``
 (a subset of the training inputs, :func:`select_inducing`), ``Kmm_a = k_a(Z_u, Z_u) + jitter I``
 (the only ridge: on the inducing matrix, :data:`DEFAULT_JITTER` = 1e-6 in output units^2, as PILCO
 gp1), ``Kmn_a = k_a(Z_u, Z)``, ``Qnn_a = Kmn_a^T Kmm_a^{-1} Kmn_a``.
@@ -16,14 +16,14 @@ With ``Sigma_a = Kmm_a + Kmn_a Lambda_a^{-1} Knm_a`` (M x M):
 - log marginal likelihood ``log N(y_a | 0, Qnn_a + Lambda_a)``.
 
 The same approximation serves training (``beta``, the likelihood) and prediction, and the moment
-formulas of :mod:`infoctl.information` are unchanged with ``Z_u`` in place of the training
+formulas of :mod:`infoctl.inference.information` are unchanged with ``Z_u`` in place of the training
 inputs, ``beta_a`` as above and ``R_a`` in place of ``(K_a + sigma_a^2 I)^{-1}``
 (:meth:`SparseGaussianProcess.moment_inputs`). With ``Z_u = Z`` (M = N) the model is the full GP
 up to O(jitter / sigma^2): ``Lambda = sigma^2 I`` and ``R = (K + sigma^2 I)^{-1}``.
 
 Between two different samples of a trajectory (the belief update), FITC's latent covariance is
 ``k(z_s, Z_u) Sigma_a^{-1} k(Z_u, z_t)``: test points, like training points, are independent given
-the inducing values (:meth:`infoctl.information.InformationModel.epistemic`). The exact kernel
+the inducing values (:meth:`infoctl.inference.information.InformationModel.epistemic`). The exact kernel
 ``k(z_s, z_t)`` there would mix the full GP's prior with FITC's and is not a covariance (seen:
 an indefinite joint of theta and the observations at N = 2028). With ``Z_u = Z`` the same-sample
 blocks equal the full GP's; the cross-sample ones are FITC's, not the full GP's.
@@ -33,7 +33,7 @@ output f1 has alpha = 115 (its hyper-parameters from the 675-point fit model a f
 in qdot with ell_qdot = 92) and a latent variance of 1e-4 near the data. As a quadratic form in
 the explicit R (entries up to 8.9e3; the full GP's inverse: up to 422) it erred by up to 1.8,
 and 2 of 3 recognition episodes stopped on an indefinite joint covariance; from the Cholesky
-factors (:meth:`infoctl.information.InformationModel.epistemic`) it agrees with
+factors (:meth:`infoctl.inference.information.InformationModel.epistemic`) it agrees with
 :meth:`SparseGaussianProcess.predict` to 4e-10 and all three episodes complete. The planning
 graph's single-state moments take R as ``(S Lm^{-1})^T (S Lm^{-1})`` with S the eigen-factor of
 ``I - A^{-1}`` (:meth:`SparseGaussianProcess.trace_factor`; A >= I, so I - A^{-1} has entries
@@ -47,7 +47,7 @@ predictive variance ``alpha^2 - |Lm^{-1} k|^2 + |La^{-1} Lm^{-1} k|^2``. One-off
 per output, O(M^2) per prediction; no N x N matrix is ever formed.
 
 Hyper-parameters: :meth:`SparseGaussianProcess.fit` takes them from a full-GP fit
-(:meth:`infoctl.gp.GaussianProcess.fit`, maximum marginal likelihood) on a seeded random subset
+(:meth:`infoctl.inference.gp.GaussianProcess.fit`, maximum marginal likelihood) on a seeded random subset
 of at most ``n_fit`` training points (all of them when N <= n_fit); the FITC likelihood is not
 optimised (it is reported by :meth:`~SparseGaussianProcess.log_marginal_likelihood`).
 """
@@ -62,7 +62,7 @@ from scipy.linalg import cholesky, solve_triangular
 from .gp import (
     DATA_KEYS,
     GaussianProcess,
-    _array,
+    as_array,
     data_arrays,
     query_points,
     read_versioned_npz,
@@ -102,13 +102,13 @@ def select_inducing(X, Theta, M: int, lengthscales, seed: int = 0) -> tuple[np.n
     - Product training sets (every distinct x row occurs with every one of the L distinct thetas,
       as the arm's grids): ``M // L`` distinct x rows are picked and crossed with all L thetas,
       so M' = L (M // L) and the inducing set keeps the block structure that
-      :mod:`infoctl.information` exploits (few distinct x rows).
+      :mod:`infoctl.inference.information` exploits (few distinct x rows).
     - Otherwise: M rows of the distinct training inputs ``[x, theta]``.
 
     M at least the number of distinct inputs returns all of them (in ``np.unique`` order).
     """
-    X, Theta = _array("X", X, 2), _array("Theta", Theta, 2)
-    ell = _array("lengthscales", lengthscales, 2)
+    X, Theta = as_array("X", X, 2), as_array("Theta", Theta, 2)
+    ell = as_array("lengthscales", lengthscales, 2)
     if not isinstance(M, int | np.integer) or M < 1:
         raise ValueError(f"M: expected an integer >= 1, got {M!r}")
     dx = X.shape[1]
@@ -134,13 +134,13 @@ class SparseGaussianProcess:
     """FITC GPs, one per output, on inputs ``z = [x; theta]`` with inducing inputs ``Z_u``.
 
     Args:
-        X, Theta, Y: training data as :class:`~infoctl.gp.GaussianProcess`.
+        X, Theta, Y: training data as :class:`~infoctl.inference.gp.GaussianProcess`.
         lengthscales, signal_std, noise_std: hyper-parameters as there.
         Xu: (M, dx), Thetau: (M, dtheta) inducing inputs (distinct rows; M <= N is usual, any M
             works). jitter: ridge on ``Kmm`` (> 0).
 
     Attributes:
-        the :class:`~infoctl.gp.GaussianProcess` ones (X, Theta, Y, Z, N, dx, dtheta, dy,
+        the :class:`~infoctl.inference.gp.GaussianProcess` ones (X, Theta, Y, Z, N, dx, dtheta, dy,
         lengthscales, signal_std, noise_std) and Xu, Thetau, Zu, M, jitter; beta (dy, M);
         R (dy, M, M) trace matrices ``Kmm^{-1} - Sigma^{-1}``; S (dy, M, M) with
         ``R = (S Lm^{-1})^T (S Lm^{-1})`` (:meth:`trace_factor`); Lm, La (dy, M, M) Cholesky factors
@@ -152,7 +152,7 @@ class SparseGaussianProcess:
     ) -> None:
         set_data(self, X, Theta, Y, lengthscales, signal_std, noise_std)
         X, Theta, Y, sf, sn = self.X, self.Theta, self.Y, self.signal_std, self.noise_std
-        Xu, Thetau = _array("Xu", Xu, 2), _array("Thetau", Thetau, 2)
+        Xu, Thetau = as_array("Xu", Xu, 2), as_array("Thetau", Thetau, 2)
         if Xu.shape[0] != Thetau.shape[0] or Xu.shape[1] != X.shape[1] or Thetau.shape[1] != Theta.shape[1]:
             raise ValueError(
                 f"Xu, Thetau: expected (M, {X.shape[1]}) and (M, {Theta.shape[1]}), got {Xu.shape}, {Thetau.shape}"
@@ -215,7 +215,7 @@ class SparseGaussianProcess:
         return self.signal_std[a] ** 2 * np.exp(-0.5 * sqdist(Z1 / ell, Z2 / ell))
 
     def moment_inputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
-        """What :class:`infoctl.information.InformationModel` needs: ``(X_u, Theta_u, beta,
+        """What :class:`infoctl.inference.information.InformationModel` needs: ``(X_u, Theta_u, beta,
         trace_factor)``, the inducing inputs in place of the training inputs and a square root
         of ``R_a`` (:meth:`trace_factor`) in place of one of ``(K_a + sigma_a^2 I)^{-1}``."""
         return self.Xu, self.Thetau, self.beta, self.trace_factor
@@ -285,7 +285,7 @@ class SparseGaussianProcess:
         ``restarts``, ``seed``, ``min_noise_ratio``). Inducing inputs: :func:`select_inducing`
         with ``seed``.
         """
-        X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+        X, Theta, Y = as_array("X", X, 2), as_array("Theta", Theta, 2), as_array("Y", Y, 2)
         N = X.shape[0]
         if N <= n_fit:
             sub = np.arange(N)
@@ -301,7 +301,7 @@ class SparseGaussianProcess:
     # ------------------------------------------------------------------ files
     def save(self, path) -> None:
         """Write a versioned ``.npz`` (data, hyper-parameters, inducing inputs, jitter) atomically."""
-        from .results import write_npz
+        from ..results import write_npz
 
         write_npz(
             {

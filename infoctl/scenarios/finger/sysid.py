@@ -35,7 +35,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from .finger import DT, Q_MAX, Q_MIN, FingerPlant
+from .plant import DT, Q_MAX, Q_MIN, FingerPlant
 
 __all__ = [
     "JointNarx",

@@ -1,6 +1,6 @@
 """Gaussian-process observation model ``y_a = g_a(x, theta) + eps_a``, one GP per output a.
 
-Notation (``MATH.md``):
+Notation (``docs/method.md``):
 
 - Training inputs ``z_i = [x_i; theta_i]``: ``X`` (N, dx), ``Theta`` (N, dtheta), ``Z = [X, Theta]``
   (N, dz), outputs ``Y`` (N, dy).
@@ -28,7 +28,7 @@ __all__ = ["GaussianProcess", "GP_FILE_VERSION"]
 GP_FILE_VERSION = 1
 
 
-def _array(name: str, value, ndim: int) -> np.ndarray:
+def as_array(name: str, value, ndim: int) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as e:
@@ -45,7 +45,7 @@ def _array(name: str, value, ndim: int) -> np.ndarray:
 
 def _training_arrays(X, Theta, Y) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """X (N, dx), Theta (N, dtheta), Y (N, dy) as finite float arrays with N >= 1 equal rows."""
-    X, Theta, Y = _array("X", X, 2), _array("Theta", Theta, 2), _array("Y", Y, 2)
+    X, Theta, Y = as_array("X", X, 2), as_array("Theta", Theta, 2), as_array("Y", Y, 2)
     if not (X.shape[0] == Theta.shape[0] == Y.shape[0]):
         raise ValueError(
             f"X, Theta, Y: need the same number of rows, got {X.shape}, {Theta.shape}, {Y.shape}"
@@ -73,11 +73,11 @@ def set_data(gp, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
     gp.dtheta, gp.dy = Theta.shape[1], Y.shape[1]
     gp.Z = np.hstack([X, Theta])
     dz = gp.dx + gp.dtheta
-    ell = _array("lengthscales", lengthscales, 2)
+    ell = as_array("lengthscales", lengthscales, 2)
     if ell.shape != (gp.dy, dz):
         raise ValueError(f"lengthscales: expected shape ({gp.dy}, {dz}), got {ell.shape}")
-    sf = _array("signal_std", signal_std, 1).reshape(-1)
-    sn = _array("noise_std", noise_std, 1).reshape(-1)
+    sf = as_array("signal_std", signal_std, 1).reshape(-1)
+    sn = as_array("noise_std", noise_std, 1).reshape(-1)
     for nm, a in (("signal_std", sf), ("noise_std", sn)):
         if a.shape != (gp.dy,):
             raise ValueError(f"{nm}: expected shape ({gp.dy},), got {a.shape}")
@@ -243,7 +243,7 @@ class GaussianProcess:
     # ------------------------------------------------------------------ files
     def save(self, path) -> None:
         """Write a versioned ``.npz`` (data and hyper-parameters) atomically."""
-        from .results import write_npz
+        from ..results import write_npz
 
         write_npz(
             {

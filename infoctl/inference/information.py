@@ -1,6 +1,6 @@
 """Exact predictive moments of y at a known x under a Gaussian belief, and mutual information.
 
-Notation (``MATH.md``, "Predictive moments"): belief ``theta ~ N(mu, Sigma)``; GP a has
+Notation (``docs/method.md``, "Predictive moments"): belief ``theta ~ N(mu, Sigma)``; GP a has
 ``alpha_a``, ``sigma_a``, ``Hx_a = diag(ell_x,a^2)``, ``Ht_a = diag(ell_t,a^2)``, ``beta_a``;
 ``kx_a(x, x_i) = exp(-1/2 (x - x_i)^T Hx_a^{-1} (x - x_i))``.
 
@@ -35,16 +35,12 @@ one; otherwise it holds the dense blocks.
 The explained part at one state, ``epistemic_a(x, x) = |E_a k_a(x)|^2``, comes from whitened
 factors, not from the explicit inverse: with ``Q_aa = C C^T`` and a square root ``F`` of the
 trace matrix, ``F^T F = (K_a + sigma_a^2 I)^{-1}`` (full GP: ``L_a^{-1}``; FITC:
-:meth:`~infoctl.sparse_gp.SparseGaussianProcess.trace_factor`), ``E_a`` is the (G, G) triangular
+:meth:`~infoctl.inference.sparse_gp.SparseGaussianProcess.trace_factor`), ``E_a`` is the (G, G) triangular
 QR factor of the stacked ``[F diag(E C_l) P]_l`` (:meth:`InformationModel._epistemic_factors`,
 once per belief). A sum of squares of accurate numbers stays accurate where
 ``alpha_a^2 - epistemic_a`` is a small latent variance of a large-alpha output; the quadratic
-form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` that the graph used before lost it to cancellation. Measured on the arm (f1: alpha = 115, sigma = 0.048): under
-perturbations of x by 1e-12, the MI moved by up to 5.7e-3 (belief N(2.9, 0.023)) and 6.8e-2
-(N(3, 1e-3)) with the explicit inverse, 6.1e-8 and 7.9e-7 with the factors; the latent variance at
-one state was 0.03882 against 0.03921 from per-state Cholesky solves (factors: 0.0392104493), and
-6 of 68 plans of an arm evaluation ended "diverged" on line searches that the noise defeated
-(none now). The trajectory covariance of the belief update takes the epistemic part from
+form ``k^T ((K + sigma^2 I)^{-1} o Q) k`` in the explicit inverse loses it to cancellation
+(docs/method.md, "Measurements behind the code", has the numbers). The trajectory covariance of the belief update takes the epistemic part from
 Cholesky solves too (:meth:`InformationModel.epistemic`), per pair of samples.
 
 Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
@@ -53,7 +49,7 @@ Mutual information (nats): with ``Ch = Ls^{-1} C``, ``Sigma = Ls Ls^T``,
 complement of Sigma in the joint covariance); both log-determinants from an LDL^T factorisation
 of the small (dy, dy) matrices.
 
-Decisions (``MATH.md``): the observation noise ``sigma_a^2`` is part of ``Phi``; the trajectory
+Decisions (``docs/method.md``): the observation noise ``sigma_a^2`` is part of ``Phi``; the trajectory
 covariance between different samples uses the ``exact`` form (the GP's epistemic
 cross-covariance is kept) by default, the ``paper`` form (epistemic term only for the same sample,
 s = t) behind ``form="paper"``.
@@ -68,7 +64,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, qr, solve_triangular
 
-from . import blas
+from .. import blas
 from .gp import GaussianProcess
 
 __all__ = [
@@ -185,7 +181,7 @@ def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
     ``trace_factor(a, B)`` for B (N, k) returns F (r, k) with ``F^T F = B^T Kinv_a B``, from
     triangular solves: for the full GP ``Kinv_a = (K_a + sigma_a^2 I)^{-1}`` and
     ``F = L_a^{-1} B``. A GP object with a ``moment_inputs()`` method provides all four itself
-    (the sparse FITC GP of :mod:`infoctl.sparse_gp`: inducing inputs, FITC ``beta`` and a square
+    (the sparse FITC GP of :mod:`infoctl.inference.sparse_gp`: inducing inputs, FITC ``beta`` and a square
     root of ``Kmm^{-1} - Sigma^{-1}``).
     """
     provide = getattr(gp, "moment_inputs", None)
@@ -202,13 +198,13 @@ class InformationModel:
     """Symbolic moments and MI of one GP, with belief factors as a parameter vector.
 
     Args:
-        gp: the fitted :class:`~infoctl.gp.GaussianProcess`.
+        gp: the fitted :class:`~infoctl.inference.gp.GaussianProcess`.
         lowrank: the layout of the mean blocks ``Wm_ab`` in p (module docstring); None: low rank
             when ``2 L < G`` (the factors have rank L).
 
     Attributes:
         G: distinct training x rows; L: distinct training thetas; n = dy G (for a sparse GP,
-        :mod:`infoctl.sparse_gp`, the inducing inputs take the training inputs' place).
+        :mod:`infoctl.inference.sparse_gp`, the inducing inputs take the training inputs' place).
         beta (dy, N): weights; trace_factor: square roots of the trace matrices (``_moment_inputs``).
         n_params: length of the parameter vector ``p`` (:meth:`pack`).
         moments_fn: CasADi Function ``(x (dx,1), p) -> (m (dy,1), Phi (dy,dy), C (dtheta,dy), I)``.
@@ -260,8 +256,8 @@ class InformationModel:
     def factors(self, mu, Sigma, epistemic: bool = True) -> BeliefFactors:
         """Belief-only factors for ``theta ~ N(mu, Sigma)`` (computed once per belief).
 
-        ``epistemic=False`` leaves out the planning graph's epistemic factors ``Ep`` (two thirds
-        of the cost on the arm, 44 of 59 ms): the trajectory covariance of the belief update does
+        ``epistemic=False`` leaves out the planning graph's epistemic factors ``Ep`` (most of the
+        cost): the trajectory covariance of the belief update does
         not use them, and :meth:`pack` refuses such factors. The last two beliefs' factors are
         kept, because one recognition update asks for the same belief's factors three times
         (plan, MI of the executed motion, belief update); the returned arrays are shared, do not
@@ -351,7 +347,7 @@ class InformationModel:
         return U * np.sqrt(np.maximum(w, 0.0))
 
     def _Q(self, a: int, b: int, mu, Sigma, Ls) -> np.ndarray:
-        """Q_ab on the distinct training thetas: (L, L) (``MATH.md``, the paper's appendix)."""
+        """Q_ab on the distinct training thetas: (L, L) (``docs/method.md``, the paper's appendix)."""
         gp = self.gp
         Ha, Hb = self.ellt[a] ** 2, self.ellt[b] ** 2
         Tu = self.Tu
@@ -417,9 +413,8 @@ class InformationModel:
         One state: differences per coordinate. T states: the expanded
         ``|X_i|^2 + |x_t|^2 - 2 X_i^T x_t`` (in inputs scaled by the length-scales), one (G, dx) x
         (dx, T) product instead of dx rounds of (G, T) elementwise differences and squares, which
-        with their derivatives dominated the finger's (dx = 4) derivative time: 40.5 instead of
-        61.2 ms per trajectory (arm, dx = 2: 6.65 against 6.85 ms); the derivatives agree to
-        1e-12 relative. It is not clipped at 0: a round-off negative distance (1e-15) changes the
+        with their derivatives dominated the finger's (dx = 4) derivative time; the derivatives
+        agree to 1e-12 relative. It is not clipped at 0: a round-off negative distance (1e-15) changes the
         kernel by as much, where a clip would zero its curvature at a training state.
         """
         T = x.shape[1]
@@ -499,7 +494,7 @@ class InformationModel:
     def trajectory_fn(self, n_samples: int) -> ca.Function:
         """CasADi Function ``(Xt (dx, n_samples), v (n,1), Vh (n,dtheta), Ls, Wm) -> (M (dy n,1), Cn (dtheta, dy n), Sm (dy n, dy n))``.
 
-        Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``MATH.md``. ``Sm`` is
+        Samples are stacked time-major, ``[y_0; y_1; ...]``, as ``Y_n`` of ``docs/method.md``. ``Sm`` is
         the belief part of the covariance, ``Cov_theta(m(x_s, theta), m(x_t, theta)) = Kx_s^T Wm
         Kx_t`` (pass the belief's ``Wm``); the GP's epistemic part and the noise are added by
         :meth:`trajectory_covariance` from Cholesky factors.
@@ -545,13 +540,12 @@ class InformationModel:
 
         - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``):
           ``alpha^2 kx(x_s, x_t) - <F_s, F_t>``;
-        - FITC (:mod:`infoctl.sparse_gp`, ``V_s = Lm^{-1} B_s``, ``W_s = La^{-1} V_s``): test points
+        - FITC (:mod:`infoctl.inference.sparse_gp`, ``V_s = Lm^{-1} B_s``, ``W_s = La^{-1} V_s``): test points
           independent given the inducing values, ``<W_s, W_t> + [s = t] (alpha^2 - |V_s|^2)``.
 
         Every inner product is of whitened vectors, so the latent variance ``alpha^2 - |F_s|^2``
         is a difference of two accurate numbers; the quadratic form in the explicit inverse loses
-        it when alpha is large (measured on the arm's f1, alpha = 115: errors up to 1.8 against a
-        variance of 1e-4 with FITC at N = 2028). ``form="paper"`` keeps the same-sample blocks only
+        it when alpha is large. ``form="paper"`` keeps the same-sample blocks only
         (the paper's delta_xx').
         """
         if form not in FORMS:

@@ -13,11 +13,10 @@ Notation (as in :mod:`infoctl.ocp`; shapes given everywhere):
   ``mu_al`` are the multipliers and penalty of the augmented Lagrangian that handles the state bounds.
 
 iLQR uses first-order dynamics (``fx``, ``fu``; no second derivatives of ``f``) and the exact cost
-gradients and Hessians of :meth:`OCP.derivatives`, evaluated once per iteration by CasADi ``map``.
-The backward pass runs as one compiled CasADi ``mapaccum`` (:func:`_backward_function`; the
-whole algorithm, box-QP included, for one input, and the passes without an active bound for
-more), the Python recursion with :func:`boxqp` otherwise; the closed-loop rollout is one
-``mapaccum`` too (:func:`_forward_function`).
+gradients and Hessians of :meth:`OCP.derivatives`, evaluated once per iteration by CasADi ``map``;
+the backward pass is :func:`infoctl.solvers.lqr.backward_pass`, the state bounds go through
+:class:`infoctl.solvers.augmented_lagrangian.AugmentedLagrangian`, and the closed-loop rollout is
+one CasADi ``mapaccum`` (:func:`_forward_function`).
 """
 
 from __future__ import annotations
@@ -25,449 +24,19 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
-from infoctl.ocp import _MAPACCUM_MAX_P, OCP, Derivatives, Solution
+from infoctl.ocp import MAPACCUM_MAX_P, OCP, Derivatives, Solution
+from infoctl.solvers.augmented_lagrangian import AugmentedLagrangian, state_violation
+from infoctl.solvers.lqr import backward_pass, check_regularization
 
-__all__ = ["solve_ilqr", "backward_pass", "boxqp", "BoxQPResult"]
+__all__ = ["solve_ilqr", "ILQROptions", "ALIASES"]
 
-#: boxqp status codes (>= 1 means success), Tassa's numbering.
-BOXQP_MESSAGES = {
-    -1: "Hessian of the free subspace is not positive definite",
-    0: "no descent direction found",
-    1: "maximum number of iterations",
-    2: "line search failed (step below min_step)",
-    4: "relative improvement below min_rel_improve",
-    5: "gradient norm of the free subspace below min_grad",
-    6: "all dimensions clamped",
-}
-
-
-class BoxQPResult(NamedTuple):
-    """Result of :func:`boxqp`.
-
-    Attributes:
-        x: (n,) minimiser.  status: code >= 1 on success (see ``BOXQP_MESSAGES``).
-        free: (n,) bool, the dimensions not clamped at a bound.
-        chol: (nf, nf) lower Cholesky factor of ``H[free][:, free]`` (nf = free.sum()), or None when no
-            factorisation was made (all clamped, or failure).
-        iterations: projected-Newton iterations.
-    """
-
-    x: np.ndarray
-    status: int
-    free: np.ndarray
-    chol: np.ndarray | None
-    iterations: int
-
-
-def _chol_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # The blocks are tiny (nu x nu): numpy's dense solve beats scipy's triangular solvers on
-    # call overhead, and L only certifies positive definiteness.
-    return np.linalg.solve(L.T, np.linalg.solve(L, b))
-
-
-def boxqp(
-    H: np.ndarray,
-    g: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    x0: np.ndarray | None = None,
-    *,
-    max_iter: int = 100,
-    min_grad: float = 1e-8,
-    min_rel_improve: float = 1e-8,
-    step_dec: float = 0.6,
-    min_step: float = 1e-22,
-    armijo: float = 0.1,
-) -> BoxQPResult:
-    """Minimise ``1/2 x' H x + g' x`` subject to ``lower <= x <= upper`` by projected Newton.
-
-    Args:
-        H: (n, n) Hessian; only its lower triangle is read (it is symmetrised from it).
-        g: (n,) gradient.  lower, upper: (n,) bounds (may be infinite).
-        x0: (n,) warm start, clamped to the box (default: zeros clamped to the box).
-        max_iter, min_grad, min_rel_improve, step_dec, min_step, armijo: Tassa's defaults.
-
-    Returns:
-        :class:`BoxQPResult`; ``status < 1`` means failure (``x`` is then the last iterate).
-    """
-    H = np.asarray(H, dtype=float)
-    H = np.tril(H) + np.tril(H, -1).T
-    g = np.asarray(g, dtype=float).reshape(-1)
-    lower = np.asarray(lower, dtype=float).reshape(-1)
-    upper = np.asarray(upper, dtype=float).reshape(-1)
-    n = g.shape[0]
-    x = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1).copy()
-    x = np.minimum(np.maximum(x, lower), upper)
-    clamped = np.zeros(n, dtype=bool)
-    free = ~clamped
-    chol: np.ndarray | None = None
-    value = x @ g + 0.5 * x @ H @ x
-    old_value = 0.0
-    status = 0
-    it = 0
-    for it in range(1, max_iter + 1):
-        if it > 1 and (old_value - value) < min_rel_improve * abs(old_value):
-            status = 4
-            break
-        old_value = value
-        grad = g + H @ x
-        old_clamped = clamped
-        clamped = ((x == lower) & (grad > 0)) | ((x == upper) & (grad < 0))
-        free = ~clamped
-        if clamped.all():
-            status = 6
-            chol = None
-            break
-        # Refactor only when the active set moved: the Newton system is unchanged otherwise.
-        if it == 1 or chol is None or np.any(old_clamped != clamped):
-            try:
-                chol = np.linalg.cholesky(H[np.ix_(free, free)])
-            except np.linalg.LinAlgError:
-                chol = None
-                status = -1
-                break
-        if np.linalg.norm(grad[free]) < min_grad:
-            status = 5
-            break
-        # Newton step on the free subspace with the clamped dimensions held at their bounds.
-        grad_clamped = g + H @ (x * clamped)
-        search = np.zeros(n)
-        search[free] = -_chol_solve(chol, grad_clamped[free]) - x[free]
-        sdotg = search @ grad
-        if not sdotg < 0:
-            status = 0
-            break
-        step = 1.0
-        xc = np.minimum(np.maximum(x + step * search, lower), upper)
-        vc = xc @ g + 0.5 * xc @ H @ xc
-        ok = True
-        while (vc - value) / (step * sdotg) < armijo:
-            step *= step_dec
-            xc = np.minimum(np.maximum(x + step * search, lower), upper)
-            vc = xc @ g + 0.5 * xc @ H @ xc
-            if step < min_step:
-                ok = False
-                break
-        if not ok:
-            status = 2
-            break
-        x, value = xc, vc
-    else:
-        status = 1
-    return BoxQPResult(x, status, free, chol, it)
-
-
-_BACKWARD_FNS: dict[tuple[int, int, int], ca.Function] = {}
-
-
-def _backward_function(nx: int, nu: int, T: int) -> ca.Function:
-    """The common case of :func:`backward_pass` as one compiled CasADi Function (cached per shape).
-
-    ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
-    the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
-    lx, lu, lxx, luu, lux, u, k_warm) with ``C`` the repeated (reg, use k_warm, u_min, u_max).
-    ``V`` (nV = nx + nx^2 + 3 + nu) holds Vx, vec(Vxx), dV, a failure count and the k of the
-    stage just done (the box-QP's warm start without k_warm). Failures are the stages that need
-    :func:`boxqp` beyond what is done here: with nu > 1 every stage where ``Quu + reg I`` is not
-    positive definite (LAPACK's Cholesky test, pivots > 0) or the Newton step leaves the box.
-    With nu = 1 the box-QP is done here exactly: a positive curvature gives the clipped Newton
-    step (no feedback where it clips), a curvature <= 0 succeeds only when the clamped warm start
-    sits at a bound with the gradient pushing outward (Tassa's "all clamped"), else it fails.
-    With a count of 0 the result is that of :func:`backward_pass` (the same operations in
-    compiled form); otherwise the caller runs the Python recursion.
-    """
-    key = (nx, nu, T)
-    fn = _BACKWARD_FNS.get(key)
-    if fn is not None:
-        return fn
-    SX = ca.SX
-    nV = nx + nx * nx + 3 + nu
-    V = SX.sym("V", nV)
-    Vx, Vxx = V[:nx], ca.reshape(V[nx : nx + nx * nx], nx, nx)
-    dV0, dV1, bad = V[nx + nx * nx], V[nx + nx * nx + 1], V[nx + nx * nx + 2]
-    k_prev = V[nx + nx * nx + 3 :]
-    sizes = [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx, nu, nu]
-    D = SX.sym("D", sum(sizes))
-    parts, o = [], 0
-    for n in sizes:
-        parts.append(D[o : o + n])
-        o += n
-    fx, fu = ca.reshape(parts[0], nx, nx), ca.reshape(parts[1], nx, nu)
-    lx, lu = parts[2], parts[3]
-    lxx, luu, lux = ca.reshape(parts[4], nx, nx), ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
-    u, kw = parts[7], parts[8]
-    C = SX.sym("C", 2 + 2 * nu)
-    reg, use_warm, lo, hi = C[0], C[1], C[2 : 2 + nu], C[2 + nu :]
-    VxxFx = ca.mtimes(Vxx, fx)
-    Qx = lx + ca.mtimes(fx.T, Vx)
-    Qxx = lxx + ca.mtimes(fx.T, VxxFx)
-    Qu = lu + ca.mtimes(fu.T, Vx)
-    Qux = lux + ca.mtimes(fu.T, VxxFx)
-    Quu = luu + ca.mtimes(ca.mtimes(fu.T, Vxx), fu)
-    QuuF = Quu + reg * SX.eye(nu)
-    rhs = ca.horzcat(Qu, Qux)
-    if nu == 1:
-        q = QuuF[0, 0]
-        pd = q > 0
-        sol = -rhs / q
-        kt = sol[:, 0]
-        unew = u + kt
-        inside = ca.logic_and(unew > lo, unew < hi)
-        kt = ca.if_else(inside, kt, ca.fmin(ca.fmax(kt, lo - u), hi - u))
-        # curvature <= 0: boxqp's first iteration from the clamped warm start
-        xw = ca.fmin(ca.fmax(ca.if_else(use_warm, kw, k_prev), lo - u), hi - u)
-        gw = Qu + q * xw
-        clamped = ca.logic_or(ca.logic_and(xw == lo - u, gw > 0), ca.logic_and(xw == hi - u, gw < 0))
-        fail = ca.logic_and(ca.logic_not(pd), ca.logic_not(clamped))
-        kt = ca.if_else(pd, kt, xw)
-        Kt = ca.if_else(ca.logic_and(pd, inside), sol[:, 1:], SX.zeros(1, nx))
-    else:
-        # Cholesky QuuF = L L^T (pivots > 0 is LAPACK's test), then the two triangular solves.
-        L = [[None] * nu for _ in range(nu)]
-        fail = 0
-        for j in range(nu):
-            dj = QuuF[j, j]
-            for m in range(j):
-                dj = dj - L[j][m] ** 2
-            fail = fail + (dj <= 0)
-            L[j][j] = ca.sqrt(dj)
-            for i in range(j + 1, nu):
-                sij = QuuF[i, j]
-                for m in range(j):
-                    sij = sij - L[i][m] * L[j][m]
-                L[i][j] = sij / L[j][j]
-        y = [None] * nu
-        for i in range(nu):
-            r = rhs[i, :]
-            for m in range(i):
-                r = r - L[i][m] * y[m]
-            y[i] = r / L[i][i]
-        z = [None] * nu
-        for i in reversed(range(nu)):
-            r = y[i]
-            for m in range(i + 1, nu):
-                r = r - L[m][i] * z[m]
-            z[i] = r / L[i][i]
-        sol = -ca.vertcat(*z)
-        kt = sol[:, 0]
-        unew = u + kt
-        outside = 0
-        for i in range(nu):
-            outside = outside + ca.logic_not(ca.logic_and(unew[i] > lo[i], unew[i] < hi[i]))
-        fail = fail + outside
-        Kt = sol[:, 1:]
-    Quuk = ca.mtimes(Quu, kt)
-    dV0n = dV0 + ca.dot(kt, Qu)
-    dV1n = dV1 + 0.5 * ca.dot(kt, Quuk)
-    Vxn = Qx + ca.mtimes(Kt.T, Quuk + Qu) + ca.mtimes(Qux.T, kt)
-    Vxxn = Qxx + ca.mtimes(Kt.T, ca.mtimes(Quu, Kt) + Qux) + ca.mtimes(Qux.T, Kt)
-    Vxxn = 0.5 * (Vxxn + Vxxn.T)
-    Vn = ca.vertcat(Vxn, ca.vec(Vxxn), dV0n, dV1n, bad + fail, kt)
-    step = ca.Function("ilqr_backward_step", [V, D, C], [Vn, kt, ca.vec(Kt)])
-    fn = step.mapaccum("ilqr_backward", T)
-    _BACKWARD_FNS[key] = fn
-    return fn
-
-
-def _backward_fast(
-    d: Derivatives,
-    us: np.ndarray,
-    u_min: np.ndarray,
-    u_max: np.ndarray,
-    reg: float,
-    k_warm: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """:func:`backward_pass` by :func:`_backward_function`; None when a stage needs the box-QP
-    (or anything is not finite), for the caller to run the Python recursion."""
-    T, nu = us.shape
-    nx = d.hx.shape[0]
-    fn = _backward_function(nx, nu, T)
-
-    def cols(a):  # (T, r, c) -> (r c, T), column-major blocks, last stage first
-        return a[::-1].transpose(0, 2, 1).reshape(T, -1).T
-
-    D = np.concatenate(
-        [
-            cols(d.fx), cols(d.fu), d.lx[::-1].T, d.lu[::-1].T, cols(d.lxx), cols(d.luu), cols(d.lux),
-            us[::-1].T, np.zeros((nu, T)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1].T,
-        ]
-    )  # fmt: skip
-    C = np.repeat(np.concatenate([[reg, k_warm is not None], u_min, u_max])[:, None], T, axis=1)
-    V0 = np.concatenate([d.hx, np.asarray(d.hxx, dtype=float).ravel("F"), np.zeros(3 + nu)])
-    Vs, ks, Ks = fn(V0, D, C)
-    Vlast = np.asarray(Vs[:, -1]).reshape(-1)
-    if Vlast[nx + nx * nx + 2] != 0.0:
-        return None
-    k = np.asarray(ks).T[::-1].copy()
-    K = np.asarray(Ks).T.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
-    dV = Vlast[nx + nx * nx : nx + nx * nx + 2].copy()
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
-        return None
-    return k, K, dV
-
-
-def _check_regularization(value) -> None:
-    if value not in ("control", "state"):
-        raise ValueError(f"regularization: expected 'control' or 'state', got {value!r}")
-
-
-def backward_pass(
-    d: Derivatives,
-    us: np.ndarray,
-    u_min: np.ndarray,
-    u_max: np.ndarray,
-    reg: float = 0.0,
-    k_warm: np.ndarray | None = None,
-    compiled: bool = True,
-    regularization: str = "control",
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Control-limited Riccati recursion of iLQR along a trajectory.
-
-    Args:
-        d: derivatives along the trajectory (``fx`` (T, nx, nx), ``fu`` (T, nx, nu), ``lx`` (T, nx),
-            ``lu`` (T, nu), ``lxx`` (T, nx, nx), ``luu`` (T, nu, nu), ``lux`` (T, nu, nx), ``hx`` (nx,),
-            ``hxx`` (nx, nx)); ``d.l`` and ``d.h`` are not used.
-        us: (T, nu) inputs of the trajectory (the step ``k`` is bounded by ``u_min - us``, ``u_max - us``).
-        u_min, u_max: (nu,) input bounds (may be infinite).
-        reg: regularisation ``lam >= 0``; see ``regularization``.
-        k_warm: (T, nu) warm start of the box-QP at each stage (e.g. the previous iteration's ``k``);
-            default: the step just computed for stage t+1 (zeros at T-1).
-        compiled: first try the recursion as one compiled CasADi Function
-            (:func:`_backward_function`, about 10 times faster than the Python loop); it is the
-            whole pass with nu = 1 (its result, or its failure, is returned) and, with nu > 1,
-            covers passes where no stage needs the box-QP; otherwise (or with
-            ``compiled=False``) the Python recursion below runs.
-        regularization: ``"control"``: ``lam`` is added to ``Quu`` (Tassa's ``regType = 1``) and the
-            value function is updated with the unregularised ``Quu``. ``"state"``: a proximal term
-            ``lam/2 |dx_t|^2`` on every state x_1..x_T (``lam I`` added to ``lxx[1:]`` and ``hxx``),
-            solved exactly by the recursion (the Levenberg-Marquardt step in the metric of the
-            state deviations; Tassa's ``regType = 2`` adds ``lam I`` to ``V_xx`` stage by stage
-            without carrying it into the value function).
-
-    Returns:
-        ``(k (T, nu), K (T, nu, nx), dV (2,))``, with the rows of ``K[t]`` of inputs clamped at a bound set
-        to 0; or None when the pass fails (``Quu`` of the free inputs not positive definite, the box-QP
-        failing, or a non-finite number).
-    """
-    us = np.asarray(us, dtype=float)
-    T, nu = us.shape
-    nx = d.hx.shape[0]
-    _check_regularization(regularization)
-    if regularization == "state" and reg > 0:
-        lxx = d.lxx.copy()
-        lxx[1:] += reg * np.eye(nx)  # x_0 is given: no deviation to penalise
-        d = dataclasses.replace(d, lxx=lxx, hxx=np.asarray(d.hxx, dtype=float) + reg * np.eye(nx))
-        reg = 0.0
-    u_min = np.broadcast_to(np.asarray(u_min, dtype=float), (nu,))
-    u_max = np.broadcast_to(np.asarray(u_max, dtype=float), (nu,))
-    if compiled:
-        with np.errstate(all="ignore"):
-            res = _backward_fast(d, us, u_min, u_max, reg, k_warm)
-        # With nu = 1 the compiled pass is the whole algorithm (box-QP included): its failure is
-        # the Python recursion's failure too, so that is not run again.
-        if res is not None or nu == 1:
-            return res
-    bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
-    k = np.zeros((T, nu))
-    K = np.zeros((T, nu, nx))
-    dV = np.zeros(2)
-    Vx = np.asarray(d.hx, dtype=float).copy()
-    Vxx = np.asarray(d.hxx, dtype=float).copy()
-    eye = reg * np.eye(nu)
-    # Per-stage numpy calls on tiny matrices are overhead-bound: transpose once, and carry
-    # [Qu | Qux] as one (nu, 1+nx) block so each stage does one solve.
-    fxT = d.fx.transpose(0, 2, 1)
-    fuT = d.fu.transpose(0, 2, 1)
-    lu_lux = np.concatenate([d.lu[:, :, None], d.lux], axis=2)
-    with np.errstate(all="ignore"):
-        for t in range(T - 1, -1, -1):
-            VxxFx = Vxx @ d.fx[t]
-            Qx = d.lx[t] + fxT[t] @ Vx
-            Qxx = d.lxx[t] + fxT[t] @ VxxFx
-            QuQux = lu_lux[t] + fuT[t] @ np.column_stack([Vx, VxxFx])
-            Qu, Qux = QuQux[:, 0], QuQux[:, 1:]
-            Quu = d.luu[t] + fuT[t] @ Vxx @ d.fu[t]
-            QuuF = Quu + eye
-            if nu == 1:
-                # A scalar Quu: positive definiteness and the solve without LAPACK's call overhead.
-                q = float(QuuF[0, 0])
-                sol = -QuQux / q if q > 0 else None
-            else:
-                try:
-                    np.linalg.cholesky(QuuF)  # the positive-definiteness test
-                    sol = -np.linalg.solve(QuuF, QuQux)
-                except np.linalg.LinAlgError:
-                    sol = None
-            if sol is not None:
-                # Unconstrained Newton step first: when it stays inside the box it is the box-QP's
-                # solution with every input free, at a fraction of the projected-Newton cost.
-                kt = sol[:, 0]
-                unew = us[t] + kt
-                if not bounded or np.all((unew > u_min) & (unew < u_max)):
-                    K[t] = sol[:, 1:]
-                elif nu == 1:
-                    # One input with positive curvature: the box-QP solution is the clipped Newton
-                    # step, clamped (so no feedback) at the bound.
-                    kt = np.minimum(np.maximum(kt, u_min - us[t]), u_max - us[t])
-                else:
-                    sol = None
-            if sol is None:
-                if not bounded or not np.all(np.isfinite(QuQux)) or not np.all(np.isfinite(QuuF)):
-                    return None
-                warm = k_warm[t] if k_warm is not None else (k[t + 1] if t + 1 < T else np.zeros(nu))
-                res = boxqp(QuuF, Qu, u_min - us[t], u_max - us[t], warm)
-                if res.status < 1:
-                    return None
-                kt = res.x
-                if res.chol is not None:
-                    K[t][res.free] = -_chol_solve(res.chol, Qux[res.free])
-            k[t] = kt
-            Kt = K[t]
-            Quuk = Quu @ kt
-            dV[0] += kt @ Qu
-            dV[1] += 0.5 * kt @ Quuk
-            Vx = Qx + Kt.T @ (Quuk + Qu) + Qux.T @ kt
-            Vxx = Qxx + Kt.T @ (Quu @ Kt + Qux) + Qux.T @ Kt
-            Vxx = 0.5 * (Vxx + Vxx.T)
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
-        return None
-    return k, K, dV
-
-
-# ---------------------------------------------------------------------------------------- solver
-_DEFAULTS: dict[str, object] = {
-    "max_iter": 500,
-    "tol_fun": 1e-7,
-    "tol_grad": 1e-4,
-    "lambda_init": 1.0,
-    "dlambda_init": 1.0,
-    "lambda_factor": 1.6,
-    "lambda_min": 1e-6,
-    "lambda_max": 1e10,
-    "lambda_grad": 1e-5,
-    "z_min": 0.0,
-    "alphas": tuple(10.0 ** np.linspace(0.0, -3.0, 11)),
-    "state_tol": 1e-4,
-    "mu_al_init": 1.0,
-    "mu_al_factor": 10.0,
-    "mu_al_max": 1e10,
-    "al_decrease": 0.25,
-    "al_max_outer": 20,
-    "al_tol_init": 300.0,
-    "al_tol_factor": 0.1,
-    "final_gains": True,
-    "gains": "plain",
-    "regularization": "control",
-    "state_fallback": True,
-}
-
+# ---------------------------------------------------------------------------------------- options
 #: Tassa's MATLAB option names, accepted as aliases.
-_ALIASES = {
+ALIASES = {
     "maxIter": "max_iter",
     "tolFun": "tol_fun",
     "tolGrad": "tol_grad",
@@ -481,24 +50,62 @@ _ALIASES = {
 }
 
 
-def _options(given: dict) -> dict:
-    opt = dict(_DEFAULTS)
-    for key, value in given.items():
-        name = _ALIASES.get(key, key)
-        if name not in _DEFAULTS:
-            valid = ", ".join(sorted(_DEFAULTS))
-            raise TypeError(f"solve_ilqr: unknown option {key!r} (valid: {valid})")
-        opt[name] = value
-    if int(opt["max_iter"]) < 1:
-        raise ValueError(f"max_iter: expected an integer >= 1, got {opt['max_iter']!r}")
-    opt["max_iter"] = int(opt["max_iter"])
-    if opt["gains"] not in ("plain", "augmented"):
-        raise ValueError(f"gains: expected 'plain' or 'augmented', got {opt['gains']!r}")
-    _check_regularization(opt["regularization"])
-    opt["alphas"] = tuple(float(a) for a in np.atleast_1d(np.asarray(opt["alphas"], dtype=float)))
-    if not opt["alphas"] or min(opt["alphas"]) <= 0:
-        raise ValueError(f"alphas: expected positive step sizes, got {opt['alphas']!r}")
-    return opt
+@dataclasses.dataclass(frozen=True)
+class ILQROptions:
+    """Every option of :func:`solve_ilqr` (the table there says what each does).
+
+    ``dataclasses.asdict(ILQROptions.from_options(given))`` is the provenance of a solve: the
+    options given, with the defaults of the rest. Invalid values raise ValueError on creation.
+    """
+
+    max_iter: int = 500
+    tol_fun: float = 1e-7
+    tol_grad: float = 1e-4
+    lambda_init: float = 1.0
+    dlambda_init: float = 1.0
+    lambda_factor: float = 1.6
+    lambda_min: float = 1e-6
+    lambda_max: float = 1e10
+    lambda_grad: float = 1e-5
+    z_min: float = 0.0
+    alphas: tuple[float, ...] = tuple(float(a) for a in 10.0 ** np.linspace(0.0, -3.0, 11))
+    state_tol: float = 1e-4
+    mu_al_init: float = 1.0
+    mu_al_factor: float = 10.0
+    mu_al_max: float = 1e10
+    al_decrease: float = 0.25
+    al_max_outer: int = 20
+    al_tol_init: float = 300.0
+    al_tol_factor: float = 0.1
+    final_gains: bool = True
+    gains: str = "plain"
+    regularization: str = "control"
+    state_fallback: bool = True
+
+    def __post_init__(self) -> None:
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
+        object.__setattr__(self, "max_iter", int(self.max_iter))
+        if self.gains not in ("plain", "augmented"):
+            raise ValueError(f"gains: expected 'plain' or 'augmented', got {self.gains!r}")
+        check_regularization(self.regularization)
+        alphas = tuple(float(a) for a in np.atleast_1d(np.asarray(self.alphas, dtype=float)))
+        if not alphas or min(alphas) <= 0:
+            raise ValueError(f"alphas: expected positive step sizes, got {self.alphas!r}")
+        object.__setattr__(self, "alphas", alphas)
+
+    @classmethod
+    def from_options(cls, given: dict) -> ILQROptions:
+        """The options of a ``**options`` dict (Tassa's names accepted); TypeError naming an
+        unknown key."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        kw = {}
+        for key, value in given.items():
+            name = ALIASES.get(key, key)
+            if name not in fields:
+                raise TypeError(f"solve_ilqr: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
+            kw[name] = value
+        return cls(**kw)
 
 
 def _forward_function(ocp: OCP) -> ca.Function:
@@ -532,7 +139,7 @@ def _forward_function(ocp: OCP) -> ca.Function:
         k_, K_ = ca.MX.sym("k", nu, T), ca.MX.sym("K", nu * nx, T)
         A, Pf = ca.MX.sym("alpha"), ca.MX.sym("p_f", nf)
         Lo, Hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
-        if nf <= _MAPACCUM_MAX_P:
+        if nf <= MAPACCUM_MAX_P:
             acc = step.mapaccum("ilqr_rollout", T)
             ones = ca.DM.ones(1, T)
             xs, us = acc(
@@ -548,74 +155,7 @@ def _forward_function(ocp: OCP) -> ca.Function:
             xs, us = ca.horzcat(*xl), ca.horzcat(*ul)
         return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, Pf, Lo, Hi], [xs, us])
 
-    return ocp._mapped("ilqr_forward", make)
-
-
-class _AugmentedLagrangian:
-    """PHR augmented Lagrangian of the state box on x_1..x_T (x_0 is given and not constrained).
-
-    With ``g = x - x_max`` (upper) and ``g = x_min - x`` (lower), the term added to J is
-    ``sum 1/(2 mu) (max(0, lam + mu g)^2 - lam^2)``. Multipliers ``lam_up``, ``lam_lo`` are (T, nx).
-    """
-
-    def __init__(self, ocp: OCP, mu: float) -> None:
-        T, nx = ocp.horizon, ocp.nx
-        self.up = np.isfinite(ocp.x_max)
-        self.lo = np.isfinite(ocp.x_min)
-        # Infinite bounds become 0 under the masks, so no inf - inf appears.
-        self.x_max = np.where(self.up, ocp.x_max, 0.0)
-        self.x_min = np.where(self.lo, ocp.x_min, 0.0)
-        self.lam_up = np.zeros((T, nx))
-        self.lam_lo = np.zeros((T, nx))
-        self.mu = float(mu)
-
-    def _shifted(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = xs[1:]
-        cu = np.where(self.up, self.lam_up + self.mu * (x - self.x_max), 0.0)
-        cl = np.where(self.lo, self.lam_lo + self.mu * (self.x_min - x), 0.0)
-        return cu, cl
-
-    def cost(self, xs: np.ndarray) -> float:
-        cu, cl = self._shifted(xs)
-        s = np.maximum(cu, 0.0) ** 2 - self.lam_up**2 + np.maximum(cl, 0.0) ** 2 - self.lam_lo**2
-        return float(np.sum(s) / (2.0 * self.mu))
-
-    def augment(self, d: Derivatives, xs: np.ndarray) -> Derivatives:
-        """``d`` with the AL gradient and (generalised) Hessian added to lx, lxx (t >= 1), hx, hxx."""
-        cu, cl = self._shifted(xs)
-        grad = np.maximum(cu, 0.0) - np.maximum(cl, 0.0)  # (T, nx), rows for x_1..x_T
-        curv = self.mu * ((cu > 0).astype(float) + (cl > 0).astype(float))
-        T, nx = grad.shape
-        lx = d.lx.copy()
-        lxx = d.lxx.copy()
-        lx[1:] += grad[:-1]
-        idx = np.arange(nx)
-        lxx[1:, idx, idx] += curv[:-1]
-        hxx = d.hxx.copy()
-        hxx[idx, idx] += curv[-1]
-        return Derivatives(
-            fx=d.fx,
-            fu=d.fu,
-            l=d.l,
-            lx=lx,
-            lu=d.lu,
-            lxx=lxx,
-            luu=d.luu,
-            lux=d.lux,
-            h=d.h,
-            hx=d.hx + grad[-1],
-            hxx=hxx,
-        )
-
-    def estimate(self, xs: np.ndarray) -> dict[str, np.ndarray]:
-        """The first-order multiplier estimates max(0, lam + mu g) at ``xs``, (T, nx) each."""
-        cu, cl = self._shifted(xs)
-        return {"lower": np.maximum(cl, 0.0), "upper": np.maximum(cu, 0.0)}
-
-    def update(self, xs: np.ndarray) -> None:
-        cu, cl = self._shifted(xs)
-        self.lam_up = np.maximum(cu, 0.0)
-        self.lam_lo = np.maximum(cl, 0.0)
+    return ocp.cached("ilqr_forward", make)
 
 
 def _finite_derivatives(d: Derivatives) -> bool:
@@ -645,7 +185,7 @@ class _ILQR:
         self.regularization = str(opt["regularization"])
         self.switched_at: int | None = None  # iteration of the switch to the state regularisation
         self.iterations = 0
-        self.al: _AugmentedLagrangian | None = None
+        self.al: AugmentedLagrangian | None = None
         self.us = us
         self.xs = np.empty((self.T + 1, self.nx))
         self.J = math.nan  # true cost of the iterate
@@ -867,7 +407,14 @@ class _ILQR:
                 return
 
 
-def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = None, **options) -> Solution:
+def solve_ilqr(
+    ocp: OCP,
+    u_init: np.ndarray,
+    *,
+    warm_start: Solution | None = None,
+    options: ILQROptions | None = None,
+    **kw,
+) -> Solution:
     """Control-limited iLQR, with an augmented-Lagrangian outer loop for finite state bounds.
 
     Args:
@@ -877,10 +424,10 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
         warm_start: a previous iLQR :class:`Solution` of a problem with the same T and nx whose AL
             multipliers ``info["al_multipliers"]`` and penalty ``info["mu_al"]`` start this solve
             (instead of zero multipliers and ``mu_al_init``); give its plan as ``u_init`` as well.
-            Without state bounds there is nothing to warm-start and it is ignored. Replanning
-            from the arm's own optimum takes 1-2 iterations instead of 15: with zero
-            multipliers the first AL iteration leaves the optimum for the penalty problem's.
-        **options: see the table; Tassa's MATLAB names (``maxIter``, ``tolFun``, ``tolGrad``, ``lambda``,
+            Without state bounds there is nothing to warm-start and it is ignored. With zero
+            multipliers the first AL iteration would leave the optimum for the penalty problem's.
+        options: an :class:`ILQROptions`; or, instead, its fields as keywords (``**kw``),
+            see the table; Tassa's MATLAB names (``maxIter``, ``tolFun``, ``tolGrad``, ``lambda``,
             ``dlambda``, ``lambdaFactor``, ``lambdaMin``, ``lambdaMax``, ``zMin``, ``Alpha``) are accepted.
 
     ================  ======================  ==========================================================
@@ -908,16 +455,15 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
     al_tol_factor     0.1                     ... multiplied by this after each outer iteration
                                               (loose early, tight at the end; the solve only
                                               stops on an inner solve at tol_grad, tol_fun;
-                                              1.0, 1.0: every inner solve at tol_grad, tol_fun.
-                                              Arm: 21 instead of 31 iterations, J within 1e-7)
+                                              1.0, 1.0: every inner solve at tol_grad, tol_fun)
     gains             "plain"                 final K from the OCP's cost ("plain", the policy IPOPT's
                                               gains also give) or with the AL terms ("augmented")
     final_gains       True                    when the last accepted step ended the solve, evaluate
                                               the derivatives once more and recompute K at the plan
     regularization    "control"               where lambda goes: "control" (Quu + lambda I, Tassa's
                                               regType 1) or "state" (lambda/2 |dx_t|^2 on x_1..x_T,
-                                              a proximal term on the state trajectory; arm at
-                                              T = 400: 40 instead of 99 iterations)
+                                              a proximal term on the state trajectory, fewer
+                                              iterations on long horizons)
     state_fallback    True                    with "control": when the backward pass fails at
                                               lambda_max, go on with "state" from the current
                                               iterate (``info["regularization_switched_at"]``)
@@ -939,7 +485,7 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
     - The returned ``K`` is computed at the returned plan, unregularised when ``Quu`` allows it
       (``final_gains``); this may cost one more derivative call than iterations.
     - State bounds (finite ``x_min``/``x_max``): the inner iLQR minimises J plus the PHR term of
-      :class:`_AugmentedLagrangian` (its gradient and Hessian added to ``lx, lxx, hx, hxx``); after each
+      :class:`AugmentedLagrangian` (its gradient and Hessian added to ``lx, lxx, hx, hxx``); after each
       converged inner solve, stop if the violation is <= ``state_tol``, else update the multipliers
       ``lam <- max(0, lam + mu g)`` and multiply ``mu`` by ``mu_al_factor`` unless the violation fell
       below ``al_decrease`` times the previous one. The next inner solve starts from the plan and
@@ -969,7 +515,7 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
         TypeError: an unknown option.
     """
     t_start = time.perf_counter()
-    opt = _options(options)
+    opt = dataclasses.asdict(options if options is not None else ILQROptions.from_options(kw))
     warm = _warm_multipliers(ocp, warm_start)
     us = ocp.check_inputs(u_init, "u_init")
     if not np.all(np.isfinite(us)):
@@ -1012,12 +558,6 @@ def solve_ilqr(ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = No
     )
 
 
-def _state_violation(ocp: OCP, xs: np.ndarray) -> float:
-    with np.errstate(invalid="ignore"):
-        v = np.maximum(ocp.x_min - xs[1:], xs[1:] - ocp.x_max)
-    return float(max(0.0, np.nanmax(v)))
-
-
 def _warm_multipliers(ocp: OCP, warm_start: Solution | None) -> tuple | None:
     """(lower, upper, mu) of a previous iLQR solution for this problem's AL; None if none apply."""
     if warm_start is None:
@@ -1044,7 +584,7 @@ def _warm_multipliers(ocp: OCP, warm_start: Solution | None) -> tuple | None:
 def _outer_loop(s: _ILQR, info: dict, warm: tuple | None = None) -> str:
     """PHR augmented Lagrangian around the inner iLQR; the state box is the only constraint."""
     opt = s.opt
-    s.al = _AugmentedLagrangian(s.ocp, opt["mu_al_init"] if warm is None else warm[2])
+    s.al = AugmentedLagrangian(s.ocp, opt["mu_al_init"] if warm is None else warm[2])
     if warm is not None:
         s.al.lam_lo = np.where(s.al.lo, np.maximum(warm[0], 0.0), 0.0)
         s.al.lam_up = np.where(s.al.up, np.maximum(warm[1], 0.0), 0.0)
@@ -1059,7 +599,7 @@ def _outer_loop(s: _ILQR, info: dict, warm: tuple | None = None) -> str:
     for outer in range(1, int(opt["al_max_outer"]) + 1):
         info["outer_iterations"] = outer
         status = s.inner(opt["tol_grad"] * scale, opt["tol_fun"] * scale)
-        violation = _state_violation(s.ocp, s.xs)
+        violation = state_violation(s.ocp, s.xs)
         history.append(violation)
         info["mu_al"] = s.al.mu
         if status != "converged":

@@ -1,9 +1,9 @@
-"""Naive reference: the formulas of ``MATH.md`` evaluated as written, in numpy.
+"""Naive reference: the formulas of ``docs/method.md`` evaluated as written, in numpy.
 
 ``Lambda_ab(x, x')`` is rebuilt in full (N, N) for every pair of states, nothing is cached or
 factored by structure. This is the baseline that ``infoctl bench`` measures the fast symbolic
 path against, and an independent implementation that the tests compare with (the tests also
-compare both with Monte Carlo). Shapes as in :mod:`infoctl.information`.
+compare both with Monte Carlo). Shapes as in :mod:`infoctl.inference.information`.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ def descriptor(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     P, K, R = ys[c].T
     push = c & (xs[:, 1] > 0.02)
     k_push = ys[push, 1].mean() if np.any(push) else K.mean()
-    # R is 0 while the tip sticks (infoctl.finger): its statistics are over the sliding samples
+    # R is 0 while the tip sticks (infoctl.scenarios.finger.plant): its statistics are over the sliding samples
     Rs = R[R > SLIDING_R] if np.any(R > SLIDING_R) else R
     wr = np.abs(xs[c, 3])
     r_rub = (wr @ R) / wr.sum() if wr.sum() > 0 else R.mean()

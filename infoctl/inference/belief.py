@@ -1,9 +1,9 @@
 """Gaussian belief over the object parameter and its update from an executed trajectory.
 
-Notation (``MATH.md``, "Belief update"): belief ``theta ~ N(mu, Sigma)``; executed states
+Notation (``docs/method.md``, "Belief update"): belief ``theta ~ N(mu, Sigma)``; executed states
 ``x_0..x_T`` (T+1, dx), observations ``y_0..y_T`` (T+1, dy), stacked time-major into
 ``Y_n`` ((T+1) dy). With the stacked moments ``M_n``, ``C_n`` (dtheta, (T+1) dy) and ``S_n``
-((T+1) dy, (T+1) dy) of :func:`infoctl.information.trajectory_moments`:
+((T+1) dy, (T+1) dy) of :func:`infoctl.inference.information.trajectory_moments`:
 
 ``mu+ = mu + C_n S_n^{-1} (Y_n - M_n)``,  ``Sigma+ = Sigma - C_n S_n^{-1} C_n^T``.
 
@@ -82,12 +82,12 @@ def _project_joint(J: np.ndarray, n: int, noise: np.ndarray) -> np.ndarray:
 
 
 def update(gp: GaussianProcess, xs, ys, mu, Sigma, form: str = "exact") -> tuple[np.ndarray, np.ndarray]:
-    """Trajectory belief update of ``MATH.md``.
+    """Trajectory belief update of ``docs/method.md``.
 
     Args:
         gp: the observation model.  xs: (T+1, dx) executed states.  ys: (T+1, dy) observations.
         mu: (dtheta,).  Sigma: (dtheta, dtheta) SPD.  form: ``"exact"`` or ``"paper"``
-        (cross-covariance between samples, see :mod:`infoctl.information`).
+        (cross-covariance between samples, see :mod:`infoctl.inference.information`).
     Returns:
         mu_new (dtheta,), Sigma_new (dtheta, dtheta) symmetric positive definite.
     """

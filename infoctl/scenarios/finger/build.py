@@ -1,0 +1,191 @@
+"""The finger's artefacts, built from the MuJoCo plant (``scripts/build_finger.py`` runs :func:`main`): ``models/finger.xml`` and ``models/finger_data.npz``.
+
+Usage::
+
+    .venv/bin/python scripts/build_finger.py --out models/finger_data.npz --seed 0
+
+Steps (every random draw from ``--seed``): write the MJCF; run random exploratory trajectories
+(piecewise-constant inputs, ``T = 100`` from ``x0``) free and on each object; record limit-to-limit excitation (free
+motion and in contact with each object), fit the NARX models on the first 75 % of each record plus the even random
+trajectories (choosing the size and
+ridge weight by free-run validation inside it, ``select_narx``) and evaluate on the rest; run random exploratory trajectories (``T = 100`` from ``x0``) on each object,
+embed their descriptors on the object manifold (fitted on the even trajectories, the odd ones are
+held out for the separation check), and draw the GP training set: 100 samples per object out of all
+recorded samples, every second one mirrored in y (``mirror_training_set``). Keys of the npz are listed in ``KEYS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from infoctl.scenarios.finger.manifold import descriptor, fit_manifold, most_similar_pair
+from infoctl.scenarios.finger.plant import (
+    DEFAULT_XML,
+    NOISE_STD,
+    OBJECTS,
+    X0,
+    FingerPlant,
+    finger_xml,
+    random_inputs,
+)
+from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, select_narx, split_record
+
+__all__ = ["KEYS", "build", "main", "mirror_training_set"]
+
+KEYS = (
+    "X (N, 4) GP training states; Theta (N, 2); Y (N, 3) noisy features; obj_index (N,)",
+    "names (L,); thetas (L, 2); most_similar (2,); seed; mujoco_version; noise_std (3,)",
+    "narx_FFJ3_* / narx_FFJ4_* NARX parameters; fit_report (json str); feature_stats (json str)",
+    "manifold_mean, manifold_scale (6,), manifold_W (6, 2), manifold_shift (2,), manifold_factor",
+    "traj_embed (n, 2) held-out per-trajectory embeddings, traj_label (n,)",
+)
+
+
+def mirror_training_set(
+    X: np.ndarray, Y: np.ndarray, lab: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drawn GP training samples ``X`` (N, 4), ``Y`` (N, 3), ``lab`` (N,) with every second
+    sample of each object mirrored, ``(q4, qdot4) -> (-q4, -qdot4)`` (``Y`` unchanged).
+
+    The plant is exactly symmetric under y -> -y (the finger, the objects and the ridges, which
+    sit at k * pitch for k = -n..n): mirroring leaves P, K, R unchanged (checked: constant
+    u = [0.2, +-0.3] gives identical features), so a mirrored sample is a valid measurement of the
+    plant. A finite random draw is not symmetric (seed 0: the bumpy cup's mean R is 0.17 rubbing
+    towards +y and 0.30 towards -y), and the GP turns that into an MI that prefers one rubbing
+    direction. Mirroring every second sample makes each direction's samples a mix of both draws.
+    Mirrored *copies* would make the set exactly symmetric but repeat each noise realisation, and
+    the GP then fits the noise away (seen: K's noise std at its floor, 0.001).
+    """
+    flip = np.zeros(len(lab), bool)
+    for i in np.unique(lab):
+        flip[np.flatnonzero(lab == i)[1::2]] = True
+    X = X.copy()
+    X[flip] *= np.array([1.0, 1.0, -1.0, -1.0])
+    return X, Y.copy(), lab.copy()
+
+
+def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: int, T: int = 100) -> dict:
+    rng = np.random.default_rng(seed)
+    names = tuple(OBJECTS)
+    t0 = time.time()
+    rand_recs = []
+    # planner-like records (constant inputs held from x0) with the object removed, for the NARX
+    free_plant = FingerPlant(None)
+    for _ in range(n_traj):
+        us = random_inputs(T, rng)
+        xs, _, _ = free_plant.execute(lambda t, x, us=us: us[t], X0, T, None)
+        rand_recs.append({"xs": xs, "us": us})
+    X, Y, lab, Phi, plab = [], [], [], [], []
+    for i, o in enumerate(names):
+        plant = FingerPlant(o)
+        for _ in range(n_traj):
+            us = random_inputs(T, rng)
+            xs, _, ys = plant.execute(lambda t, x, us=us: us[t], X0, T, rng)
+            X.append(xs)
+            Y.append(ys)
+            lab.append(np.full(T + 1, i))
+            Phi.append(descriptor(xs, ys))
+            rand_recs.append({"xs": xs, "us": us})
+            plab.append(i)
+    recs = [record_excitation(None, free_s, rng)]
+    recs += [record_excitation(o, contact_s, rng) for o in names]
+    fit_recs, test_recs = zip(*[split_record(r, 0.75) for r in recs], strict=True)
+    # limit-to-limit switching ties u to q (u = limit - q); the random-input trajectories fill the
+    # planner's region (u held, q anywhere): even ones are fitted, odd ones held out
+    fit_recs = list(fit_recs) + rand_recs[0::2]
+    rand_test = rand_recs[1::2]
+    narx, selection = select_narx(fit_recs, seed=seed)
+    report = {
+        "all": evaluate_fit(narx, test_recs, horizon=T),
+        "free": evaluate_fit(narx, test_recs[:1], horizon=T),
+        "contact": evaluate_fit(narx, test_recs[1:], horizon=T),
+        "random_free": evaluate_fit(narx, rand_test[: n_traj // 2], horizon=T),
+        "random_contact": evaluate_fit(narx, rand_test[n_traj // 2 :], horizon=T),
+        "n_fit_samples": int(sum(r["us"].shape[0] for r in fit_recs)),
+        "selection": selection,
+    }
+    print(f"sysid done in {time.time() - t0:.1f} s")
+
+    X, Y, lab = np.concatenate(X), np.concatenate(Y), np.concatenate(lab)
+    Phi, plab = np.array(Phi), np.array(plab)
+    train = np.arange(len(plab)) % 2 == 0
+    man = fit_manifold(Phi[train], plab[train], names)
+    a, b, dist = most_similar_pair(man.thetas, names)
+    Z = man.embed(Phi[~train])
+    print(f"tactile data done in {time.time() - t0:.1f} s ({len(X)} samples)")
+
+    picks = [rng.choice(np.flatnonzero(lab == i), n_per_obj, replace=False) for i in range(len(names))]
+    pick = np.concatenate(picks)
+    stats = {}
+    for i, o in enumerate(names):
+        Yi = Y[lab == i]
+        c = Yi[:, 0] > 0.1
+        stats[o] = {
+            "contact_fraction": float(c.mean()),
+            "mean_in_contact": Yi[c].mean(axis=0).round(4).tolist(),
+            "std_in_contact": Yi[c].std(axis=0).round(4).tolist(),
+            "max": Yi.max(axis=0).round(4).tolist(),
+        }
+    stats["state_min"] = X.min(axis=0).round(4).tolist()
+    stats["state_max"] = X.max(axis=0).round(4).tolist()
+    Xg, Yg, lg = mirror_training_set(X[pick], Y[pick], lab[pick])
+    out = {
+        "X": Xg,
+        "Theta": man.thetas[lg],
+        "Y": Yg,
+        "obj_index": lg,
+        "names": np.array(names),
+        "thetas": man.thetas,
+        "most_similar": np.array([a, b]),
+        "seed": np.array(seed),
+        "mujoco_version": np.array(mujoco.__version__),
+        "noise_std": np.array(NOISE_STD),
+        "fit_report": np.array(json.dumps(report)),
+        "feature_stats": np.array(json.dumps(stats)),
+        "manifold_mean": man.mean,
+        "manifold_scale": man.scale,
+        "manifold_W": man.W,
+        "manifold_shift": man.shift,
+        "manifold_factor": np.array(man.factor),
+        "traj_embed": Z,
+        "traj_label": plab[~train],
+    }
+    out.update(narx.to_arrays())
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("models/finger_data.npz"))
+    ap.add_argument("--xml", type=Path, default=DEFAULT_XML)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--free-s", type=float, default=120.0, help="seconds of free-motion excitation")
+    ap.add_argument("--contact-s", type=float, default=40.0, help="seconds of excitation per object")
+    ap.add_argument("--n-traj", type=int, default=100, help="random trajectories per object")
+    ap.add_argument("--n-per-obj", type=int, default=100, help="GP training samples per object")
+    args = ap.parse_args(argv)
+    args.xml.write_text(finger_xml())
+    out = build(args.seed, args.free_s, args.contact_s, args.n_traj, args.n_per_obj)
+    np.savez_compressed(args.out, **out)
+    rep = json.loads(str(out["fit_report"]))
+    print(
+        json.dumps(
+            {
+                k: {m: round(v, 2) for m, v in d.items()}
+                for k, d in rep.items()
+                if isinstance(d, dict) and k != "selection"
+            },
+            indent=1,
+        )
+    )
+    print("selection:", rep["selection"])
+    print("thetas:", {n: out["thetas"][i].round(3).tolist() for i, n in enumerate(out["names"])})
+    print("most similar:", out["most_similar"].tolist())
+    print(json.loads(str(out["feature_stats"])))
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} kB)")
