@@ -32,6 +32,7 @@ __all__ = [
     "MAX_INDUCING",
     "POSITIVE",
     "NONNEGATIVE",
+    "MAX_GAIN",
 ]
 
 
@@ -67,6 +68,16 @@ MAX_INDUCING = 2000
 
 POSITIVE = {"low": 0.0, "strict": True}
 NONNEGATIVE = {"low": 0.0}
+
+#: ``[controllers] max_gain``, for the kinds whose controllers section offers it: the bound on the
+#: info controller's executed feedback gains (infoctl.gain_bound).
+MAX_GAIN = Field(
+    "float",
+    "bound on the info controller's executed feedback gains max |K_t| (0: none; infoctl.gain_bound)",
+    low=0.0,
+    required=False,
+    default=0.0,
+)
 
 #: The sections every scenario kind has.
 COMMON: dict[str, dict[str, Field]] = {

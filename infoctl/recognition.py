@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .gain_bound import bounded_policy
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
 from .ocp import Solution
 from .results import versions
@@ -202,8 +203,13 @@ def run_episode(
     n_max: int | None = None,
     solver_options: dict | None = None,
     progress: Callable[[str], None] | None = None,
+    max_gain: float | None = None,
 ) -> Episode:
-    """Run one recognition episode on object ``obj`` (a name of the scenario's database)."""
+    """Run one recognition episode on object ``obj`` (a name of the scenario's database).
+
+    ``max_gain``: bound on the info controller's executed feedback gains (0: none; None: the
+    scenario's ``[controllers] max_gain``, 0 where the kind has no such key), see
+    :mod:`infoctl.gain_bound`; an UpdateRecord's ``max_abs_gain`` is the executed gain."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
     true_idx = scenario.object_index(obj)
@@ -223,6 +229,7 @@ def run_episode(
         beliefs=[belief],
     )
     prob = scenario.problem
+    max_gain = float(scenario.config["controllers"].get("max_gain", 0.0) if max_gain is None else max_gain)
     warm = bool(scenario.config["solver"]["warm_start"])
     sol = None
     for n in range(n_max):
@@ -234,7 +241,8 @@ def run_episode(
             if not (np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x))):
                 ep.stop_reason = f"plan {n} is not finite (solver status {sol.status}: {sol.message})"
                 break
-            policy, gain = sol.policy, float(np.abs(sol.K).max())
+            # [controllers] max_gain > 0 bounds the executed gains (infoctl.gain_bound)
+            policy, gain = bounded_policy(sol.u, sol.x, sol.K, max_gain)
         elif controller == "open-loop":
             u0 = np.asarray(scenario.config["planning"]["u_init"], float)
             policy, gain = (lambda t, x, u0=u0: u0), 0.0

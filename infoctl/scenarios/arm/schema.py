@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ...config import (
+    MAX_GAIN,
     MAX_SPARSE_TRAINING_POINTS,
     MAX_TRAINING_POINTS,
     NONNEGATIVE,
@@ -39,6 +40,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "target": Field("vector", "x_d of the PD baselines", length=2),
         "pd_high": Field("vector", "[kp, kd] of the high-gain PD", length=2, low=0.0),
         "pd_low": Field("vector", "[kp, kd] of the low-gain PD", length=2, low=0.0),
+        "max_gain": MAX_GAIN,
     },
 }
 

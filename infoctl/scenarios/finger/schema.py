@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ...config import POSITIVE, Field
+from ...config import MAX_GAIN, POSITIVE, Field
 
 __all__ = ["SCHEMA", "DIMS"]
 
@@ -19,6 +19,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "target": Field("vector", "x_d of the PD baselines", length=4),
         "pd_high": Field("vector", "[kp, kd] of the high-gain PD (per joint)", length=2, low=0.0),
         "pd_low": Field("vector", "[kp, kd] of the low-gain PD (per joint)", length=2, low=0.0),
+        "max_gain": MAX_GAIN,
     },
 }
 
