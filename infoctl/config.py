@@ -105,6 +105,14 @@ COMMON: dict[str, dict[str, Field]] = {
         "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+        "decide": Field(
+            "str",
+            "the recognised object: nearest to the final mean (nearest, the paper's) or the largest "
+            "likelihood of the touches under each object (likelihood: infoctl.inference.database)",
+            choices=("nearest", "likelihood"),
+            required=False,
+            default="nearest",
+        ),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),

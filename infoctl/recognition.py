@@ -5,7 +5,7 @@ For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` a
 execute it on the plant (the simulator with sensor noise, not the planning model) as the
 feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
 update of :mod:`infoctl.inference.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
-The result is the database object nearest to the final mean. Every plan starts from the
+The result is the database object nearest to the final mean (with ``[belief] decide = "likelihood"``: the object whose GP explains the touches best, :mod:`infoctl.inference.database`). Every plan starts from the
 scenario's ``u_init`` (the paper's); with ``[solver] warm_start = true`` the plans after the
 first start from the previous update's plan and its multipliers instead.
 
@@ -25,6 +25,7 @@ import numpy as np
 
 from .gain_bound import bounded_policy
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
+from .inference.database import decide_by_likelihood
 from .ocp import Solution
 from .results import versions
 from .scenarios.base import Scenario
@@ -293,7 +294,12 @@ def run_episode(
             break
     else:
         ep.stop_reason = f"n_max = {n_max} updates"
-    idx = scenario.nearest(ep.beliefs[-1])
+    if bcfg["decide"] == "likelihood":  # the database test of infoctl.inference.database
+        prior = ep.beliefs[0]
+        touches = [(rec.xs, rec.ys) for rec in ep.records]
+        idx, _ = decide_by_likelihood(scenario.gp, touches, scenario.thetas, prior.mean, prior.cov)
+    else:
+        idx = scenario.nearest(ep.beliefs[-1])
     ep.recognized = scenario.names[idx]
     ep.correct = idx == true_idx
     return ep

@@ -8,10 +8,19 @@ import numpy as np
 import pytest
 
 from infoctl.scenarios.finger.manifold import descriptor, fit_manifold, most_similar_pair
-from infoctl.scenarios.finger.plant import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml, random_inputs
+from infoctl.scenarios.finger.plant import (
+    DEFAULT_XML,
+    OBJECT_SETS,
+    OBJECTS,
+    X0,
+    FingerPlant,
+    finger_xml,
+    random_inputs,
+)
 from infoctl.scenarios.finger.sysid import NarxModel, evaluate_fit, record_excitation
 
 DATA = DEFAULT_XML.parent / "finger_data.npz"
+FOUR = OBJECT_SETS["finger"]  # the objects of models/finger.toml and its artefact
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +69,7 @@ def test_features_contact_stiffness_and_rubbing():
     _, _, y_free = FingerPlant(None).execute(const([0.2, 0.3]), X0, 50, None)
     np.testing.assert_array_equal(y_free, 0.0)
     rub = [0.2, 0.3]
-    res = {o: FingerPlant(o).execute(const(rub), X0, 100, None) for o in OBJECTS}
+    res = {o: FingerPlant(o).execute(const(rub), X0, 100, None) for o in FOUR}
     for o, (_, _, ys) in res.items():
         assert np.all(ys[20:, 0] > 0.5), o  # pushing with u3 = 0.2 keeps the tip in contact
         assert np.all(np.isfinite(ys))
@@ -130,14 +139,14 @@ def test_manifold_separates_objects(data):
 def test_manifold_fit_small():
     rng = np.random.default_rng(0)
     Phi, lab = [], []
-    for i, o in enumerate(OBJECTS):
+    for i, o in enumerate(FOUR):
         p = FingerPlant(o)
         for _ in range(4):
             us = np.column_stack([rng.uniform(0.1, 0.3, 60), rng.choice([-0.3, 0.3]) * np.ones(60)])
             xs, _, ys = p.execute(lambda t, x, us=us: us[t], X0, 60, rng)
             Phi.append(descriptor(xs, ys))
             lab.append(i)
-    man = fit_manifold(np.array(Phi), np.array(lab), tuple(OBJECTS))
+    man = fit_manifold(np.array(Phi), np.array(lab), FOUR)
     assert man.thetas.shape == (4, 2)
     assert man.thetas.min() >= 0.1 - 1e-12 and man.thetas.max() <= 0.9 + 1e-12
     with pytest.raises(ValueError, match="sponge"):
@@ -145,11 +154,11 @@ def test_manifold_fit_small():
 
 
 def test_artefact_keys_and_shapes(data):
-    L = len(OBJECTS)
+    L = len(FOUR)
     assert data["X"].shape == (400, 4) and data["Theta"].shape == (400, 2) and data["Y"].shape == (400, 3)
     assert np.bincount(data["obj_index"]).tolist() == [100] * L
     np.testing.assert_array_equal(data["Theta"], data["thetas"][data["obj_index"]])
-    assert [str(n) for n in data["names"]] == list(OBJECTS)
+    assert [str(n) for n in data["names"]] == list(FOUR)
     assert str(data["mujoco_version"]) == mujoco.__version__
     assert int(data["seed"]) == 0
     assert DATA.stat().st_size < 1_000_000
@@ -159,7 +168,7 @@ def test_rubbing_ratio_is_zero_while_the_tip_sticks():
     # pushing without rubbing: contact force but no sliding, so R = 0 on the stiff objects (the
     # gate of infoctl.scenarios.finger.plant); on the compliant ones flexing slides the tip along x while it
     # sinks in (the paper cup at about 2 mm/s until t = 0.3 s), so they are checked once settled
-    for o in OBJECTS:
+    for o in FOUR:
         _, _, ys = FingerPlant(o).execute(const([0.2, 0.0]), X0, 60, None)
         _, _, y_rub = FingerPlant(o).execute(const([0.2, 0.3]), X0, 60, None)
         assert np.all(ys[20:, 0] > 0.5), o
@@ -179,7 +188,7 @@ def test_pressure_is_a_function_of_the_state():
     # 0.28-0.37 N on the creeping sponge and the ridged cup. With impedance 0.5 (the first
     # version) the same fit left 0.51-0.73 N on every object.
     resid = {}
-    for o in OBJECTS:
+    for o in FOUR:
         rng = np.random.default_rng(0)
         plant = FingerPlant(o)
         X, Y = [], []

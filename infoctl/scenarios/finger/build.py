@@ -28,7 +28,7 @@ from infoctl.scenarios.finger.manifold import descriptor, fit_manifold, most_sim
 from infoctl.scenarios.finger.plant import (
     DEFAULT_XML,
     NOISE_STD,
-    OBJECTS,
+    OBJECT_SETS,
     X0,
     FingerPlant,
     finger_xml,
@@ -36,7 +36,29 @@ from infoctl.scenarios.finger.plant import (
 )
 from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, select_narx, split_record
 
-__all__ = ["KEYS", "build", "main", "mirror_training_set"]
+__all__ = ["KEYS", "SHIPPED", "build", "main", "mirror_training_set", "separation"]
+
+#: Every shipped artefact: its object set and build settings (``--all`` rebuilds each from seed 0).
+#: finger10 uses fewer trajectories per object and 60 GP samples per object (N = 600), chosen to fit
+#: the build (about 10 minutes on 2 cores) and the GP fit on this machine.
+SHIPPED: dict[str, dict] = {
+    "models/finger_data.npz": {
+        "objects": "finger",
+        "seed": 0,
+        "free_s": 120.0,
+        "contact_s": 40.0,
+        "n_traj": 100,
+        "n_per_obj": 100,
+    },
+    "models/finger10_data.npz": {
+        "objects": "finger10",
+        "seed": 0,
+        "free_s": 120.0,
+        "contact_s": 20.0,
+        "n_traj": 50,
+        "n_per_obj": 60,
+    },
+}
 
 KEYS = (
     "X (N, 4) GP training states; Theta (N, 2); Y (N, 3) noisy features; obj_index (N,)",
@@ -44,7 +66,31 @@ KEYS = (
     "narx_FFJ3_* / narx_FFJ4_* NARX parameters; fit_report (json str); feature_stats (json str)",
     "manifold_mean, manifold_scale (6,), manifold_W (6, 2), manifold_shift (2,), manifold_factor",
     "traj_embed (n, 2) held-out per-trajectory embeddings, traj_label (n,)",
+    "build_args (json str: objects, seed, free_s, contact_s, n_traj, n_per_obj; absent in the first artefact)",
+    "separation (json str, see separation(); absent in the first artefact)",
 )
+
+
+def separation(Z: np.ndarray, lab: np.ndarray, thetas: np.ndarray, names) -> dict:
+    """How well the manifold separates the objects on held-out trajectories ``Z`` (n, 2), ``lab`` (n,):
+    the fraction classified by the nearest object parameter (overall and per object), and the
+    closest pair's distance over the sum of their RMS within-object spreads (> 1: separated)."""
+    L = len(names)
+    mus = np.stack([Z[lab == i].mean(0) for i in range(L)])
+    spread = np.array([np.sqrt(np.mean(np.sum((Z[lab == i] - mus[i]) ** 2, 1))) for i in range(L)])
+    pred = np.argmin(np.linalg.norm(Z[:, None] - thetas[None], axis=-1), axis=1)
+    ratio, pair = np.inf, ("", "")
+    for i in range(L):
+        for j in range(i + 1, L):
+            r = float(np.linalg.norm(mus[i] - mus[j]) / (spread[i] + spread[j]))
+            if r < ratio:
+                ratio, pair = r, (names[i], names[j])
+    return {
+        "nearest_accuracy": float(np.mean(pred == lab)),
+        "per_object_accuracy": {names[i]: float(np.mean(pred[lab == i] == i)) for i in range(L)},
+        "closest_pair": list(pair),
+        "closest_pair_ratio": ratio,
+    }
 
 
 def mirror_training_set(
@@ -70,9 +116,18 @@ def mirror_training_set(
     return X, Y.copy(), lab.copy()
 
 
-def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: int, T: int = 100) -> dict:
+def build(
+    seed: int,
+    free_s: float,
+    contact_s: float,
+    n_traj: int,
+    n_per_obj: int,
+    T: int = 100,
+    objects: str = "finger",
+) -> dict:
+    """The artefact's arrays (``KEYS``) for the object set ``OBJECT_SETS[objects]``."""
     rng = np.random.default_rng(seed)
-    names = tuple(OBJECTS)
+    names = OBJECT_SETS[objects]
     t0 = time.time()
     rand_recs = []
     # planner-like records (constant inputs held from x0) with the object removed, for the NARX
@@ -155,24 +210,20 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
         "manifold_factor": np.array(man.factor),
         "traj_embed": Z,
         "traj_label": plab[~train],
+        "build_args": np.array(
+            json.dumps(
+                {"objects": objects, "seed": seed, "free_s": free_s, "contact_s": contact_s}
+                | {"n_traj": n_traj, "n_per_obj": n_per_obj, "T": T}
+            )
+        ),
+        "separation": np.array(json.dumps(separation(Z, plab[~train], man.thetas, names))),
     }
     out.update(narx.to_arrays())
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("models/finger_data.npz"))
-    ap.add_argument("--xml", type=Path, default=DEFAULT_XML)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--free-s", type=float, default=120.0, help="seconds of free-motion excitation")
-    ap.add_argument("--contact-s", type=float, default=40.0, help="seconds of excitation per object")
-    ap.add_argument("--n-traj", type=int, default=100, help="random trajectories per object")
-    ap.add_argument("--n-per-obj", type=int, default=100, help="GP training samples per object")
-    args = ap.parse_args(argv)
-    args.xml.write_text(finger_xml())
-    out = build(args.seed, args.free_s, args.contact_s, args.n_traj, args.n_per_obj)
-    np.savez_compressed(args.out, **out)
+def _write(out_path: Path, out: dict) -> None:
+    np.savez_compressed(out_path, **out)
     rep = json.loads(str(out["fit_report"]))
     print(
         json.dumps(
@@ -187,5 +238,45 @@ def main(argv: list[str] | None = None) -> None:
     print("selection:", rep["selection"])
     print("thetas:", {n: out["thetas"][i].round(3).tolist() for i, n in enumerate(out["names"])})
     print("most similar:", out["most_similar"].tolist())
+    print("separation:", str(out["separation"]))
     print(json.loads(str(out["feature_stats"])))
-    print(f"wrote {args.out} ({args.out.stat().st_size / 1024:.0f} kB)")
+    print(f"wrote {out_path} ({out_path.stat().st_size / 1024:.0f} kB)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("models/finger_data.npz"))
+    ap.add_argument("--xml", type=Path, default=DEFAULT_XML)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--objects", choices=tuple(OBJECT_SETS), default="finger", help="object set")
+    ap.add_argument("--free-s", type=float, default=120.0, help="seconds of free-motion excitation")
+    ap.add_argument("--contact-s", type=float, default=40.0, help="seconds of excitation per object")
+    ap.add_argument("--n-traj", type=int, default=100, help="random trajectories per object")
+    ap.add_argument("--n-per-obj", type=int, default=100, help="GP training samples per object")
+    ap.add_argument(
+        "--all",
+        type=Path,
+        metavar="DIR",
+        help="rebuild every shipped artefact (SHIPPED) with its own settings into DIR (the repository "
+        "root to regenerate them in place); the other options are ignored",
+    )
+    args = ap.parse_args(argv)
+    args.xml.write_text(finger_xml())
+    if args.all is not None:
+        for rel, kw in SHIPPED.items():
+            dest = args.all / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            _write(
+                dest,
+                build(
+                    kw["seed"],
+                    kw["free_s"],
+                    kw["contact_s"],
+                    kw["n_traj"],
+                    kw["n_per_obj"],
+                    objects=kw["objects"],
+                ),
+            )
+        return
+    out = build(args.seed, args.free_s, args.contact_s, args.n_traj, args.n_per_obj, objects=args.objects)
+    _write(args.out, out)

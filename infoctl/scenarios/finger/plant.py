@@ -109,6 +109,7 @@ import numpy as np
 
 __all__ = [
     "OBJECTS",
+    "OBJECT_SETS",
     "FingerPlant",
     "finger_xml",
     "DEFAULT_XML",
@@ -146,14 +147,118 @@ X_TOP = LINK_LENGTH * np.cos(_Q3_0)
 Z_TOP = KNUCKLE_HEIGHT - LINK_LENGTH * np.sin(_Q3_0) - TIP_RADIUS
 _SOLIMP = "0.05 0.05 0.001 0.5 2"
 
-#: Contact parameters per object: solref (-k, -b) and sliding friction (see the table above).
-OBJECTS: dict[str, dict[str, float]] = {
-    "tumbler": {"k": 44.5, "b": 13.3, "mu": 0.25},
-    "sponge": {"k": 7.23, "b": 16.1, "mu": 1.0},
-    "papercup": {"k": 22.2, "b": 2.83, "mu": 0.5},
-    "bumpycup": {"k": 36.1, "b": 12.0, "mu": 0.25},
+#: The plant's objects: contact parameters solref (-k, -b) and sliding friction mu (see the tables
+#: above), and the geometry: ``shape`` capsule (radius ``r`` along y), box (half sizes ``half``) or
+#: sphere (radius ``r``), ridges every ``pitch`` m across the rubbing direction (0: smooth).
+OBJECTS: dict[str, dict] = {
+    "tumbler": {
+        "k": 44.5,
+        "b": 13.3,
+        "mu": 0.25,
+        "shape": "capsule",
+        "r": 0.035,
+        "pitch": 0.0,
+        "rgba": "0.6 0.8 0.9 1",
+        "note": "rigid, smooth glass; k_eff ~800 N/m with the skin, mu 0.25",
+    },
+    "sponge": {
+        "k": 7.23,
+        "b": 16.1,
+        "mu": 1.0,
+        "shape": "box",
+        "half": (0.03, 0.06, 0.02),
+        "pitch": 0.0,
+        "rgba": "0.9 0.85 0.3 1",
+        "note": "soft, damped, high friction; k_eff ~130 N/m, mu 1.0",
+    },
+    "papercup": {
+        "k": 22.2,
+        "b": 2.83,
+        "mu": 0.5,
+        "shape": "capsule",
+        "r": 0.04,
+        "pitch": 0.0,
+        "rgba": "0.95 0.95 0.9 1",
+        "note": "compliant, springy wall; k_eff ~400 N/m, mu 0.5",
+    },
+    "bumpycup": {
+        "k": 36.1,
+        "b": 12.0,
+        "mu": 0.25,
+        "shape": "capsule",
+        "r": 0.035,
+        "pitch": 0.005,
+        "rgba": "0.8 0.4 0.4 1",
+        "note": "stiff, k_eff ~650 N/m per contact, mu 0.25",
+    },
+    # the six of finger10 (chosen, a lab's object set: stiffness, damping, friction, texture, shape)
+    "woodblock": {
+        "k": 61.2,
+        "b": 15.6,
+        "mu": 0.45,
+        "shape": "box",
+        "half": (0.03, 0.06, 0.02),
+        "pitch": 0.0,
+        "rgba": "0.7 0.5 0.3 1",
+        "note": "the stiffest, smooth, dry wood; k_eff ~1100 N/m, mu 0.45",
+    },
+    "rubberball": {
+        "k": 13.9,
+        "b": 3.73,
+        "mu": 0.9,
+        "shape": "sphere",
+        "r": 0.03,
+        "pitch": 0.0,
+        "rgba": "0.3 0.6 0.3 1",
+        "note": "a ball: curved both ways, springy (zeta 0.5), grippy; k_eff ~250 N/m, mu 0.9",
+    },
+    "finecup": {
+        "k": 36.1,
+        "b": 12.0,
+        "mu": 0.25,
+        "shape": "capsule",
+        "r": 0.035,
+        "pitch": 0.003,
+        "rgba": "0.8 0.5 0.5 1",
+        "note": "the bumpy cup's material with fine ridges; k_eff ~650 N/m per contact, mu 0.25",
+    },
+    "coarsecup": {
+        "k": 36.1,
+        "b": 12.0,
+        "mu": 0.25,
+        "shape": "capsule",
+        "r": 0.035,
+        "pitch": 0.008,
+        "rgba": "0.7 0.3 0.3 1",
+        "note": "the bumpy cup's material with coarse ridges; k_eff ~650 N/m per contact, mu 0.25",
+    },
+    "foamblock": {
+        "k": 3.34,
+        "b": 7.31,
+        "mu": 0.7,
+        "shape": "box",
+        "half": (0.03, 0.06, 0.02),
+        "pitch": 0.0,
+        "rgba": "0.9 0.6 0.8 1",
+        "note": "the softest, damped (zeta 2); k_eff ~60 N/m, mu 0.7",
+    },
+    "ribbedbox": {
+        "k": 22.2,
+        "b": 9.42,
+        "mu": 0.6,
+        "shape": "box",
+        "half": (0.03, 0.06, 0.02),
+        "pitch": 0.005,
+        "rgba": "0.4 0.4 0.8 1",
+        "note": "ridged plastic; k_eff ~400 N/m, mu 0.6",
+    },
 }
-_RIDGE_PITCH, _RIDGE_R, _RIDGE_H = 0.005, 0.0015, 0.001
+#: The object sets of the shipped scenarios (models/finger.toml, models/finger10.toml).
+OBJECT_SETS: dict[str, tuple[str, ...]] = {
+    "finger": ("tumbler", "sponge", "papercup", "bumpycup"),
+    "finger10": tuple(OBJECTS),
+}
+_RIDGE_R, _RIDGE_H = 0.0015, 0.001
 
 
 def _contact_attrs(name: str) -> str:
@@ -164,42 +269,43 @@ def _contact_attrs(name: str) -> str:
     )
 
 
-def finger_xml() -> str:
-    """The MJCF text of the finger and all four objects (written to ``models/finger.xml``)."""
+def _object_xml(name: str) -> list[str]:
+    """The geoms of one object, its top (or its ridges' tops) at the tip at x0."""
     f = lambda v: f"{v:.6f}"
-    objs = []
-    r_t = 0.035
-    objs.append(
-        f"    <!-- tumbler: rigid, smooth glass; k_eff ~800 N/m with the skin, mu 0.25 -->\n"
-        f'    <geom name="tumbler" type="capsule" pos="{f(X_TOP)} 0 {f(Z_TOP - r_t)}" '
-        f'euler="1.5707963 0 0" size="{r_t} 0.05" rgba="0.6 0.8 0.9 1" {_contact_attrs("tumbler")}/>'
-    )
-    objs.append(
-        f"    <!-- sponge: soft, damped, high friction; k_eff ~130 N/m, mu 1.0 -->\n"
-        f'    <geom name="sponge" type="box" pos="{f(X_TOP)} 0 {f(Z_TOP - 0.02)}" size="0.03 0.06 0.02" '
-        f'rgba="0.9 0.85 0.3 1" {_contact_attrs("sponge")}/>'
-    )
-    r_p = 0.04
-    objs.append(
-        f"    <!-- papercup: compliant, springy wall; k_eff ~400 N/m, mu 0.5 -->\n"
-        f'    <geom name="papercup" type="capsule" pos="{f(X_TOP)} 0 {f(Z_TOP - r_p)}" '
-        f'euler="1.5707963 0 0" size="{r_p} 0.05" rgba="0.95 0.95 0.9 1" {_contact_attrs("papercup")}/>'
-    )
-    objs.append(
-        f"    <!-- bumpycup: stiff, k_eff ~650 N/m per contact, mu 0.25; ridges every {_RIDGE_PITCH * 1e3:.0f} mm "
-        f"across the rubbing direction, {_RIDGE_H * 1e3:.0f} mm high -->\n"
-        f'    <geom name="bumpycup" type="capsule" pos="{f(X_TOP)} 0 {f(Z_TOP - r_t - _RIDGE_H)}" '
-        f'euler="1.5707963 0 0" size="{r_t} 0.05" rgba="0.8 0.4 0.4 1" {_contact_attrs("bumpycup")}/>'
-    )
-    n_ridge = int(round(0.045 / _RIDGE_PITCH))
-    for k in range(-n_ridge, n_ridge + 1):
-        y = k * _RIDGE_PITCH
-        z = Z_TOP - _RIDGE_R
-        objs.append(
-            f'    <geom name="bumpycup_ridge{k + n_ridge}" type="capsule" '
-            f'fromto="{f(X_TOP - 0.012)} {f(y)} {f(z)} {f(X_TOP + 0.012)} {f(y)} {f(z)}" size="{_RIDGE_R}" '
-            f'rgba="0.8 0.4 0.4 1" {_contact_attrs("bumpycup")}/>'
+    o = OBJECTS[name]
+    pitch = o["pitch"]
+    h = _RIDGE_H if pitch else 0.0
+    note = o["note"]
+    if pitch:
+        note += (
+            f"; ridges every {pitch * 1e3:.0f} mm across the rubbing direction, {_RIDGE_H * 1e3:.0f} mm high"
         )
+    lines = [f"    <!-- {name}: {note} -->"]
+    if o["shape"] == "capsule":
+        geom = f'type="capsule" pos="{f(X_TOP)} 0 {f(Z_TOP - o["r"] - h)}" euler="1.5707963 0 0" size="{o["r"]} 0.05"'
+    elif o["shape"] == "sphere":
+        geom = f'type="sphere" pos="{f(X_TOP)} 0 {f(Z_TOP - o["r"] - h)}" size="{o["r"]}"'
+    else:
+        hx, hy, hz = o["half"]
+        geom = f'type="box" pos="{f(X_TOP)} 0 {f(Z_TOP - hz - h)}" size="{hx} {hy} {hz}"'
+    lines.append(f'    <geom name="{name}" {geom} rgba="{o["rgba"]}" {_contact_attrs(name)}/>')
+    if pitch:
+        n_ridge = int(round(0.045 / pitch))
+        z = Z_TOP - _RIDGE_R
+        for k in range(-n_ridge, n_ridge + 1):
+            y = k * pitch
+            lines.append(
+                f'    <geom name="{name}_ridge{k + n_ridge}" type="capsule" '
+                f'fromto="{f(X_TOP - 0.012)} {f(y)} {f(z)} {f(X_TOP + 0.012)} {f(y)} {f(z)}" size="{_RIDGE_R}" '
+                f'rgba="{o["rgba"]}" {_contact_attrs(name)}/>'
+            )
+    return lines
+
+
+def finger_xml() -> str:
+    """The MJCF text of the finger and all objects of :data:`OBJECTS` (written to ``models/finger.xml``)."""
+    f = lambda v: f"{v:.6f}"
+    objs = [line for name in OBJECTS for line in _object_xml(name)]
     objects = "\n".join(objs)
     return f"""<!-- Generated by infoctl.scenarios.finger.plant.finger_xml(); regenerate with scripts/build_finger.py.
      2-DoF index finger (FFJ4 abduction, FFJ3 flexion) over four switchable objects; see the

@@ -1,0 +1,258 @@
+"""Episode arrays and their summary for the finger's evaluation studies (``scripts/finger_study.py``).
+
+Per group (object, controller, gain bound): the recognition rate with its Wilson 95 % interval,
+the calibration (the fraction of episodes whose final 95 % region
+``(theta - mu)^T Sigma^{-1} (theta - mu) <= chi2_2(0.95) = 5.991`` holds the true theta), the
+energy, and the gains: per plan the largest planned ``max |L_t|`` and the largest executed one
+(after ``[controllers] max_gain``, :mod:`infoctl.gain_bound`). The rates against the size of the
+database (``subset_rates``) re-decide the same episodes among the first k objects.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import binomtest
+
+from ...inference.database import decide_by_likelihood
+
+__all__ = ["episode_arrays", "load_episodes", "wilson", "summarise", "CHI2_95_2D", "subset_rates"]
+
+#: chi-square quantile, 2 degrees of freedom, 0.95: -2 log(0.05).
+CHI2_95_2D = float(-2.0 * np.log(0.05))
+
+
+def episode_arrays(ep, sc) -> dict[str, np.ndarray]:
+    """The arrays of an :class:`~infoctl.recognition.Episode` on scenario ``sc`` (see the script)."""
+    recs = ep.records
+    return {
+        "object": np.array(ep.object),
+        "controller": np.array(ep.controller),
+        "seed": np.array(ep.seed),
+        "recognized": np.array(ep.recognized),
+        "correct": np.array(bool(ep.correct)),
+        "stop_reason": np.array(ep.stop_reason),
+        "names": np.array(sc.names),
+        "thetas": np.asarray(sc.thetas, float),
+        "means": np.array([b.mean for b in ep.beliefs]),
+        "covs": np.array([b.cov for b in ep.beliefs]),
+        "xs": np.array([r.xs for r in recs]),
+        "ys": np.array([r.ys for r in recs]),
+        "us": np.array([r.us for r in recs]),
+        "planned_gain": np.array([np.abs(r.plan_K).max() if r.plan_K is not None else 0.0 for r in recs]),
+        "executed_gain": np.array([r.max_abs_gain for r in recs]),
+        "energy": np.array([r.energy for r in recs]),
+        "status": np.array([r.status for r in recs]),
+        "iterations": np.array([r.iterations for r in recs]),
+    }
+
+
+def load_episodes(d: Path) -> list[dict]:
+    out = []
+    for f in sorted(Path(d).glob("*_*_*.npz")):
+        if f.name.endswith(".tmp.npz"):
+            continue
+        with np.load(f, allow_pickle=False) as z:
+            e = {k: z[k] for k in z.files}
+        for k in ("object", "controller", "recognized", "stop_reason", "scenario"):
+            if k in e:
+                e[k] = str(e[k])
+        e["names"] = [str(s) for s in e["names"]]
+        e["file"] = f.name
+        out.append(e)
+    return out
+
+
+def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score 95 % interval of a proportion k / n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(max(0.0, c - h)), float(min(1.0, c + h)))
+
+
+def _in_region(e: dict) -> bool:
+    theta = e["thetas"][e["names"].index(e["object"])]
+    d = theta - e["means"][-1]
+    L = np.linalg.cholesky(e["covs"][-1])
+    w = np.linalg.solve(L, d)
+    return bool(w @ w <= CHI2_95_2D)
+
+
+def _nearest(mu: np.ndarray, thetas: np.ndarray) -> int:
+    return int(np.argmin(np.linalg.norm(thetas - mu, axis=1)))
+
+
+def subset_rates(eps: list[dict], sizes: tuple[int, ...], rule: str = "mean") -> dict:
+    """Rate per controller label when the database is the first k objects (k in ``sizes``): the
+    episodes on those k objects, decided among the k by the nearest to the final mean (``rule``
+    "mean") or by the largest likelihood ("likelihood", needs ``e["ell"]``)."""
+    out: dict = {}
+    for e in eps:
+        lab = e["label"]
+        for k in sizes:
+            if e["names"].index(e["object"]) >= k:
+                continue
+            i = _nearest(e["means"][-1], e["thetas"][:k]) if rule == "mean" else int(np.argmax(e["ell"][:k]))
+            out.setdefault(lab, {}).setdefault(k, []).append(e["names"][i] == e["object"])
+    return {
+        lab: {
+            k: {"n": len(v), "rate": float(np.mean(v)), "ci95": wilson(int(np.sum(v)), len(v))}
+            for k, v in d.items()
+        }
+        for lab, d in out.items()
+    }
+
+
+def summarise(d: Path, sc=None) -> dict:
+    """Rates, intervals, calibration, gains and energy per (object, controller label) of the
+    episodes in directory ``d``; the confusion matrix per label; exact McNemar tests of info
+    against every other label per object (paired by seed)."""
+    eps = load_episodes(d)
+    if not eps:
+        raise ValueError(f"{d}: no episodes")
+    for e in eps:
+        true = e["names"].index(e["object"])
+        e["mean_correct"] = _nearest(e["means"][-1], e["thetas"]) == true
+        if sc is not None:
+            b = sc.prior()
+            _, e["ell"] = decide_by_likelihood(
+                sc.gp, zip(e["xs"], e["ys"], strict=True), e["thetas"], b.mean, b.cov
+            )
+            e["lik_correct"] = int(np.argmax(e["ell"])) == true
+    for e in eps:
+        mg = float(e.get("max_gain", 0.0))
+        e["label"] = e["controller"] + (f" max_gain={mg:g}" if e["controller"] == "info" and mg > 0 else "")
+    names = eps[0]["names"]
+    rows = []
+    groups: dict = {}
+    for e in eps:
+        groups.setdefault((e["object"], e["label"]), []).append(e)
+    for (obj, lab), es in sorted(groups.items(), key=lambda kv: (names.index(kv[0][0]), kv[0][1])):
+        k = int(sum(bool(e["correct"]) for e in es))
+        km = int(sum(bool(e["mean_correct"]) for e in es))
+        kl = int(sum(bool(e.get("lik_correct", False)) for e in es))
+        pg = np.concatenate([e["planned_gain"] for e in es])
+        xg = np.concatenate([e["executed_gain"] for e in es])
+        rows.append(
+            {
+                "object": obj,
+                "controller": lab,
+                "n": len(es),
+                "correct": k,
+                "rate": k / len(es),
+                "ci95": wilson(k, len(es)),
+                "rate_mean_rule": km / len(es),
+                "ci95_mean_rule": wilson(km, len(es)),
+                "rate_likelihood_rule": kl / len(es) if sc is not None else None,
+                "ci95_likelihood_rule": wilson(kl, len(es)) if sc is not None else None,
+                "wrong_seeds_likelihood_rule": sorted(
+                    int(e["seed"]) for e in es if not e.get("lik_correct", True)
+                ),
+                "calibration": float(np.mean([_in_region(e) for e in es])),
+                "updates": float(np.mean([len(e["energy"]) for e in es])),
+                "energy": float(np.mean([e["energy"].sum() for e in es])),
+                "planned_gain_median": float(np.median(pg)) if pg.size else 0.0,
+                "planned_gain_max": float(pg.max()) if pg.size else 0.0,
+                "executed_gain_median": float(np.median(xg)) if xg.size else 0.0,
+                "executed_gain_max": float(xg.max()) if xg.size else 0.0,
+                "final_std": float(np.mean([np.sqrt(np.diag(e["covs"][-1])).mean() for e in es])),
+                "seeds": sorted(int(e["seed"]) for e in es),
+                "wrong_seeds": sorted(int(e["seed"]) for e in es if not bool(e["correct"])),
+            }
+        )
+    labels = sorted({e["label"] for e in eps})
+    confusion = {}
+    for lab in labels:
+        C = np.zeros((len(names), len(names)), int)
+        for e in eps:
+            if e["label"] == lab:
+                C[names.index(e["object"]), _nearest(e["means"][-1], e["thetas"])] += 1
+        confusion[lab + " (mean rule)"] = C.tolist()
+    tests = []
+    info_labels = [lab for lab in labels if lab.startswith("info")]
+    rules = [("mean rule", "mean_correct")] + ([("likelihood rule", "lik_correct")] if sc is not None else [])
+    for rule, key in rules:
+        for il in info_labels:
+            for lab in labels:
+                if lab == il:
+                    continue
+                for obj in names:
+                    a = {int(e["seed"]): bool(e[key]) for e in groups.get((obj, il), [])}
+                    b = {int(e["seed"]): bool(e[key]) for e in groups.get((obj, lab), [])}
+                    common = sorted(set(a) & set(b))
+                    if not common:
+                        continue
+                    n10 = sum(a[s] and not b[s] for s in common)
+                    n01 = sum(b[s] and not a[s] for s in common)
+                    p = float(binomtest(n10, n10 + n01, 0.5).pvalue) if n10 + n01 else 1.0
+                    tests.append(
+                        {"rule": rule, "object": obj, "a": il, "b": lab, "pairs": len(common)}
+                        | {"a_only": n10, "b_only": n01, "p": p}
+                    )
+    if sc is not None:
+        for lab in labels:
+            C = np.zeros((len(names), len(names)), int)
+            for e in eps:
+                if e["label"] == lab:
+                    C[names.index(e["object"]), int(np.argmax(e["ell"]))] += 1
+            confusion[lab + " (likelihood rule)"] = C.tolist()
+    sizes = tuple(k for k in (4, 6, 8, 10) if k <= len(names))
+    subsets = subset_rates(eps, sizes) if len(names) > 4 else {}
+    subsets_lik = subset_rates(eps, sizes, "likelihood") if len(names) > 4 and sc is not None else {}
+    lines = [
+        f"{'object':<11}{'controller':<22}{'n':>3}{'mean rule':>10}  {'95% CI':<13}{'lik. rule':>9}  {'95% CI':<13}"
+        f"{'calib':>6}{'upd':>5}{'energy':>8}{'gain med':>9}{'max':>7}{'exec med':>9}{'max':>6}  wrong seeds (mean, lik.)"
+    ]
+    for r in rows:
+        lo, hi = r["ci95_mean_rule"]
+        lk = r["rate_likelihood_rule"]
+        llo, lhi = r["ci95_likelihood_rule"] or (0.0, 1.0)
+        wrong_mean = (
+            [s for s in r["seeds"] if s in r["wrong_seeds"]] if r["rate"] == r["rate_mean_rule"] else "?"
+        )
+        lines.append(
+            f"{r['object']:<11}{r['controller']:<22}{r['n']:>3}{r['rate_mean_rule']:>10.2f}  [{lo:.2f}, {hi:.2f}]  "
+            f"{'-' if lk is None else f'{lk:.2f}':>9}  [{llo:.2f}, {lhi:.2f}]  "
+            f"{r['calibration']:>6.2f}{r['updates']:>5.1f}{r['energy']:>8.3f}{r['planned_gain_median']:>9.1f}"
+            f"{r['planned_gain_max']:>7.0f}{r['executed_gain_median']:>9.1f}{r['executed_gain_max']:>6.0f}  "
+            f"{wrong_mean}, {r['wrong_seeds_likelihood_rule']}"
+        )
+    for lab in labels:
+        es = [e for e in eps if e["label"] == lab]
+        k = int(sum(bool(e["correct"]) for e in es))
+        lo, hi = wilson(k, len(es))
+        pg = np.concatenate([e["planned_gain"] for e in es])
+        xg = np.concatenate([e["executed_gain"] for e in es])
+        lines.append(
+            f"all        {lab:<22}{len(es):>3}{k / len(es):>6.2f}  [{lo:.2f}, {hi:.2f}]  "
+            f"calibration {np.mean([_in_region(e) for e in es]):.2f}, energy {np.mean([e['energy'].sum() for e in es]):.3f}, "
+            f"gain per plan median {np.median(pg):.1f} (executed {np.median(xg):.1f})"
+        )
+    for t in tests:
+        if t["a_only"] + t["b_only"]:
+            lines.append(
+                f"McNemar ({t['rule']}) {t['object']}: {t['a']} vs {t['b']}: {t['pairs']} pairs, "
+                f"{t['a_only']} only {t['a']}, {t['b_only']} only {t['b']}, p = {t['p']:.3g}"
+            )
+    for rule, ss in (("mean rule", subsets), ("likelihood rule", subsets_lik)):
+        for lab, dd in ss.items():
+            lines.append(
+                f"objects vs rate ({rule}), {lab}: "
+                + ", ".join(
+                    f"{k}: {v['rate']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}] (n={v['n']})"
+                    for k, v in dd.items()
+                )
+            )
+    return {
+        "rows": rows,
+        "confusion": confusion,
+        "names": names,
+        "tests": tests,
+        "subsets": subsets,
+        "subsets_likelihood": subsets_lik,
+        "text": "\n".join(lines),
+    }
