@@ -1,4 +1,5 @@
-"""Shared small random GPs and beliefs for the tests of gp, information and belief.
+"""Shared fixtures: small random GPs and beliefs for the tests of gp, information and belief, and
+the reduced arm scenario for the tests of the command line, results and recognition.
 
 Every draw comes from ``numpy.random.default_rng(seed)`` with an explicit seed. Shapes follow
 :mod:`infoctl.inference.gp`: X (N, dx), Theta (N, dtheta), Y (N, dy), lengthscales (dy, dx + dtheta).
@@ -6,10 +7,15 @@ Every draw comes from ``numpy.random.default_rng(seed)`` with an explicit seed. 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from support import small_text
 
+from infoctl import cli, recognition
 from infoctl.inference.gp import GaussianProcess
+from infoctl.scenarios import base as scenario
 
 
 def smooth_targets(Z: np.ndarray, dy: int, rng: np.random.Generator) -> np.ndarray:
@@ -66,6 +72,19 @@ def random_belief(seed: int, dtheta: int = 2, scale: float = 0.35) -> tuple[np.n
     return mu, Sigma
 
 
+def small_gp(seed=0, dy=2, dtheta=1, G=12, L=3):
+    """A GP with hand-set hyper-parameters on the G x L product of 2-d states and dtheta-d objects
+    (N = G L), dy smooth outputs (the fast-path, OCP and bench tests)."""
+    rng = np.random.default_rng(seed)
+    Xu = rng.uniform(-1, 1, (G, 2))
+    Tu = rng.uniform(-1, 1, (L, dtheta))
+    X = np.repeat(Xu, L, 0)
+    Th = np.tile(Tu, (G, 1))
+    Y = np.column_stack([np.sin(X[:, 0] + Th[:, 0]) + (a + 1) * X[:, 1] * Th[:, -1] for a in range(dy)])
+    ell = rng.uniform(0.6, 1.2, (dy, 2 + dtheta))
+    return GaussianProcess(X, Th, Y, ell, rng.uniform(0.8, 1.2, dy), rng.uniform(0.05, 0.1, dy))
+
+
 @pytest.fixture(scope="session")
 def gp():
     """dx = 2, dtheta = 2, dy = 3, N = 28 on a 7 x 4 product grid."""
@@ -99,3 +118,34 @@ def make_gp():
 def make_belief():
     """The factory :func:`random_belief`."""
     return random_belief
+
+
+# ------------------------------------------------------------------------- the reduced arm scenario
+@pytest.fixture(scope="session")
+def env(tmp_path_factory):
+    """(scenario path, GP cache dir, loaded Scenario) of the reduced arm: the GP is fitted here, once."""
+    d = tmp_path_factory.mktemp("hard")
+    path = d / "arm_small.toml"
+    path.write_text(small_text())
+    cache = d / "cache"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("INFOCTL_CACHE", str(cache))
+        sc = scenario.load(path)
+    return path, cache, sc
+
+
+@pytest.fixture
+def arm_cli(env, monkeypatch):
+    """The CLI in-process on :func:`env`: its cache, and its Scenario loaded once."""
+    monkeypatch.setenv("INFOCTL_CACHE", str(env[1]))
+    monkeypatch.setattr(
+        cli,
+        "_load",
+        lambda p, refit=False: env[2] if Path(p) == env[0] and not refit else scenario.load(p, refit=refit),
+    )
+
+
+@pytest.fixture(scope="session")
+def episode(env):
+    """A real one-update episode of the info controller (reused where only the writing matters)."""
+    return recognition.run_episode(env[2], "D=1", "info", "ilqr", None, 0, n_max=1)

@@ -3,32 +3,12 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import listing, main, nan_plan, run, small_text
 
-ROOT = Path(__file__).resolve().parents[1]
-ARM = ROOT / "models" / "arm.toml"
-
-SMALL = {
-    "grid = [15, 15]": "grid = [7, 7]",
-    "horizon = 100": "horizon = 30",
-    "dt = 0.01": "dt = 0.03",
-    "n_max = 10": "n_max = 3",
-    "restarts = 2": "restarts = 1",
-    "max_iter = 100": "max_iter = 40",
-}
-
-
-def small_text(**extra: str) -> str:
-    text = ARM.read_text()
-    for a, b in {**SMALL, **extra}.items():
-        assert a in text, a
-        text = text.replace(a, b)
-    return text
+from infoctl import recognition
 
 
 @pytest.fixture(scope="session")
@@ -42,17 +22,6 @@ def small(tmp_path_factory, cache):
     p = d / "arm_small.toml"
     p.write_text(small_text())
     return p
-
-
-def run(args, cache, cwd=None):
-    env = {"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)}
-    return subprocess.run(
-        [sys.executable, "-m", "infoctl.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=cwd,
-    )
 
 
 def strip_timing(o):
@@ -248,3 +217,30 @@ def test_no_timings_gives_bit_identical_json(small, cache, tmp_path):
     a, b = (f.read_bytes() for f in files)
     assert a == b
     assert b"time_s" not in a and b"timings" not in a
+
+
+# ---------------------------------------------------------------------------- exit codes (in-process)
+@pytest.mark.usefixtures("arm_cli")
+def test_non_finite_first_plan_stops_with_reason_and_exit_3(env, tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(recognition, "plan", nan_plan)
+    f = tmp_path / "e.json"
+    code, _, err = main(["recognize", env[0], "--object", "D=3", "--json", f, "--quiet"], capsys)
+    reason = "plan 0 is not finite (solver status failed: initial guess: rollout is not finite)"
+    assert code == 3, err
+    assert err.endswith(f"error: no belief update was made: {reason}\n") and "Traceback" not in err
+    j = json.loads(f.read_text())
+    assert j["stop_reason"] == reason and j["updates"] == 0 and j["plans"] == []
+    assert len(j["belief"]) == 1 and j["recognized"] == "D=3"  # the prior mean, nothing learnt
+    assert listing(tmp_path) == ["e.json", "e.npz"]
+
+
+@pytest.mark.usefixtures("arm_cli")
+def test_plan_and_compare_exit_3_on_non_finite_plan(env, monkeypatch, capsys):
+    monkeypatch.setattr(recognition, "plan", nan_plan)
+    code, out, err = main(["plan", env[0], "--json", "-"], capsys)
+    assert code == 3, err
+    j = json.loads(out)
+    assert j["status"] == "failed" and j["u"][0] == ["nan"] and "rollout is not finite" in j["message"]
+    code, out, err = main(["compare", env[0], "--json", "-"], capsys)
+    assert code == 3, err
+    assert json.loads(out)["ipopt"]["status"] == "failed"

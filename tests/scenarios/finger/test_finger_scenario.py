@@ -17,7 +17,7 @@ import pytest
 from infoctl.config import ConfigError
 from infoctl.scenarios import base as scenario
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[3]
 TOML = ROOT / "models" / "finger.toml"
 DATA = ROOT / "models" / "finger_data.npz"
 

@@ -28,7 +28,7 @@ from infoctl.scenarios import base as scenario
 from infoctl.solvers.ilqr import solve_ilqr
 from infoctl.solvers.shooting import solve_ipopt
 
-ARM = Path(__file__).resolve().parents[1] / "models" / "arm.toml"
+ARM = Path(__file__).resolve().parents[3] / "models" / "arm.toml"
 
 
 @pytest.fixture(scope="module")

@@ -8,72 +8,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from problems import double_integrator, lqr_data, lqr_ocp, pendulum, riccati, small_information_model, tiny
+from support import error_case_id
 
 from infoctl.ocp import OCP, STATUSES
 from infoctl.solvers.shooting import EXPAND_MAX_PARAMS, IPOPT_STATUS, map_status, solve_ipopt
-
-# ---------------------------------------------------------------------------- problems
-
-
-def double_integrator(T: int = 30, umax: float = 0.5, x_min=None, x_max=None, x0=(1.0, 0.0)) -> OCP:
-    """The conformance problem: dt = 0.1, |u| <= umax."""
-    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
-    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u[0])
-    l = 0.5 * (x[0] ** 2 + 0.1 * x[1] ** 2 + 0.01 * u[0] ** 2)
-    h = 5 * (x[0] ** 2 + x[1] ** 2)
-    return OCP(x, u, f, l, h, x0=list(x0), horizon=T, u_min=[-umax], u_max=[umax], x_min=x_min, x_max=x_max)
-
-
-def pendulum(T: int = 60, umax: float = 5.0) -> OCP:
-    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
-    f = ca.vertcat(x[0] + 0.05 * x[1], x[1] + 0.05 * (-9.81 * ca.sin(x[0]) + u))
-    h = 100 * ((x[0] - ca.pi) ** 2 + x[1] ** 2)
-    return OCP(x, u, f, 0.01 * u**2, h, x0=[0, 0], horizon=T, u_min=[-umax], u_max=[umax])
-
-
-def lqr_data(nx: int = 3, nu: int = 2, seed: int = 1):
-    """A random stabilisable LQR instance with a cross term: (A, B, Q, R, S, Qf, x0)."""
-    rng = np.random.default_rng(seed)
-    A = np.eye(nx) + 0.1 * rng.standard_normal((nx, nx))
-    B = 0.3 * rng.standard_normal((nx, nu))
-    M = rng.standard_normal((nx, nx))
-    Q = M @ M.T / nx + 0.1 * np.eye(nx)
-    R = np.diag(rng.uniform(0.5, 1.5, nu))
-    # Small enough that [[Q, S'], [S, R]] stays positive definite (a convex problem).
-    S = 0.05 * rng.standard_normal((nu, nx))
-    Qf = 5 * np.eye(nx)
-    x0 = rng.standard_normal(nx)
-    return A, B, Q, R, S, Qf, x0
-
-
-def lqr_ocp(A, B, Q, R, S, Qf, x0, T: int) -> OCP:
-    nx, nu = B.shape
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    l = 0.5 * ca.bilin(ca.DM(Q), x, x) + 0.5 * ca.bilin(ca.DM(R), u, u) + ca.bilin(ca.DM(S), u, x)
-    return OCP(
-        x, u, ca.mtimes(ca.DM(A), x) + ca.mtimes(ca.DM(B), u), l, 0.5 * ca.bilin(ca.DM(Qf), x, x), x0, T
-    )
-
-
-def riccati(A, B, Q, R, S, Qf, x0, T: int):
-    """Independent finite-horizon discrete Riccati recursion: (xs, us, K (T, nu, nx), J*)."""
-    nx, nu = B.shape
-    P = Qf.copy()
-    K = np.zeros((T, nu, nx))
-    for t in range(T - 1, -1, -1):
-        H = R + B.T @ P @ B
-        G = S + B.T @ P @ A
-        K[t] = -np.linalg.solve(H, G)
-        P = Q + A.T @ P @ A + G.T @ K[t]
-        P = 0.5 * (P + P.T)
-    xs = np.zeros((T + 1, nx))
-    us = np.zeros((T, nu))
-    xs[0] = x0
-    for t in range(T):
-        us[t] = K[t] @ xs[t]
-        xs[t + 1] = A @ xs[t] + B @ us[t]
-    return xs, us, K, 0.5 * x0 @ P @ x0
-
 
 # ---------------------------------------------------------------------------- accuracy
 
@@ -321,16 +260,7 @@ def test_expand_auto_rule():
 
 def test_gp_information_cost_solves_with_and_without_expansion():
     # The project's MX model: the GP mutual-information cost with the belief factors as p.
-    from infoctl.inference.gp import GaussianProcess
-    from infoctl.inference.information import InformationModel
-
-    rng = np.random.default_rng(0)
-    n = 12
-    X = rng.uniform(-1, 1, (n, 2))
-    Th = rng.uniform(0, 1, (3, 2))[rng.integers(0, 3, n)]
-    Y = np.c_[np.sin(X[:, 0]) * Th[:, 0], X[:, 1] * Th[:, 1]] + 0.05 * rng.standard_normal((n, 2))
-    gp = GaussianProcess(X, Th, Y, np.full((2, 4), 0.7), np.ones(2), np.full(2, 0.05))
-    im = InformationModel(gp)
+    im = small_information_model(seed=0, n=12)
     x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u", 2), ca.MX.sym("p", im.n_params)
     mi = im.mi_expr(x, p)
     ocp = OCP(x, u, x + 0.1 * u, -mi + 0.1 * ca.sumsqr(u), -mi, [0, 0], 8, -1, 1, -1, 1, p=p)
@@ -359,16 +289,7 @@ def test_bad_ipopt_option_fails_without_raising_or_caching():
 def _gp_info_ocp(batch: bool) -> OCP:
     """A small GP-MI problem (MX, p = belief factors + one dynamics gain) with nu = 2, nonlinear
     dynamics that read p, and optionally the trajectory-level cost row."""
-    from infoctl.inference.gp import GaussianProcess
-    from infoctl.inference.information import InformationModel
-
-    rng = np.random.default_rng(3)
-    n = 10
-    X = rng.uniform(-1, 1, (n, 2))
-    Th = rng.uniform(0, 1, (3, 2))[rng.integers(0, 3, n)]
-    Y = np.c_[np.sin(X[:, 0]) * Th[:, 0], X[:, 1] * Th[:, 1]] + 0.05 * rng.standard_normal((n, 2))
-    gp = GaussianProcess(X, Th, Y, np.full((2, 4), 0.7), np.ones(2), np.full(2, 0.05))
-    im = InformationModel(gp)
+    im = small_information_model(seed=3, n=10)
     npi = im.n_params
     x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u", 2), ca.MX.sym("p", npi + 1)
     f = ca.vertcat(x[0] + 0.1 * ca.sin(x[1]) * u[0], x[1] + 0.1 * p[npi] * u[1] * u[0] - 0.05 * x[0] ** 2)
@@ -417,3 +338,25 @@ def test_trajectory_cost_path_solves_like_the_expanded_per_stage_path():
     np.testing.assert_allclose(a.u, b.u, atol=1e-6)
     lm = solve_ipopt(batch, expand=False, hessian="limited-memory")
     assert lm.status == "converged" and lm.cost == pytest.approx(a.cost, rel=1e-6)
+
+
+# ---------------------------------------------------------------------------- argument errors
+_ocp = tiny()
+# fmt: off
+API = [
+    ("ipopt u_init (4, 1)", lambda: solve_ipopt(_ocp, np.zeros((4, 1))), ValueError, r"u_init: expected shape \(5, 1\), got \(4, 1\)"),
+    ("ipopt x_init (5, 2)", lambda: solve_ipopt(_ocp, x_init=np.zeros((5, 2))), ValueError, r"x_init: expected shape \(6, 2\), got \(5, 2\)"),
+    ("ipopt hessian", lambda: solve_ipopt(_ocp, hessian="bfgs"), ValueError, "hessian: expected one of"),
+]
+# fmt: on
+
+
+@pytest.mark.parametrize("name,fn,exc,message", API, ids=error_case_id)
+def test_api_errors_name_the_argument(name, fn, exc, message):
+    with pytest.raises(exc, match=message):
+        fn()
+
+
+def test_api_ipopt_nan_initial_guess_is_a_status():
+    sol = solve_ipopt(_ocp, np.full((5, 1), np.nan))
+    assert sol.status == "failed" and "u_init is not finite" in sol.message

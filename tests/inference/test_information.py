@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 from scipy.linalg import solve_triangular
 
 from infoctl.inference import reference
+from infoctl.inference.belief import update
 from infoctl.inference.gp import GaussianProcess
 from infoctl.inference.information import (
     cross_covariance,
@@ -443,3 +444,32 @@ def test_information_of_a_large_alpha_output_is_smooth_in_x():
                 mutual_information(gp, x + 1e-12 * rng.standard_normal(2), [mu], [[var]]) for _ in range(4)
             ]
             assert np.ptp(values) < 1e-8 * max(1.0, abs(values[0])), (mu, var, x, values)
+
+
+def test_api_moments_mi_and_update_shapes(gp, belief):
+    mu, S = belief
+    rng = np.random.default_rng(1)
+    xs, ys = rng.uniform(size=(4, 2)), rng.uniform(size=(4, 3))
+    cases = [
+        (lambda: moments(gp, np.zeros(3), mu, S), r"x: expected shape \(2,\), got \(3,\)"),
+        (lambda: moments(gp, np.zeros((1, 2)), mu, S), r"x: expected shape \(2,\), got \(1, 2\)"),
+        (lambda: moments(gp, np.zeros(2), np.zeros(3), S), r"mu: expected shape \(2,\), got \(3,\)"),
+        (lambda: moments(gp, np.zeros(2), mu, np.ones(2)), r"Sigma: expected shape \(2, 2\), got \(2,\)"),
+        (lambda: moments(gp, np.array([np.nan, 0.0]), mu, S), "x: must be finite"),
+        (lambda: mutual_information(gp, np.zeros(1), mu, S), r"x: expected shape \(2,\), got \(1,\)"),
+        (lambda: mutual_information(gp, np.zeros(2), [np.nan, 0.0], S), "mu, Sigma: must be finite"),
+        (lambda: mutual_information(gp, np.zeros(2), mu, -np.eye(2)), "Sigma: not positive definite"),
+        (lambda: update(gp, xs[:, :1], ys, mu, S), r"xs: expected shape \(T\+1, 2\), got \(4, 1\)"),
+        (lambda: update(gp, xs[0], ys[0], mu, S), r"xs: expected shape \(T\+1, 2\), got \(2,\)"),
+        (
+            lambda: update(gp, xs, ys.ravel(), mu, S),
+            r"ys: expected shape \(4, 3\) to match xs \(4, 2\), got \(12,\)",
+        ),
+        (lambda: update(gp, np.where(xs > 0.5, np.nan, xs), ys, mu, S), "xs: must be finite"),
+        (lambda: update(gp, xs, np.where(ys > 0.5, np.inf, ys), mu, S), "ys: contains NaN or Inf"),
+        (lambda: update(gp, xs, ys, mu, np.eye(3)), r"Sigma: expected shape \(2, 2\), got \(3, 3\)"),
+        (lambda: update(gp, xs, ys, mu, S, form="x"), "form: expected one of"),
+    ]
+    for fn, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            fn()

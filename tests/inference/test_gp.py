@@ -309,3 +309,65 @@ def test_predict_bad_input(gp):
         gp.predict(np.zeros(3), np.zeros(2))
     with pytest.raises(ValueError, match=r"x, theta: expected \(n, 2\) and \(n, 2\), got \(4, 2\), \(3, 2\)"):
         gp.predict(np.zeros((4, 2)), np.zeros((3, 2)))
+
+
+def test_api_training_data_and_files(tmp_path):
+    rng = np.random.default_rng(0)
+    X, Th, Y = rng.uniform(size=(10, 2)), rng.uniform(size=(10, 1)), rng.uniform(size=(10, 1))
+    Xi = X.copy()
+    Xi[2, 1] = np.inf
+    Tn = Th.copy()
+    Tn[4, 0] = np.nan
+    cases = [
+        (
+            lambda: GaussianProcess.fit(Xi, Th, Y),
+            ValueError,
+            r"X: contains NaN or Inf \(first at index \(2, 1\)\)",
+        ),
+        (
+            lambda: GaussianProcess.fit(X, Tn, Y),
+            ValueError,
+            r"Theta: contains NaN or Inf \(first at index \(4, 0\)\)",
+        ),
+        (lambda: GaussianProcess.fit("abc", Th, Y), TypeError, "X: expected a numeric array, got str"),
+        (
+            lambda: GaussianProcess.fit(X[:, :, None], Th, Y),
+            ValueError,
+            r"X: expected a 2-d array, got shape \(10, 2, 1\)",
+        ),
+        (
+            lambda: GaussianProcess.fit(X, Th[:9], Y),
+            ValueError,
+            r"need the same number of rows, got \(10, 2\), \(9, 1\), \(10, 1\)",
+        ),
+        (lambda: GaussianProcess.fit(X[:0], Th[:0], Y[:0]), ValueError, "X: no training data"),
+        (
+            lambda: GaussianProcess.fit(X, Th, Y, min_noise_ratio=0.0),
+            ValueError,
+            r"min_noise_ratio: expected a number in \(0, 1\), got 0.0",
+        ),
+        (
+            lambda: GaussianProcess.fit(X, Th, Y, min_noise_ratio="1e-3"),
+            TypeError,
+            "min_noise_ratio: expected a number, got str",
+        ),
+        (
+            lambda: GaussianProcess.fit(X, Th, Y, restarts=True),
+            ValueError,
+            "restarts: expected an integer >= 1, got True",
+        ),
+        (
+            lambda: GaussianProcess(
+                np.vstack([X, X]), np.vstack([Th, Th]), np.vstack([Y, Y]), [[1, 1, 1]], [1], [1e-12]
+            ),
+            ValueError,
+            r"K \+ noise_std\^2 I of output 0 is not positive definite \(noise_std 1e-12\)",
+        ),
+    ]
+    for fn, exc, msg in cases:
+        with pytest.raises(exc, match=msg):
+            fn()
+    # duplicated inputs with different observations: the noise term absorbs them (fit floors sigma)
+    gp = GaussianProcess.fit(np.vstack([X, X]), np.vstack([Th, Th]), np.vstack([Y, Y + 0.1]), restarts=1)
+    assert gp.N == 20 and gp.noise_std[0] >= 1e-3 * np.vstack([Y, Y + 0.1]).std() * (1 - 1e-9)
+    assert np.all(np.isfinite(gp.predict(X, Th)[0]))

@@ -3,123 +3,23 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
 
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from problems import (
+    double_integrator,
+    lqr_problem,
+    pendulum,
+    reach_running_cost,
+    riccati,
+    single_shooting,
+    tiny,
+)
+from support import error_case_id
 
 from infoctl.ocp import OCP, STATUSES
 from infoctl.solvers.ilqr import solve_ilqr
-from infoctl.solvers.lqr import backward_pass, boxqp
-
-# ------------------------------------------------------------------------------------ problems
-
-
-def lqr_problem(T: int = 20, bound: float | None = None, seed: int = 0):
-    """Linear dynamics, quadratic cost with a cross term; returns (ocp, A, B, Q, R, S, Qf)."""
-    rng = np.random.default_rng(seed)
-    nx, nu = 3, 2
-    A = np.eye(nx) + 0.1 * rng.standard_normal((nx, nx))
-    B = 0.3 * rng.standard_normal((nx, nu))
-    M = rng.standard_normal((nx + nu, nx + nu))
-    W = M @ M.T / (nx + nu) + 0.5 * np.eye(nx + nu)
-    Q, R, S = W[:nx, :nx], W[nx:, nx:], W[nx:, :nx]
-    Qf = 2.0 * np.eye(nx)
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    z = ca.vertcat(x, u)
-    ocp = OCP(
-        x,
-        u,
-        ca.DM(A) @ x + ca.DM(B) @ u,
-        0.5 * z.T @ ca.DM(W) @ z,
-        0.5 * x.T @ ca.DM(Qf) @ x,
-        x0=[1.0, -0.5, 0.3],
-        horizon=T,
-        u_min=None if bound is None else [-bound] * nu,
-        u_max=None if bound is None else [bound] * nu,
-    )
-    return ocp, A, B, Q, R, S, Qf
-
-
-def riccati(A, B, Q, R, S, Qf, x0, T):
-    """Finite-horizon discrete Riccati recursion for l = 1/2 x'Qx + 1/2 u'Ru + u'Sx: (xs, us, Ks)."""
-    P = Qf
-    Ks = np.zeros((T, B.shape[1], A.shape[0]))
-    for t in range(T - 1, -1, -1):
-        G = R + B.T @ P @ B
-        H = S + B.T @ P @ A
-        Ks[t] = -np.linalg.solve(G, H)
-        P = Q + A.T @ P @ A + H.T @ Ks[t]
-        P = 0.5 * (P + P.T)
-    xs = np.zeros((T + 1, A.shape[0]))
-    us = np.zeros((T, B.shape[1]))
-    xs[0] = x0
-    for t in range(T):
-        us[t] = Ks[t] @ xs[t]
-        xs[t + 1] = A @ xs[t] + B @ us[t]
-    return xs, us, Ks
-
-
-def double_integrator(T: int = 30, x_min=None, x_max=None, running=None, x0=(1.0, 0.0), umax=0.5):
-    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
-    f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u[0])
-    l = 0.5 * (x[0] ** 2 + 0.1 * x[1] ** 2 + 0.01 * u[0] ** 2) if running is None else running(x, u)
-    h = 5 * (x[0] ** 2 + x[1] ** 2)
-    return OCP(x, u, f, l, h, x0=list(x0), horizon=T, u_min=[-umax], u_max=[umax], x_min=x_min, x_max=x_max)
-
-
-def pendulum(T: int = 60, umax: float = 5.0):
-    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
-    f = ca.vertcat(x[0] + 0.05 * x[1], x[1] + 0.05 * (-9.81 * ca.sin(x[0]) + u))
-    return OCP(
-        x,
-        u,
-        f,
-        0.01 * u**2,
-        100 * ((x[0] - ca.pi) ** 2 + x[1] ** 2),
-        x0=[0, 0],
-        horizon=T,
-        u_min=[-umax],
-        u_max=[umax],
-    )
-
-
-def single_shooting(ocp: OCP, u0: np.ndarray, state_upper: float | None = None):
-    """Independent reference: scipy over the inputs of the condensed problem (exact gradients by
-    CasADi on the unrolled model), optionally with ``x_t[0] <= state_upper`` for t = 1..T."""
-    T, nu = ocp.horizon, ocp.nu
-    v = ca.SX.sym("v", T * nu)
-    x, J, xs = ca.DM(ocp.x0), 0, []
-    for t in range(T):
-        ut = v[t * nu : (t + 1) * nu]
-        J += ocp.l(x, ut, ocp.p_value)
-        x = ocp.f(x, ut, ocp.p_value)
-        xs.append(x[0])
-    J += ocp.h(x, ocp.p_value)
-    fJ = ca.Function("J", [v], [J, ca.gradient(J, v)])
-    pos = ca.vertcat(*xs)
-    fg = ca.Function("g", [v], [pos, ca.jacobian(pos, v)])
-
-    def fun(w):
-        c, g = fJ(w)
-        return float(c), np.asarray(g).reshape(-1)
-
-    bounds = [(ocp.u_min[i % nu], ocp.u_max[i % nu]) for i in range(T * nu)]
-    if state_upper is None:
-        opts = {"maxiter": 20000, "ftol": 1e-15, "gtol": 1e-11}
-        return minimize(fun, u0.reshape(-1), jac=True, method="L-BFGS-B", bounds=bounds, options=opts)
-    cons = {
-        "type": "ineq",
-        "fun": lambda w: state_upper - np.asarray(fg(w)[0]).reshape(-1),
-        "jac": lambda w: -np.asarray(fg(w)[1]),
-    }
-    opts = {"maxiter": 1000, "ftol": 1e-13}
-    return minimize(
-        fun, u0.reshape(-1), jac=True, method="SLSQP", bounds=bounds, constraints=[cons], options=opts
-    )
-
 
 # ------------------------------------------------------------------------------------ LQR
 
@@ -128,7 +28,7 @@ def single_shooting(ocp: OCP, u0: np.ndarray, state_upper: float | None = None):
 def test_lqr_matches_riccati_in_two_iterations(bound):
     T = 20
     ocp, A, B, Q, R, S, Qf = lqr_problem(T, bound)
-    xs, us, Ks = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
+    xs, us, Ks, _ = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
     sol = solve_ilqr(ocp, np.zeros((T, 2)), lambda_init=0.0)
     assert sol.status == "converged"
     assert sol.iterations <= 2
@@ -142,7 +42,7 @@ def test_lqr_matches_riccati_in_two_iterations(bound):
 def test_lqr_default_options_reach_riccati():
     T = 20
     ocp, A, B, Q, R, S, Qf = lqr_problem(T, seed=3)
-    xs, us, Ks = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
+    xs, us, Ks, _ = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
     sol = solve_ilqr(ocp, np.zeros((T, 2)))
     assert sol.status == "converged"
     # Regularised steps stop at tol_grad (a relative step of 1e-4), not at machine precision ...
@@ -150,94 +50,6 @@ def test_lqr_default_options_reach_riccati():
     assert sol.cost == pytest.approx(ocp.cost(xs, us), rel=1e-6)
     # ... but the gains of an LQR do not depend on the trajectory, and the final ones are unregularised.
     np.testing.assert_allclose(sol.K, Ks, atol=1e-10)
-
-
-def test_backward_pass_public_helper():
-    T = 15
-    ocp, A, B, Q, R, S, Qf = lqr_problem(T)
-    xs, us, Ks = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
-    d = ocp.derivatives(xs, us)
-    k, K, dV = backward_pass(d, us, ocp.u_min, ocp.u_max)
-    assert k.shape == (T, 2) and K.shape == (T, 2, 3) and dV.shape == (2,)
-    np.testing.assert_allclose(k, 0.0, atol=1e-10)  # at the optimum there is no step left
-    np.testing.assert_allclose(K, Ks, atol=1e-10)
-    # A concave input cost makes Quu indefinite: the pass reports failure instead of raising.
-    d.luu = -10.0 * d.luu
-    assert backward_pass(d, us, ocp.u_min, ocp.u_max) is None
-    assert backward_pass(d, us, ocp.u_min, ocp.u_max, reg=1e6) is not None
-
-
-def _random_derivatives(rng, T, nx, nu, curvature):
-    from infoctl.ocp import Derivatives
-
-    def sym(n, scale):
-        M = rng.standard_normal((T, n, n))
-        return scale * (M + M.transpose(0, 2, 1)) / 2
-
-    return Derivatives(
-        fx=np.eye(nx) + 0.2 * rng.standard_normal((T, nx, nx)),
-        fu=0.5 * rng.standard_normal((T, nx, nu)),
-        l=np.zeros(T),
-        lx=rng.standard_normal((T, nx)),
-        lu=rng.standard_normal((T, nu)),
-        lxx=sym(nx, 0.5) + 2.0 * np.eye(nx),
-        luu=sym(nu, 0.3) + curvature * np.eye(nu),
-        lux=0.3 * rng.standard_normal((T, nu, nx)),
-        h=0.0,
-        hx=rng.standard_normal(nx),
-        hxx=np.eye(nx),
-    )
-
-
-@pytest.mark.parametrize("nu", [1, 2])
-@pytest.mark.parametrize("seed", range(6))
-def test_compiled_backward_pass_equals_the_python_recursion(nu, seed):
-    """The compiled recursion (one CasADi Function) against the Python loop with its box-QP:
-    the same steps, gains and expected decrease, and the same failures, with and without bounds,
-    indefinite Quu (nu = 1: the box-QP's all-clamped case) and warm starts."""
-    rng = np.random.default_rng(seed)
-    T, nx = 25, 3
-    for curvature in (1.5, 0.2, -0.5):
-        d = _random_derivatives(rng, T, nx, nu, curvature)
-        us = rng.uniform(-1, 1, (T, nu))
-        for lo, hi in ((-np.inf, np.inf), (-1.2, 1.2), (-0.3, 0.8)):
-            u_min, u_max = np.full(nu, lo), np.full(nu, hi)
-            for reg in (0.0, 0.05, 2.0):
-                for warm in (None, rng.uniform(-2, 2, (T, nu))):
-                    ref = backward_pass(d, us, u_min, u_max, reg, warm, compiled=False)
-                    got = backward_pass(d, us, u_min, u_max, reg, warm)
-                    assert (ref is None) == (got is None)
-                    if ref is not None:
-                        for a, b in zip(got, ref, strict=True):
-                            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1, np.abs(b).max()))
-
-
-@pytest.mark.parametrize("nu", [1, 2])
-def test_state_regularization_is_the_proximal_term_on_the_states(nu):
-    """regularization="state": the plain recursion on lxx[1:] + lam I, hxx + lam I (x_0 is given),
-    compiled and in Python; at lam = 0 it is the unregularised pass."""
-    import dataclasses
-
-    rng = np.random.default_rng(7)
-    T, nx = 25, 3
-    for curvature in (1.5, -0.5):
-        d = _random_derivatives(rng, T, nx, nu, curvature)
-        us = rng.uniform(-1, 1, (T, nu))
-        for lo, hi in ((-np.inf, np.inf), (-0.3, 0.8)):
-            u_min, u_max = np.full(nu, lo), np.full(nu, hi)
-            for reg in (0.0, 0.05, 2.0, 50.0):
-                lxx = d.lxx.copy()
-                lxx[1:] += reg * np.eye(nx)
-                dp = dataclasses.replace(d, lxx=lxx, hxx=d.hxx + reg * np.eye(nx))
-                ref = backward_pass(dp, us, u_min, u_max, 0.0, compiled=False)
-                for compiled in (True, False):
-                    got = backward_pass(d, us, u_min, u_max, reg, compiled=compiled, regularization="state")
-                    assert (ref is None) == (got is None)
-                    if ref is not None:
-                        for a, b in zip(got, ref, strict=True):
-                            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * max(1, np.abs(b).max()))
-    with pytest.raises(ValueError, match="regularization"):
-        backward_pass(d, us, u_min, u_max, 1.0, regularization="states")
 
 
 def test_state_fallback_when_quu_cannot_be_made_positive_definite():
@@ -275,7 +87,7 @@ def test_state_fallback_when_quu_cannot_be_made_positive_definite():
 def test_state_regularization_solves_reach_the_same_optimum():
     T = 20
     ocp, A, B, Q, R, S, Qf = lqr_problem(T, seed=3)
-    xs, us, Ks = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
+    xs, us, Ks, _ = riccati(A, B, Q, R, S, Qf, ocp.x0, T)
     sol = solve_ilqr(ocp, np.zeros((T, 2)), regularization="state")
     assert sol.status == "converged", sol.message
     np.testing.assert_allclose(sol.u, us, atol=1e-3)
@@ -360,18 +172,13 @@ def test_max_iterations_returns_best_iterate():
 # ------------------------------------------------------------------------------------ state bounds
 
 
-def _reach(x, u):
-    # Wants the position at 2, beyond the bound pi/2, as the arm's cost pushes past its joint range.
-    return 0.5 * (x[0] - 2.0) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u[0] ** 2
-
-
 @pytest.mark.parametrize("schedule", [(300.0, 0.1), (1.0, 1.0)])
 def test_state_bounds_augmented_lagrangian(schedule):
     """With the default loose-early inner tolerances and with every inner solve tight."""
     al = {"al_tol_init": schedule[0], "al_tol_factor": schedule[1]}
     T = 30
     lo, hi = [-np.pi / 2, -np.inf], [np.pi / 2, np.inf]
-    kw = dict(T=T, running=_reach, x0=(-np.pi / 2, 0.0), umax=5.0)  # x0 sits on the lower bound
+    kw = dict(T=T, running=reach_running_cost, x0=(-np.pi / 2, 0.0), umax=5.0)  # x0 sits on the lower bound
     free = solve_ilqr(double_integrator(**kw), np.full((T, 1), 3.0))
     assert free.x[:, 0].max() > np.pi / 2 + 0.1, "the unconstrained optimum must leave the box"
     ocp = double_integrator(**kw, x_min=lo, x_max=hi)
@@ -395,7 +202,7 @@ def test_warm_start_carries_the_al_multipliers():
     when the bound moves)."""
     T = 30
     lo, hi = [-np.pi / 2, -np.inf], [np.pi / 2, np.inf]
-    kw = dict(T=T, running=_reach, x0=(-np.pi / 2, 0.0), umax=5.0)
+    kw = dict(T=T, running=reach_running_cost, x0=(-np.pi / 2, 0.0), umax=5.0)
     ocp = double_integrator(**kw, x_min=lo, x_max=hi)
     cold = solve_ilqr(ocp, np.full((T, 1), 3.0))
     mult = cold.info["al_multipliers"]
@@ -504,75 +311,28 @@ def test_parameters_are_used():
     assert a.x[-1, 0] == pytest.approx(1.0, abs=0.05) and b.x[-1, 0] == pytest.approx(-1.0, abs=0.05)
 
 
-# ------------------------------------------------------------------------------------ boxqp
-
-
-def enumerated_boxqp(H, g, lo, hi):
-    """Solve the convex box-QP by trying every active set: each dimension free, at lo, or at hi."""
-    n = len(g)
-    best, best_v = None, np.inf
-    for combo in itertools.product((0, 1, 2), repeat=n):
-        if any((c == 1 and np.isinf(lo[i])) or (c == 2 and np.isinf(hi[i])) for i, c in enumerate(combo)):
-            continue
-        x = np.zeros(n)
-        fixed = np.array([c != 0 for c in combo])
-        x[fixed] = [lo[i] if combo[i] == 1 else hi[i] for i in range(n) if fixed[i]]
-        fr = ~fixed
-        if fr.any():
-            x[fr] = np.linalg.solve(H[np.ix_(fr, fr)], -(g[fr] + H[np.ix_(fr, fixed)] @ x[fixed]))
-        if np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12):
-            v = 0.5 * x @ H @ x + g @ x
-            if v < best_v:
-                best, best_v = x, v
-    return best
-
-
-def test_boxqp_matches_enumeration_and_scipy():
-    rng = np.random.default_rng(7)
-    for _ in range(60):
-        n = int(rng.integers(1, 5))
-        M = rng.standard_normal((n, n))
-        H = M @ M.T + 0.05 * np.eye(n)
-        g = 3.0 * rng.standard_normal(n)
-        lo, hi = -rng.uniform(0.0, 1.0, n), rng.uniform(0.0, 1.0, n)
-        lo[rng.random(n) < 0.2] = -np.inf
-        x0 = rng.uniform(-2, 2, n)
-        res = boxqp(H, g, lo, hi, x0)
-        assert res.status >= 1
-        ref = enumerated_boxqp(H, g, lo, hi)
-        np.testing.assert_allclose(res.x, ref, atol=1e-7)
-        sp = minimize(
-            lambda x, H=H, g=g: 0.5 * x @ H @ x + g @ x,
-            np.zeros(n),
-            jac=lambda x, H=H, g=g: H @ x + g,
-            bounds=[(None if np.isinf(a) else a, b) for a, b in zip(lo, hi, strict=True)],
-            method="L-BFGS-B",
-            options={"ftol": 1e-15, "gtol": 1e-12},
-        )
-        np.testing.assert_allclose(res.x, sp.x, atol=1e-5)
-        assert np.all(res.x >= lo) and np.all(res.x <= hi)
-        # The factor returned is the free block's: it gives the feedback rows.
-        if res.chol is not None:
-            Hf = H[np.ix_(res.free, res.free)]
-            np.testing.assert_allclose(res.chol @ res.chol.T, Hf, atol=1e-10)
-
-
-def test_boxqp_reads_lower_triangle_and_reports_indefinite():
-    H = np.array([[2.0, 99.0], [0.5, 1.0]])  # upper triangle is garbage
-    g = np.array([-1.0, 1.0])
-    lo, hi = np.full(2, -1.0), np.full(2, 1.0)
-    sym = np.array([[2.0, 0.5], [0.5, 1.0]])
-    np.testing.assert_allclose(boxqp(H, g, lo, hi).x, boxqp(sym, g, lo, hi).x)
-    np.testing.assert_allclose(boxqp(H, g, lo, hi).x, enumerated_boxqp(sym, g, lo, hi), atol=1e-9)
-    res = boxqp(np.array([[1.0, 0.0], [0.0, -1.0]]), np.array([0.1, 0.1]), lo, hi)
-    assert res.status == -1
-    # All dimensions clamped needs no factorisation, so it succeeds even when H is indefinite.
-    res = boxqp(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, -1.0]), lo, hi, np.array([-1.0, 1.0]))
-    assert res.status == 6 and np.array_equal(res.x, [-1.0, 1.0])
-
-
 def test_conformance_problem():
     sol = solve_ilqr(double_integrator(), np.zeros((30, 1)))
     assert np.shape(sol.x) == (31, 2) and np.shape(sol.u) == (30, 1) and np.shape(sol.K) == (30, 1, 2)
     assert np.abs(sol.u).max() <= 0.5 + 1e-12
     assert sol.status in STATUSES
+
+
+# ------------------------------------------------------------------------------------ argument errors
+_ocp = tiny()
+# fmt: off
+API = [
+    ("ilqr u_init (4, 1)", lambda: solve_ilqr(_ocp, np.zeros((4, 1))), ValueError, r"u_init: expected shape \(5, 1\), got \(4, 1\)"),
+    ("ilqr u_init (5, 2)", lambda: solve_ilqr(_ocp, np.zeros((5, 2))), ValueError, r"u_init: expected shape \(5, 1\), got \(5, 2\)"),
+    ("ilqr u_init (5, 1, 1)", lambda: solve_ilqr(_ocp, np.zeros((5, 1, 1))), ValueError, r"u_init: expected shape \(5, 1\), got \(5, 1, 1\)"),
+    ("ilqr u_init NaN", lambda: solve_ilqr(_ocp, np.full((5, 1), np.nan)), ValueError, "u_init: contains NaN or Inf"),
+    ("ilqr unknown option", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), maxiter=3), TypeError, "solve_ilqr: unknown option 'maxiter'"),
+    pytest.param("ilqr u_init str", lambda: solve_ilqr(_ocp, "abc"), TypeError, "u_init"),
+]
+# fmt: on
+
+
+@pytest.mark.parametrize("name,fn,exc,message", API, ids=error_case_id)
+def test_api_errors_name_the_argument(name, fn, exc, message):
+    with pytest.raises(exc, match=message):
+        fn()

@@ -1,0 +1,89 @@
+"""Helpers shared by the test modules of the command line, the results, the recognition loop and the
+GP cache: the reduced arm scenario (grid 7 x 7, horizon 30), running the CLI in a subprocess or
+in-process, and the shipped scenario files as raw tables."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from infoctl import cli
+from infoctl.ocp import Solution
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM = ROOT / "models" / "arm.toml"
+MODELS = [p for p in (ROOT / "models" / "arm.toml", ROOT / "models" / "finger.toml") if p.exists()]
+EXISTS = "exists (use --force to overwrite)"
+
+SMALL = {
+    "grid = [15, 15]": "grid = [7, 7]",
+    "horizon = 100": "horizon = 30",
+    "dt = 0.01": "dt = 0.03",
+    "n_max = 10": "n_max = 3",
+    "restarts = 2": "restarts = 1",
+    "max_iter = 100": "max_iter = 40",
+}
+
+
+def small_text(**extra: str) -> str:
+    text = ARM.read_text()
+    for a, b in {**SMALL, **extra}.items():
+        assert a in text, a
+        text = text.replace(a, b)
+    return text
+
+
+def run(args, cache, cwd=None):
+    env = {"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)}
+    return subprocess.run(
+        [sys.executable, "-m", "infoctl.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+    )
+
+
+def main(args, capsys) -> tuple[int, str, str]:
+    """:func:`infoctl.cli.main` in-process: (exit code, stdout, stderr)."""
+    code = cli.main([str(a) for a in args])
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def listing(d: Path) -> list[str]:
+    return sorted(p.name for p in d.iterdir())
+
+
+def _raw(path: Path) -> dict:
+    return tomllib.loads(path.read_text())
+
+
+RAWS = [_raw(p) for p in MODELS]
+
+
+def nan_plan(*args, **kwargs) -> Solution:
+    """A stand-in for ``recognition.plan`` whose plan is not finite."""
+    sc = args[0]
+    T = sc.horizon
+    return Solution(
+        x=np.full((T + 1, 2), np.nan),
+        u=np.full((T, 1), np.nan),
+        K=np.zeros((T, 1, 2)),
+        cost=math.nan,
+        cost_history=[math.nan],
+        iterations=0,
+        status="failed",
+        solver="ilqr",
+        message="initial guess: rollout is not finite",
+    )
+
+
+def error_case_id(v):
+    """pytest ids of an error table (name, fn, exc, message): the name alone."""
+    return v if isinstance(v, str) and " " in v else ""
