@@ -17,7 +17,7 @@ from scipy.stats import binomtest
 
 from ...inference.database import decide_by_likelihood
 
-__all__ = ["episode_arrays", "load_episodes", "wilson", "summarise", "CHI2_95_2D", "subset_rates"]
+__all__ = ["margins", "episode_arrays", "load_episodes", "wilson", "summarise", "CHI2_95_2D", "subset_rates"]
 
 #: chi-square quantile, 2 degrees of freedom, 0.95: -2 log(0.05).
 CHI2_95_2D = float(-2.0 * np.log(0.05))
@@ -84,6 +84,19 @@ def _in_region(e: dict) -> bool:
 
 def _nearest(mu: np.ndarray, thetas: np.ndarray) -> int:
     return int(np.argmin(np.linalg.norm(thetas - mu, axis=1)))
+
+
+def margins(e: dict) -> tuple[float, float]:
+    """Signed decision margins of an episode: the mean rule's distance of the final mean from the
+    boundary of the true object's cell (half the difference of the distances to the nearest other
+    object and to the true one; < 0: wrong), and the likelihood rule's log-likelihood of the true
+    object over the best other one (nats; NaN without ``e["ell"]``)."""
+    true = e["names"].index(e["object"])
+    d = np.linalg.norm(e["thetas"] - e["means"][-1], axis=1)
+    m_mean = 0.5 * (np.delete(d, true).min() - d[true])
+    if "ell" not in e:
+        return float(m_mean), float("nan")
+    return float(m_mean), float(e["ell"][true] - np.delete(e["ell"], true).max())
 
 
 def subset_rates(eps: list[dict], sizes: tuple[int, ...], rule: str = "mean") -> dict:
@@ -159,6 +172,8 @@ def summarise(d: Path, sc=None) -> dict:
                 "planned_gain_max": float(pg.max()) if pg.size else 0.0,
                 "executed_gain_median": float(np.median(xg)) if xg.size else 0.0,
                 "executed_gain_max": float(xg.max()) if xg.size else 0.0,
+                "mean_rule_margin": [round(margins(e)[0], 4) for e in es],
+                "likelihood_rule_margin_nats": [round(margins(e)[1], 1) for e in es],
                 "final_std": float(np.mean([np.sqrt(np.diag(e["covs"][-1])).mean() for e in es])),
                 "seeds": sorted(int(e["seed"]) for e in es),
                 "wrong_seeds": sorted(int(e["seed"]) for e in es if not bool(e["correct"])),
@@ -238,6 +253,11 @@ def summarise(d: Path, sc=None) -> dict:
                 f"McNemar ({t['rule']}) {t['object']}: {t['a']} vs {t['b']}: {t['pairs']} pairs, "
                 f"{t['a_only']} only {t['a']}, {t['b_only']} only {t['b']}, p = {t['p']:.3g}"
             )
+    for r in rows:
+        lines.append(
+            f"margins {r['object']} {r['controller']}: mean rule (theta units) {r['mean_rule_margin']}, "
+            f"likelihood rule (nats) {r['likelihood_rule_margin_nats']}"
+        )
     for rule, ss in (("mean rule", subsets), ("likelihood rule", subsets_lik)):
         for lab, dd in ss.items():
             lines.append(
