@@ -11,7 +11,8 @@ One ``<object>_<controller>_<seed>.npz`` per episode (skipped when it exists, so
 resumed), with the beliefs ``means`` (n+1, 2) and ``covs`` (n+1, 2, 2), the executed ``xs``
 (n, T+1, 4), ``ys`` (n, T+1, 3), ``us`` (n, T, 2), the planned and executed gains per update,
 the energies and the outcome; ``--summary`` prints the per-object and per-controller rates with
-Wilson 95 % intervals, the calibration and the gains (:mod:`infoctl.scenarios.finger.study`).
+Wilson 95 % intervals, the calibration and the gains (:mod:`infoctl.scenarios.finger.study`),
+and with ``--plot FILE`` the confusion matrices.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-gain", type=float, default=None, help="override [controllers] max_gain")
     ap.add_argument("--summary", type=Path, help="summarise a directory of episodes instead")
     ap.add_argument("--json", type=Path, help="with --summary: write the summary as JSON")
+    ap.add_argument("--plot", type=Path, help="with --summary: write the confusion matrices (PNG)")
     a = ap.parse_args(argv)
 
     from infoctl.blas import limit_threads
@@ -56,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
         print(out["text"])
         if a.json:
             a.json.write_text(json.dumps({k: v for k, v in out.items() if k != "text"}, indent=1))
+        if a.plot:
+            from infoctl.scenarios.finger.figures import confusion_figure
+
+            confusion_figure(out["confusion"], out["names"], a.plot)
         return 0
     if a.scenario is None or a.out is None:
         ap.error("scenario and --out are required (or --summary DIR)")

@@ -15,7 +15,7 @@ from ...results import to_jsonable, write_json
 from ...scenarios.base import Scenario
 from .plant import KNUCKLE_HEIGHT, TIP_RADIUS, Z_TOP, plan_motion, tip_positions
 
-__all__ = ["finger_figures"]
+__all__ = ["finger_figures", "confusion_figure"]
 
 
 def _fig7(rec, sc: Scenario, path: Path):
@@ -220,3 +220,34 @@ def finger_figures(
     write_json(to_jsonable(summary), out / "finger_figures.json")
     files.append(str(out / "finger_figures.json"))
     return files
+
+
+def confusion_figure(
+    confusion: dict[str, list[list[int]]], names: list[str], path, pdf: bool = False
+) -> list[Path]:
+    """One confusion matrix per controller label (rows: the true object, columns: the recognised
+    one; counts of episodes), side by side; ``confusion`` as :func:`~infoctl.scenarios.finger.study.summarise`
+    returns it."""
+    import matplotlib.pyplot as plt
+
+    labels = list(confusion)
+    n = len(labels)
+    fig, axes = plt.subplots(
+        1, n, figsize=(0.55 * len(names) * n + 1.5, 0.5 * len(names) + 1.8), squeeze=False
+    )
+    for ax, lab in zip(axes[0], labels, strict=True):
+        C = np.asarray(confusion[lab])
+        ax.imshow(C, cmap="Blues", vmin=0, vmax=max(1, C.sum(1).max()))
+        for i in range(C.shape[0]):
+            for j in range(C.shape[1]):
+                if C[i, j]:
+                    ax.text(
+                        j, i, str(C[i, j]), ha="center", va="center", fontsize=7, color="k" if i != j else "w"
+                    )
+        ax.set_xticks(range(len(names)), names, rotation=90, fontsize=7)
+        ax.set_yticks(range(len(names)), names if ax is axes[0][0] else [], fontsize=7)
+        ax.set_title(lab, fontsize=8)
+        ax.set_xlabel("recognised", fontsize=8)
+    axes[0][0].set_ylabel("true object", fontsize=8)
+    fig.tight_layout()
+    return plots.save(fig, path, pdf)
