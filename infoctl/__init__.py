@@ -5,7 +5,9 @@ theta and the touch's observations (GP observation model) while spending little 
 them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
+from .gain_bound import bounded_policy
 from .inference.belief import GaussianBelief, update
+from .inference.database import decide_by_likelihood
 from .inference.gp import GaussianProcess
 from .inference.information import (
     InformationModel,
@@ -27,6 +29,8 @@ __all__ = [
     "trajectory_moments",
     "GaussianBelief",
     "update",
+    "decide_by_likelihood",
+    "bounded_policy",
     "OCP",
     "Solution",
     "solve_ilqr",
