@@ -39,8 +39,8 @@ from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, sele
 __all__ = ["KEYS", "SHIPPED", "build", "main", "mirror_training_set", "separation"]
 
 #: Every shipped artefact: its object set and build settings (``--all`` rebuilds each from seed 0).
-#: finger10 uses fewer trajectories per object and 60 GP samples per object (N = 600), chosen to fit
-#: the build (about 10 minutes on 2 cores) and the GP fit on this machine.
+#: finger10 uses fewer trajectories and less excitation per object and 60 GP samples per object
+#: (N = 600), chosen to keep the build and the GP fit short (the build took about 4 min of CPU).
 SHIPPED: dict[str, dict] = {
     "models/finger_data.npz": {
         "objects": "finger",
