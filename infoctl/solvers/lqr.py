@@ -22,6 +22,8 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
+from infoctl.function_cache import compiled
+from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import Derivatives
 
 __all__ = [
@@ -160,26 +162,177 @@ def boxqp(
     return BoxQPResult(x, status, free, chol, it)
 
 
-_BACKWARD_FNS: dict[tuple[int, int, int], ca.Function] = {}
+#: Iterations of the compiled box-QP (:func:`boxqp_expr`): Tassa's projected Newton changes the
+#: clamped set at most once per iteration, and a reached cap is his status 1 (a success).
+COMPILED_BOXQP_ITERATIONS = 12
+#: Armijo backtracking steps of the compiled box-QP (step 0.6^j, j < this; fewer is status 2).
+COMPILED_BOXQP_LINE_SEARCH = 30
 
 
-def backward_function(nx: int, nu: int, T: int) -> ca.Function:
-    """The common case of :func:`backward_pass` as one compiled CasADi Function (cached per shape).
+def _chol_expr(A, n: int):
+    """Lower Cholesky factor of the symmetric (n, n) SX ``A`` read from its lower triangle, as
+    nested lists, and the number of pivots <= 0 (LAPACK's positive-definiteness test)."""
+    L = [[None] * n for _ in range(n)]
+    bad = 0
+    for j in range(n):
+        dj = A[j, j]
+        for m in range(j):
+            dj = dj - L[j][m] ** 2
+        bad = bad + (dj <= 0)
+        L[j][j] = ca.sqrt(dj)
+        for i in range(j + 1, n):
+            sij = A[i, j]
+            for m in range(j):
+                sij = sij - L[i][m] * L[j][m]
+            L[i][j] = sij / L[j][j]
+    return L, bad
+
+
+def _chol_solve_expr(L, B, n: int):
+    """``A^{-1} B`` for ``A = L L^T`` (``L`` from :func:`_chol_expr`), B (n, m) SX."""
+    y = [None] * n
+    for i in range(n):
+        r = B[i, :]
+        for m in range(i):
+            r = r - L[i][m] * y[m]
+        y[i] = r / L[i][i]
+    z = [None] * n
+    for i in reversed(range(n)):
+        r = y[i]
+        for m in range(i + 1, n):
+            r = r - L[m][i] * z[m]
+        z[i] = r / L[i][i]
+    return ca.vertcat(*z)
+
+
+def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_dec, armijo) -> ca.Function:
+    """One projected-Newton iteration of :func:`boxqp` as an SX Function.
+
+    ``it(S, H, g, lower, upper) -> S`` on the state ``S = [x (n); value; old_value; status; done;
+    free (n); later]`` (``later``: not the first iteration), with every stopping test of
+    :func:`boxqp` in its order. ``H`` is read from its lower triangle.
+    """
+    SX = ca.SX
+    S, Hr = SX.sym("S", 2 * n + 5), SX.sym("H", n, n)
+    g, lower, upper = SX.sym("g", n), SX.sym("lower", n), SX.sym("upper", n)
+    H = ca.blockcat([[Hr[max(i, j), min(i, j)] for j in range(n)] for i in range(n)])
+    x, value, old_value, free, later = S[:n], S[n], S[n + 1], S[n + 4 : 2 * n + 4], S[2 * n + 4]
+
+    def val(z):
+        return ca.dot(z, g) + 0.5 * ca.dot(z, ca.mtimes(H, z))
+
+    def clamp(z):
+        return ca.fmin(ca.fmax(z, lower), upper)
+
+    small_gain = ca.logic_and(later, (old_value - value) < min_rel_improve * ca.fabs(old_value))
+    grad = g + ca.mtimes(H, x)
+    clamped = ca.logic_or(ca.logic_and(x == lower, grad > 0), ca.logic_and(x == upper, grad < 0))
+    free_new = 1 - clamped
+    all_clamped = 1
+    for i in range(n):
+        all_clamped = ca.logic_and(all_clamped, clamped[i])
+    # the free block, completed by the identity on the clamped rows: the same pivots
+    Lf, bad = _chol_expr(H * ca.mtimes(free_new, free_new.T) + ca.diag(clamped), n)
+    grad_clamped = g + ca.mtimes(H, x * clamped)
+    search = (-_chol_solve_expr(Lf, grad_clamped * free_new, n) - x) * free_new
+    sdotg = ca.dot(search, grad)
+    # Armijo backtracking: the first step 0.6^j (j < line_search) that passes
+    step_ok, x_acc, v_acc = SX(0.0), x, value
+    for j in reversed(range(line_search)):
+        st = step_dec**j
+        xc = clamp(x + st * search)
+        vc = val(xc)
+        ok = (vc - value) / (st * sdotg) >= armijo
+        x_acc, v_acc = ca.if_else(ok, xc, x_acc), ca.if_else(ok, vc, v_acc)
+        step_ok = ca.logic_or(step_ok, ok)
+    code, stopped = SX(0.0), SX(0.0)
+    for cond, c in (
+        (small_gain, 4),
+        (all_clamped, 6),
+        (bad > 0, -1),
+        (ca.norm_2(grad * free_new) < min_grad, 5),
+        (ca.logic_not(sdotg < 0), 0),
+        (ca.logic_not(step_ok), 2),
+    ):
+        code = ca.if_else(ca.logic_and(ca.logic_not(stopped), cond), c, code)
+        stopped = ca.logic_or(stopped, cond)
+    out = ca.vertcat(
+        ca.if_else(stopped, x, x_acc),
+        ca.if_else(stopped, value, v_acc),
+        value,
+        ca.if_else(stopped, code, S[n + 2]),
+        stopped,
+        ca.if_else(small_gain, free, free_new),  # the relative-gain stop keeps the last free set
+        1,
+    )
+    return ca.Function("boxqp_iteration", [S, Hr, g, lower, upper], [out])
+
+
+def boxqp_function(
+    n: int,
+    *,
+    max_iter: int = COMPILED_BOXQP_ITERATIONS,
+    line_search: int = COMPILED_BOXQP_LINE_SEARCH,
+    min_grad: float = 1e-8,
+    min_rel_improve: float = 1e-8,
+    step_dec: float = 0.6,
+    armijo: float = 0.1,
+) -> ca.Function:
+    """:func:`boxqp` as a CasADi Function: ``qp(H, g, lower, upper, x0) -> (x, status, free)``.
+
+    The same projected-Newton iteration with the same stopping and active-set rules; the
+    iterations after the one that stops are skipped (short-circuit ``if_else``: a branch in the
+    generated C code). ``max_iter`` iterations are done at most (then status 1, a success, as in
+    :func:`boxqp`) and ``line_search`` backtracking steps (a failed search is status 2).
+    ``free`` is 0/1 (n,): the free set of the last active-set test.
+    """
+    it = _boxqp_iteration(n, line_search, min_grad, min_rel_improve, step_dec, armijo)
+    MX = ca.MX
+    H, g, lo, hi, x0 = (
+        MX.sym("H", n, n),
+        MX.sym("g", n),
+        MX.sym("lower", n),
+        MX.sym("upper", n),
+        MX.sym("x0", n),
+    )
+    Hs = ca.tril(H) + ca.tril(H, False).T  # the lower triangle, as boxqp reads it
+    x = ca.fmin(ca.fmax(x0, lo), hi)
+    value = ca.dot(x, g) + 0.5 * ca.dot(x, ca.mtimes(Hs, x))
+    # (the iteration reads the lower triangle of Hs, which is H's)
+    S = ca.vertcat(x, value, 0.0, 1.0, 0.0, MX.ones(n), 0.0)
+    Sa, Ha, ga, la, ha = (
+        MX.sym("S", 2 * n + 5),
+        MX.sym("H", n, n),
+        MX.sym("g", n),
+        MX.sym("l", n),
+        MX.sym("u", n),
+    )
+    keep = ca.Function("boxqp_done", [Sa, Ha, ga, la, ha], [Sa])
+    cond = ca.Function.if_else("boxqp_branch", keep, it)
+    step = ca.Function("boxqp_step", [Sa, Ha, ga, la, ha], cond.call([Sa[n + 3], Sa, Ha, ga, la, ha]))
+    for _ in range(max_iter):
+        S = step(S, Hs, g, lo, hi)
+    return ca.Function("boxqp", [H, g, lo, hi, x0], [S[:n], S[n + 2], S[n + 4 : 2 * n + 4]])
+
+
+_BACKWARD_FNS: dict[tuple, ca.Function] = {}
+
+
+def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
+    """:func:`backward_pass` as one CasADi Function over the horizon (cached per shape).
 
     ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
     the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
     lx, lu, lxx, luu, lux, u, k_warm) with ``C`` the repeated (reg, use k_warm, u_min, u_max).
     ``V`` (nV = nx + nx^2 + 3 + nu) holds Vx, vec(Vxx), dV, a failure count and the k of the
-    stage just done (the box-QP's warm start without k_warm). Failures are the stages that need
-    :func:`boxqp` beyond what is done here: with nu > 1 every stage where ``Quu + reg I`` is not
-    positive definite (LAPACK's Cholesky test, pivots > 0) or the Newton step leaves the box.
-    With nu = 1 the box-QP is done here exactly: a positive curvature gives the clipped Newton
-    step (no feedback where it clips), a curvature <= 0 succeeds only when the clamped warm start
-    sits at a bound with the gradient pushing outward (Tassa's "all clamped"), else it fails.
-    With a count of 0 the result is that of :func:`backward_pass` (the same operations in
-    compiled form); otherwise the caller runs the Python recursion.
+    stage just done (the box-QP's warm start without k_warm). At each stage: the Newton step of
+    ``Quu + reg I`` when it is positive definite (LAPACK's test, pivots > 0) and strictly inside
+    the box; else (``bounded``) the box-QP :func:`boxqp_expr` from the clamped warm start, with
+    feedback on its free inputs only; a stage fails when neither succeeds. With nu = 1 and a
+    positive curvature the box-QP's answer is the clipped Newton step, computed directly.
+    ``bounded=False`` builds the pass without the box-QP (every stage's step is Newton's).
     """
-    key = (nx, nu, T)
+    key = (nx, nu, T, bool(bounded))
     fn = _BACKWARD_FNS.get(key)
     if fn is not None:
         return fn
@@ -209,56 +362,55 @@ def backward_function(nx: int, nu: int, T: int) -> ca.Function:
     Quu = luu + ca.mtimes(ca.mtimes(fu.T, Vxx), fu)
     QuuF = Quu + reg * SX.eye(nu)
     rhs = ca.horzcat(Qu, Qux)
-    if nu == 1:
+    Lq, notpd = _chol_expr(QuuF, nu)
+    pd = notpd == 0
+    sol = -_chol_solve_expr(Lq, rhs, nu)
+    kn, Kn = sol[:, 0], sol[:, 1:]
+    inside = 1
+    for i in range(nu):
+        inside = ca.logic_and(inside, ca.logic_and(u[i] + kn[i] > lo[i], u[i] + kn[i] < hi[i]))
+    xw = ca.if_else(use_warm, kw, k_prev)
+    if not bounded:
+        kt, Kt, fail = kn, Kn, ca.logic_not(pd)
+    elif nu == 1:
+        # One input: with a positive curvature the box-QP's answer is the clipped Newton step
+        # (no feedback where it clips); with curvature <= 0 it is boxqp's first iteration from
+        # the clamped warm start, a success only when that is "all clamped".
+        kc = ca.fmin(ca.fmax(kn, lo - u), hi - u)
         q = QuuF[0, 0]
-        pd = q > 0
-        sol = -rhs / q
-        kt = sol[:, 0]
-        unew = u + kt
-        inside = ca.logic_and(unew > lo, unew < hi)
-        kt = ca.if_else(inside, kt, ca.fmin(ca.fmax(kt, lo - u), hi - u))
-        # curvature <= 0: boxqp's first iteration from the clamped warm start
-        xw = ca.fmin(ca.fmax(ca.if_else(use_warm, kw, k_prev), lo - u), hi - u)
-        gw = Qu + q * xw
-        clamped = ca.logic_or(ca.logic_and(xw == lo - u, gw > 0), ca.logic_and(xw == hi - u, gw < 0))
+        xq = ca.fmin(ca.fmax(xw, lo - u), hi - u)
+        gw = Qu + q * xq
+        clamped = ca.logic_or(ca.logic_and(xq == lo - u, gw > 0), ca.logic_and(xq == hi - u, gw < 0))
+        kt = ca.if_else(pd, ca.if_else(inside, kn, kc), xq)
+        Kt = ca.if_else(ca.logic_and(pd, inside), Kn, SX.zeros(1, nx))
         fail = ca.logic_and(ca.logic_not(pd), ca.logic_not(clamped))
-        kt = ca.if_else(pd, kt, xw)
-        Kt = ca.if_else(ca.logic_and(pd, inside), sol[:, 1:], SX.zeros(1, nx))
-    else:
-        # Cholesky QuuF = L L^T (pivots > 0 is LAPACK's test), then the two triangular solves.
-        L = [[None] * nu for _ in range(nu)]
-        fail = 0
-        for j in range(nu):
-            dj = QuuF[j, j]
-            for m in range(j):
-                dj = dj - L[j][m] ** 2
-            fail = fail + (dj <= 0)
-            L[j][j] = ca.sqrt(dj)
-            for i in range(j + 1, nu):
-                sij = QuuF[i, j]
-                for m in range(j):
-                    sij = sij - L[i][m] * L[j][m]
-                L[i][j] = sij / L[j][j]
-        y = [None] * nu
-        for i in range(nu):
-            r = rhs[i, :]
-            for m in range(i):
-                r = r - L[i][m] * y[m]
-            y[i] = r / L[i][i]
-        z = [None] * nu
-        for i in reversed(range(nu)):
-            r = y[i]
-            for m in range(i + 1, nu):
-                r = r - L[m][i] * z[m]
-            z[i] = r / L[i][i]
-        sol = -ca.vertcat(*z)
-        kt = sol[:, 0]
-        unew = u + kt
-        outside = 0
-        for i in range(nu):
-            outside = outside + ca.logic_not(ca.logic_and(unew[i] > lo[i], unew[i] < hi[i]))
-        fail = fail + outside
-        Kt = sol[:, 1:]
+    if bounded and nu > 1:
+        # The Newton step when it is inside the box, else the box-QP: a branch per stage
+        # (short-circuit), so that the box-QP runs only where a bound is active.
+        newton = ca.logic_and(pd, inside)
+        P = ca.vertcat(ca.vec(QuuF), Qu, ca.vec(Qux), lo - u, hi - u, xw, kn, ca.vec(Kn))
+        pre = ca.Function("ilqr_backward_q", [V, D, C], [newton, P])
+        MX = ca.MX
+        Pm = MX.sym("P", P.numel())
+        o = 0
+        cut = []
+        for n in (nu * nu, nu, nu * nx, nu, nu, nu, nu, nu * nx):
+            cut.append(Pm[o : o + n])
+            o += n
+        Hq, gq, Quxq, loq, hiq, xwq, knq, Knq = cut
+        Hq, Quxq = ca.reshape(Hq, nu, nu), ca.reshape(Quxq, nu, nx)
+        newton_fn = ca.Function("ilqr_newton", [Pm], [knq, Knq, 0])
+        xq, status, free = boxqp_function(nu)(Hq, gq, loq, hiq, xwq)
+        # feedback on the free subspace (rows of clamped inputs 0; none when all are clamped)
+        Fs, Hs, Qs = SX.sym("free", nu), SX.sym("H", nu, nu), SX.sym("Qux", nu, nx)
+        Hsym = ca.tril(Hs) + ca.tril(Hs, False).T
+        Lf, _ = _chol_expr(Hsym * ca.mtimes(Fs, Fs.T) + ca.diag(1 - Fs), nu)
+        Kf = -_chol_solve_expr(Lf, Qs * ca.repmat(Fs, 1, nx), nu)
+        gains = ca.Function("boxqp_gains", [Fs, Hs, Qs], [ca.vec(Kf)])
+        qp_fn = ca.Function("ilqr_boxqp", [Pm], [xq, gains(free, Hq, Quxq), status < 1])
+        branch = ca.Function.if_else("ilqr_branch", newton_fn, qp_fn)
+        kt_s, Kt_s, fail_s = SX.sym("k", nu), SX.sym("K", nu * nx), SX.sym("fail")
+        kt, Kt, fail = kt_s, ca.reshape(Kt_s, nu, nx), fail_s
     Quuk = ca.mtimes(Quu, kt)
     dV0n = dV0 + ca.dot(kt, Qu)
     dV1n = dV1 + 0.5 * ca.dot(kt, Quuk)
@@ -266,10 +418,22 @@ def backward_function(nx: int, nu: int, T: int) -> ca.Function:
     Vxxn = Qxx + ca.mtimes(Kt.T, ca.mtimes(Quu, Kt) + Qux) + ca.mtimes(Qux.T, Kt)
     Vxxn = 0.5 * (Vxxn + Vxxn.T)
     Vn = ca.vertcat(Vxn, ca.vec(Vxxn), dV0n, dV1n, bad + fail, kt)
-    step = ca.Function("ilqr_backward_step", [V, D, C], [Vn, kt, ca.vec(Kt)])
-    fn = step.mapaccum("ilqr_backward", T)
+    if bounded and nu > 1:
+        post = ca.Function("ilqr_backward_v", [V, D, C, kt_s, Kt_s, fail_s], [Vn, kt, ca.vec(Kt)])
+        Vm, Dm, Cm = ca.MX.sym("V", nV), ca.MX.sym("D", D.numel()), ca.MX.sym("C", C.numel())
+        newton_m, P_m = pre(Vm, Dm, Cm)
+        k_m, K_m, f_m = branch(newton_m, P_m)
+        step = ca.Function("ilqr_backward_step", [Vm, Dm, Cm], post(Vm, Dm, Cm, k_m, K_m, f_m))
+    else:
+        step = ca.Function("ilqr_backward_step", [V, D, C], [Vn, kt, ca.vec(Kt)])
+    # The stage is compiled to C once per (nx, nu, bounded) (any T): the loop over the stages
+    # is CasADi's mapaccum calling it.
+    fn = compiled(step).mapaccum("ilqr_backward", T)
     _BACKWARD_FNS[key] = fn
     return fn
+
+
+_BACKWARD_CALLS: dict[tuple, NumpyCall] = {}
 
 
 def _backward_fast(
@@ -280,29 +444,35 @@ def _backward_fast(
     reg: float,
     k_warm: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """:func:`backward_pass` by :func:`backward_function`; None when a stage needs the box-QP
-    (or anything is not finite), for the caller to run the Python recursion."""
+    """:func:`backward_pass` by :func:`backward_function`; None when the pass fails (a stage
+    fails, or anything is not finite)."""
     T, nu = us.shape
     nx = d.hx.shape[0]
-    fn = backward_function(nx, nu, T)
+    bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
+    key = (nx, nu, T, bounded)
+    call = _BACKWARD_CALLS.get(key)
+    if call is None:
+        call = _BACKWARD_CALLS[key] = NumpyCall(backward_function(nx, nu, T, bounded))
 
-    def cols(a):  # (T, r, c) -> (r c, T), column-major blocks, last stage first
-        return a[::-1].transpose(0, 2, 1).reshape(T, -1).T
+    def rows(a):  # (T, r, c) -> (T, r c): column-major blocks, last stage first
+        return a[::-1].transpose(0, 2, 1).reshape(T, -1)
 
+    # numpy (T, nd) C-order is the CasADi (nd, T) input, column t = stage T-1-t
     D = np.concatenate(
         [
-            cols(d.fx), cols(d.fu), d.lx[::-1].T, d.lu[::-1].T, cols(d.lxx), cols(d.luu), cols(d.lux),
-            us[::-1].T, np.zeros((nu, T)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1].T,
-        ]
+            rows(d.fx), rows(d.fu), d.lx[::-1], d.lu[::-1], rows(d.lxx), rows(d.luu), rows(d.lux),
+            us[::-1], np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1],
+        ],
+        axis=1,
     )  # fmt: skip
-    C = np.repeat(np.concatenate([[reg, k_warm is not None], u_min, u_max])[:, None], T, axis=1)
+    C = np.broadcast_to(np.concatenate([[reg, k_warm is not None], u_min, u_max]), (T, 2 + 2 * nu))
     V0 = np.concatenate([d.hx, np.asarray(d.hxx, dtype=float).ravel("F"), np.zeros(3 + nu)])
-    Vs, ks, Ks = fn(V0, D, C)
-    Vlast = np.asarray(Vs[:, -1]).reshape(-1)
+    Vs, ks, Ks = call(V0, D, C)
+    Vlast = Vs.reshape(T, -1)[-1]
     if Vlast[nx + nx * nx + 2] != 0.0:
         return None
-    k = np.asarray(ks).T[::-1].copy()
-    K = np.asarray(Ks).T.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
+    k = ks.reshape(T, nu)[::-1].copy()
+    K = Ks.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
     dV = Vlast[nx + nx * nx : nx + nx * nx + 2].copy()
     if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
         return None
@@ -366,10 +536,7 @@ def backward_pass(
     if compiled:
         with np.errstate(all="ignore"):
             res = _backward_fast(d, us, u_min, u_max, reg, k_warm)
-        # With nu = 1 the compiled pass is the whole algorithm (box-QP included): its failure is
-        # the Python recursion's failure too, so that is not run again.
-        if res is not None or nu == 1:
-            return res
+        return res
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
     k = np.zeros((T, nu))
     K = np.zeros((T, nu, nx))
