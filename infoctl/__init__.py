@@ -31,6 +31,7 @@ __all__ = [
     "Solution",
     "solve_ilqr",
     "solve_ipopt",
+    "solve_fatrop",
     "load_scenario",
     "run_episode",
 ]
@@ -47,6 +48,10 @@ def __getattr__(name):
         from .solvers.shooting import solve_ipopt
 
         return solve_ipopt
+    if name == "solve_fatrop":
+        from .solvers.shooting import solve_fatrop
+
+        return solve_fatrop
     if name == "load_scenario":
         from .scenarios.base import load
 

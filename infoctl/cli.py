@@ -31,7 +31,7 @@ EXAMPLES = """examples:
 #: The names ``--solver`` and ``--controller`` take: those of :mod:`infoctl.recognition`
 #: (``SOLVERS``, ``CONTROLLERS``; a test checks that they agree), spelled out here so that the
 #: parser does not import the solvers.
-SOLVER_NAMES = ("ilqr", "ipopt")
+SOLVER_NAMES = ("ilqr", "ipopt", "fatrop")
 CONTROLLER_NAMES = ("info", "pd-high", "pd-low", "open-loop")
 
 
@@ -167,13 +167,19 @@ def cmd_compare(a) -> int:
     sc = _load(a.scenario)
     rows = {}
     sols = {}
-    for solver in ("ilqr", "ipopt"):
+    names = SOLVER_NAMES
+    for solver in names:
         ocp, sol = _solve(sc, solver, a.r)
         rows[solver] = _plan_json(sc, sol, ocp, sc.problem)
         sols[solver] = sol
-    ci, cp = rows["ilqr"]["cost"], rows["ipopt"]["cost"]
-    rel = abs(ci - cp) / max(abs(ci), abs(cp), 1e-12)
-    du = float(np.abs(sols["ilqr"].u - sols["ipopt"].u).max())
+    # each solver against iLQR: relative cost difference and max |u - u_ilqr|
+    rel = {}
+    du = {}
+    ci = rows["ilqr"]["cost"]
+    for solver in names[1:]:
+        cp = rows[solver]["cost"]
+        rel[solver] = abs(ci - cp) / max(abs(ci), abs(cp), 1e-12)
+        du[solver] = float(np.abs(sols["ilqr"].u - sols[solver].u).max())
     cols = [
         "status",
         "cost",
@@ -184,20 +190,21 @@ def cmd_compare(a) -> int:
         "constraint_violation",
         "max_abs_gain",
     ]
-    lines = [f"{'':<22}{'ilqr':>16}{'ipopt':>16}"]
+    lines = [f"{'':<22}" + "".join(f"{n:>16}" for n in names)]
     for c in cols:
-        vi, vp = rows["ilqr"][c], rows["ipopt"][c]
-        fmt = (lambda v: f"{v:>16}") if isinstance(vi, str) else (lambda v: f"{v:>16.6g}")
-        lines.append(f"{c:<22}{fmt(vi)}{fmt(vp)}")
-    lines.append(f"{'relative cost diff':<22}{rel:>16.3g}")
-    lines.append(f"{'max |u_ilqr - u_ipopt|':<22}{du:>16.3g}")
+        vals = [rows[n][c] for n in names]
+        fmt = (lambda v: f"{v:>16}") if isinstance(vals[0], str) else (lambda v: f"{v:>16.6g}")
+        lines.append(f"{c:<22}" + "".join(fmt(v) for v in vals))
+    for solver in names[1:]:
+        lines.append(f"{'rel. cost diff ' + solver:<22}{rel[solver]:>16.3g}")
+        lines.append(f"{'max |u_ilqr - u_' + solver + '|':<22}{du[solver]:>16.3g}")
     print("\n".join(lines), file=sys.stderr if a.json == "-" else sys.stdout)
-    out = {
-        "ilqr": rows["ilqr"],
-        "ipopt": rows["ipopt"],
-        "relative_cost_difference": rel,
-        "max_abs_u_difference": du,
-    }
+    out = {n: rows[n] for n in names}
+    # ipopt's pair keeps its original keys; the others are per solver
+    out["relative_cost_difference"] = rel["ipopt"]
+    out["max_abs_u_difference"] = du["ipopt"]
+    out["relative_cost_difference_to_ilqr"] = rel
+    out["max_abs_u_difference_to_ilqr"] = du
     if a.json:
         write_json(_timing_free(a, out | _provenance(sc)), a.json)
     if a.plot:

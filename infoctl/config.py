@@ -96,7 +96,7 @@ COMMON: dict[str, dict[str, Field]] = {
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
     },
     "solver": {
-        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
+        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
         "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **POSITIVE),
         "ilqr_mu_al": Field(

@@ -144,42 +144,49 @@ def compiler() -> str | None:
     return None
 
 
-def compiled(fn: ca.Function) -> ca.Function:
-    """``fn`` compiled to C (see the module docstring), or ``fn`` itself where that fails.
-
-    Set ``INFOCTL_COMPILE=0`` to skip compilation (the CasADi virtual machine evaluates ``fn``).
+def compiled(make, key: str) -> ca.Function:
+    """The Function ``make()`` compiled to C (see the module docstring), or uncompiled where that
+    fails. ``key`` names everything the Function depends on (e.g. :func:`content_hash` of the
+    source of the module that builds it and the shape): an intact library for it is loaded
+    without calling ``make``. Set ``INFOCTL_COMPILE=0`` to skip compilation.
     """
     if os.environ.get("INFOCTL_COMPILE", "1") == "0":
-        return fn
+        return persistent(f"vm-{key}", make)
     cc = compiler()
     if cc is None:
         _notice("no-cc", "no C compiler found (gcc/cc/$CC): the solver kernels run uncompiled (slower)")
-        return fn
+        return persistent(f"vm-{key}", make)
+    key = content_hash(key, cc, COMPILE_FLAGS)[:40]
+    lib = cache_dir() / f"lib-{key}.so"
+    sig = lib.with_suffix(".sha256")
+    meta = lib.with_suffix(".name")
+    if lib.exists() and sig.exists() and meta.exists() and _file_sha(lib) == sig.read_text().strip():
+        try:
+            return ca.external(meta.read_text().strip(), str(lib))
+        except RuntimeError:
+            pass  # unloadable: rebuilt below
+    fn = make()
     name = fn.name()
     try:
         with tempfile.TemporaryDirectory() as tmp:
             cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
             cg.add(fn)
             cg.generate(tmp + os.sep)
-            src = Path(tmp, f"{name}.c").read_bytes()
-            key = content_hash(src, cc, COMPILE_FLAGS)[:32]
-            lib = cache_dir() / f"{name}-{key}.so"
-            sig = lib.with_suffix(".sha256")
-            if not (lib.exists() and sig.exists() and _file_sha(lib) == sig.read_text().strip()):
-                out = Path(tmp, "out.so")
-                r = subprocess.run(
-                    [cc, *COMPILE_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(out), "-lm"],
-                    capture_output=True,
-                    text=True,
-                )
-                if r.returncode != 0:
-                    last = (r.stderr.strip().splitlines() or ["?"])[-1]
-                    _notice(f"cc-{name}", f"compiling {name} failed ({last}); it runs uncompiled")
-                    return fn
-                data = out.read_bytes()
-                _write_atomic(lib, data)
-                _write_atomic(sig, hashlib.sha256(data).hexdigest().encode())
-            return ca.external(name, str(lib))
+            out = Path(tmp, "out.so")
+            r = subprocess.run(
+                [cc, *COMPILE_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(out), "-lm"],
+                capture_output=True,
+                text=True,
+            )
+            if r.returncode != 0:
+                last = (r.stderr.strip().splitlines() or ["?"])[-1]
+                _notice(f"cc-{name}", f"compiling {name} failed ({last}); it runs uncompiled")
+                return fn
+            data = out.read_bytes()
+        _write_atomic(lib, data)
+        _write_atomic(meta, name.encode())
+        _write_atomic(sig, hashlib.sha256(data).hexdigest().encode())
+        return ca.external(name, str(lib))
     except (OSError, RuntimeError) as e:
         _notice(
             f"cc-{name}", f"compiling {name} failed ({str(e).strip().splitlines()[-1]}); it runs uncompiled"

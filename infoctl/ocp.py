@@ -24,6 +24,8 @@ import casadi as ca
 import numpy as np
 
 from . import blas
+from .function_cache import content_hash, persistent
+from .numpy_call import NumpyCall
 
 __all__ = [
     "OCP",
@@ -321,7 +323,11 @@ class OCP:
 
     def clear_stage_cost_batch(self) -> None:
         """Back to the per-stage path: drop the trajectory cost and every Function built on it."""
-        for k in ("stage_cost_batch", "derivative_functions", "lmap", "batch_functions", "shooting"):
+        for k in (
+            "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
+            "batch_functions", "shooting", "ilqr_forward", "ilqr_forward_fn", "cost_function",
+            "content_key",
+        ):  # fmt: skip
             self._cache.pop(k, None)
 
     @property
@@ -394,7 +400,7 @@ class OCP:
             lh_xu = ca.Function("lhess_batch_xu", [Xi, Ui, p], lh.call([Zi, p], True, False))
             return lrow_xu, lh_xu
 
-        return self.cached("batch_functions", make)
+        return self.cached_function("batch_functions", make)
 
     # ------------------------------------------------------------------ parameters
     def with_parameters(self, p_value) -> OCP:
@@ -440,8 +446,11 @@ class OCP:
         """Open-loop simulation of the model: (T, nu) inputs -> (T+1, nx) states."""
         us = self.check_inputs(us, "us")
         x0 = self.x0 if x0 is None else _as_bound(x0, self.nx, "x0", 0.0)
-        X = self.cached("rollout", self._rollout_function)(x0, us.T, self.dynamics_p())
-        return np.vstack([x0, np.asarray(X).T])
+        call = self.cached(
+            "rollout_call", lambda: NumpyCall(self.cached_function("rollout", self._rollout_function))
+        )
+        X = call(x0, us, self.dynamics_p())[0]
+        return np.vstack([x0, X.reshape(self.horizon, self.nx)])
 
     def dynamics_p_entries(self) -> list[int]:
         """Indices of the entries of p that the dynamics read (CasADi's sparsity analysis).
@@ -497,8 +506,25 @@ class OCP:
             L = self._batch_functions()[0]
         else:
             L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
-        lt = np.asarray(L(np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm)).reshape(-1)
-        return np.append(lt, float(np.asarray(self.h(xs[T], self.p_dm)).reshape(-1)[0]))
+        call = self.cached("costs_call", lambda: (NumpyCall(L), NumpyCall(self.h)))
+        xs, us = np.asarray(xs, dtype=float), np.asarray(us, dtype=float)
+        lt = call[0](xs[:T], us, self.p_value)[0].reshape(-1)
+        return np.append(lt, float(call[1](xs[T], self.p_value)[0][0]))
+
+    def cost_function(self) -> ca.Function:
+        """``J(X (nx, T+1), U (nu, T), p)`` as one Function (the trajectory path when there is
+        one), for solvers that fuse it into their rollouts."""
+
+        def make() -> ca.Function:
+            T = self.horizon
+            if self.stage_cost_batch is not None:
+                L = self._batch_functions()[0]
+            else:
+                L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
+            X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
+            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + self.h(X[:, T], P)])
+
+        return self.cached_function("cost_function", make)
 
     def cost(self, xs, us) -> float:
         """J = h(x_T) + sum_t l(x_t, u_t)."""
@@ -512,6 +538,38 @@ class OCP:
             v.append(np.max(np.maximum(self.u_min - us, us - self.u_max)))
             v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
         return float(max(0.0, np.nanmax(v)))
+
+    def content_key(self) -> str | None:
+        """A hash of what this problem's built Functions depend on: the serialised f, l, h (and
+        the trajectory cost row when there is one), T, the casadi version; None when they do
+        not serialise (Functions with Python callbacks, e.g. :mod:`infoctl.blas` products),
+        and then nothing of this problem is cached on disk."""
+
+        def make():
+            try:
+                parts = [self.f.serialize(), self.l.serialize(), self.h.serialize(), self.horizon]
+                if self.stage_cost_batch is not None:
+                    x, u, p = self._sym[:3]
+                    Zs = type(x).sym("Z", self.nx + self.nu, self.horizon)
+                    row = self._batch_expr(Zs[: self.nx, :], Zs[self.nx :, :], p)
+                    parts.append(ca.Function("lbatch_key", [Zs, p], [row]).serialize())
+            except RuntimeError:
+                return None
+            return content_hash(*parts)
+
+        return self.cached("content_key", make)
+
+    def cached_function(self, key: str, make):
+        """:meth:`cached` for a Function (or tuple of them) that is also cached across processes
+        (:func:`infoctl.function_cache.persistent`, keyed by :meth:`content_key` and ``key``)."""
+
+        def build():
+            ck = self.content_key()
+            if ck is None:
+                return make()
+            return persistent(content_hash(ck, key), make)
+
+        return self.cached(key, build)
 
     def cached(self, key: str, make):
         """``make()``, built once per problem and shared by its :meth:`with_parameters` and
@@ -548,30 +606,37 @@ class OCP:
                 return map_used_p(fj, T), self._batch_functions()[1], th
             return map_used_p(fj, T), map_shared_p(lh, T, 2), th
 
-        return self.cached("derivative_functions", make)
+        return self.cached_function("derivative_functions", make)
+
+    def derivative_calls(self) -> tuple[NumpyCall, NumpyCall, NumpyCall]:
+        """:meth:`derivative_functions` called on numpy arrays without conversion."""
+        return self.cached(
+            "derivative_calls", lambda: tuple(NumpyCall(f) for f in self.derivative_functions())
+        )
 
     def derivatives(self, xs, us) -> Derivatives:
         """All derivatives along (xs (T+1, nx), us (T, nu)), by the mapped Functions."""
-        fj, lh, th = self.derivative_functions()
+        fj, lh, th = self.derivative_calls()
         T, nx, nu = self.horizon, self.nx, self.nu
-        X, U, p = np.asarray(xs[:T]).T, np.asarray(us).T, self.p_dm
-        fx, fu = (np.asarray(a) for a in fj(X, U, p))
-        out = [np.asarray(a) for a in lh(X, U, p)]
-        h, hx, hxx = (np.asarray(a) for a in th(xs[T], p))
+        xs, us = np.asarray(xs, dtype=float), np.asarray(us, dtype=float)
+        # numpy (T, n) C-order is the CasADi (n, T) column-major layout: no transposes
+        fx, fu = fj(xs[:T], us, self.p_value)
+        out = lh(xs[:T], us, self.p_value)
+        h, hx, hxx = th(xs[T], self.p_value)
 
-        def stack(a, r, c):  # (r, c*T) -> (T, r, c)
-            return a.reshape(r, T, c).transpose(1, 0, 2)
+        def stack(a, r, c):  # CasADi (r, c*T) as numpy (c*T, r) -> (T, r, c)
+            return a.reshape(T, c, r).transpose(0, 2, 1)
 
         return Derivatives(
             fx=stack(fx, nx, nx),
             fu=stack(fu, nx, nu),
             l=out[0].reshape(-1),
-            lx=out[1].T.reshape(T, nx),
-            lu=out[2].T.reshape(T, nu),
+            lx=out[1].reshape(T, nx),
+            lu=out[2].reshape(T, nu),
             lxx=stack(out[3], nx, nx),
             luu=stack(out[4], nu, nu),
             lux=stack(out[5], nu, nx),
             h=float(h.reshape(-1)[0]),
             hx=hx.reshape(nx),
-            hxx=hxx.reshape(nx, nx),
+            hxx=hxx.reshape(nx, nx).T,
         )

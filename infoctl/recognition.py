@@ -28,7 +28,7 @@ from .ocp import Solution
 from .results import versions
 from .scenarios.base import Scenario
 from .solvers.ilqr import ILQROptions, solve_ilqr
-from .solvers.shooting import IpoptOptions, solve_ipopt
+from .solvers.shooting import FatropOptions, IpoptOptions, solve_fatrop, solve_ipopt
 
 __all__ = [
     "CONTROLLERS",
@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 CONTROLLERS = ("info", "pd-high", "pd-low", "open-loop")
-SOLVERS = ("ilqr", "ipopt")
+SOLVERS = ("ilqr", "ipopt", "fatrop")
 
 
 @dataclass
@@ -136,7 +136,8 @@ def plan(
     if solver == "ilqr":
         return solve_ilqr(ocp, u0, warm_start=warm_start, **opts)
     x0 = None if warm_start is None else warm_start.x
-    return solve_ipopt(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
+    solve = solve_fatrop if solver == "fatrop" else solve_ipopt
+    return solve(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
 
 
 def solver_options(scenario: Scenario, solver: str) -> dict:
@@ -160,6 +161,7 @@ def solver_settings(scenario: Scenario) -> dict:
     return {
         "ilqr": dataclasses.asdict(ILQROptions.from_options(solver_options(scenario, "ilqr"))),
         "ipopt": dataclasses.asdict(IpoptOptions.from_options(solver_options(scenario, "ipopt"))),
+        "fatrop": dataclasses.asdict(FatropOptions.from_options(solver_options(scenario, "fatrop"))),
     }
 
 

@@ -289,10 +289,11 @@ def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
     np.testing.assert_allclose(ocp.rollout(us, x0=[0.0, 1.0])[0], [0.0, 1.0])
     # The closed-loop forward pass with alpha = 0 and K = 0 is the open-loop rollout.
     fw = _forward_function(ocp)
-    X, U = fw(
-        ocp.x0, us.T, np.zeros((2, 25)), np.ones((1, 25)), np.zeros((2, 25)), 0.0, ocp.dynamics_p(), -9, 9
-    )
-    np.testing.assert_allclose(np.asarray(X).T, np.array(ref)[1:], rtol=1e-13, atol=1e-14)
+    X, U, _ = fw(
+        ocp.x0, us, np.zeros((25, 2)), np.ones((25, 1)), np.zeros((25, 2)), 0.0, ocp.dynamics_p(), -9, 9,
+        ocp.p_value,
+    )  # fmt: skip
+    np.testing.assert_allclose(X.reshape(25, 2), np.array(ref)[1:], rtol=1e-13, atol=1e-14)
     # New parameters: the shared Functions see the new values.
     pv2 = pv.copy()
     pv2[n_cost] = 3.0

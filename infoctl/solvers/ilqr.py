@@ -28,6 +28,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import MAPACCUM_MAX_P, OCP, Derivatives, Solution
 from infoctl.solvers.augmented_lagrangian import AugmentedLagrangian, state_violation
 from infoctl.solvers.lqr import backward_pass, check_regularization
@@ -153,9 +154,11 @@ def _forward_function(ocp: OCP) -> ca.Function:
                 xl.append(xc)
                 ul.append(u_t)
             xs, us = ca.horzcat(*xl), ca.horzcat(*ul)
-        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, Pf, Lo, Hi], [xs, us])
+        P = ca.MX.sym("p", ocp.np)
+        J = ocp.cost_function()(ca.horzcat(X0, xs), us, P)
+        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, Pf, Lo, Hi, P], [xs, us, J])
 
-    return ocp.cached("ilqr_forward", make)
+    return ocp.cached("ilqr_forward", lambda: NumpyCall(ocp.cached_function("ilqr_forward_fn", make)))
 
 
 def _finite_derivatives(d: Derivatives) -> bool:
@@ -199,24 +202,29 @@ class _ILQR:
         self.message = ""
 
     # -------------------------------------------------------------- numerics, never raising
-    def rollout(self, alpha: float, k: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def rollout(
+        self, alpha: float, k: np.ndarray, K: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(xs, us, J) of the closed-loop rollout of step alpha (one Function call: the rollout
+        and its true cost J); None when it is not finite."""
         t0 = time.perf_counter()
         try:
-            Kv = K.transpose(0, 2, 1).reshape(self.T, -1).T  # column-major K[t], stacked over t
-            X, U = self.fw(
-                self.ocp.x0, self.us.T, self.xs[:-1].T, k.T, Kv, alpha, self.p_f,
-                self.ocp.u_min, self.ocp.u_max,
+            # numpy (T, n) C-order is CasADi's (n, T); K[t] column-major is K[t].T row-major
+            X, U, J = self.fw(
+                self.ocp.x0, self.us, self.xs[:-1], k, K.transpose(0, 2, 1), alpha, self.p_f,
+                self.ocp.u_min, self.ocp.u_max, self.ocp.p_value,
             )  # fmt: skip
-            xs = np.vstack([self.ocp.x0, np.asarray(X).T])
+            xs = np.vstack([self.ocp.x0, X.reshape(self.T, self.nx)])
             # fmin/fmax return the non-NaN argument, so a NaN input could hide behind a bound.
-            us = np.clip(np.asarray(U).T, self.ocp.u_min, self.ocp.u_max)
+            us = np.clip(U.reshape(self.T, self.nu), self.ocp.u_min, self.ocp.u_max)
+            J = float(J[0])
         except RuntimeError:
             return None
         finally:
             self.timings["forward"] += time.perf_counter() - t0
-        if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us))):
+        if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us)) and math.isfinite(J)):
             return None
-        return xs, us
+        return xs, us, J
 
     def true_cost(self, xs: np.ndarray, us: np.ndarray) -> float:
         t0 = time.perf_counter()
@@ -279,13 +287,10 @@ class _ILQR:
                     self.xs = self.ocp.rollout(self.us)
             except RuntimeError:
                 self.xs[:] = np.nan
-            self.message = "the rollout of u_init is not finite (NaN or Inf)"
+            what = "cost of u_init's rollout" if np.all(np.isfinite(self.xs)) else "rollout of u_init"
+            self.message = f"the {what} is not finite (NaN or Inf)"
             return False
-        self.xs, self.us = out
-        self.J = self.true_cost(self.xs, self.us)
-        if not math.isfinite(self.J):
-            self.message = "the cost of u_init's rollout is not finite (NaN or Inf)"
-            return False
+        self.xs, self.us, self.J = out
         self.history.append(self.J)
         return True
 
@@ -351,7 +356,7 @@ class _ILQR:
             for alpha in opt["alphas"]:
                 self.counts["forward"] += 1
                 out = self.rollout(alpha, k, K)
-                J_new = math.nan if out is None else self.true_cost(*out)
+                J_new = math.nan if out is None else out[2]
                 if not math.isfinite(J_new):
                     self.counts["nonfinite"] += 1
                     continue
@@ -367,7 +372,7 @@ class _ILQR:
                     self.message = "lambda > lambda_max: no step of the line search reduced the cost"
                     return "diverged"
                 continue
-            (xs, us), J_new, J_al_new, dcost = accepted
+            (xs, us, _), J_new, J_al_new, dcost = accepted
             # The regularisation before the decrease goes with the previous iterate, so that undoing
             # a step also undoes the decrease (otherwise lambda cycles instead of growing).
             self.prev = (self.xs, self.us, self.d, self.J, self.lam, self.dlam)

@@ -17,18 +17,20 @@ for one input, and the passes without an active bound for more), the Python recu
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
-from infoctl.function_cache import compiled
+from infoctl.function_cache import compiled, content_hash
 from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import Derivatives
 
 __all__ = [
     "backward_pass",
     "backward_function",
+    "backward_step",
     "boxqp",
     "BoxQPResult",
     "BOXQP_MESSAGES",
@@ -316,10 +318,13 @@ def boxqp_function(
 
 
 _BACKWARD_FNS: dict[tuple, ca.Function] = {}
+#: This module's source: the compiled backward step is keyed by it (a change rebuilds it).
+_SOURCE = Path(__file__).read_bytes()
 
 
-def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
-    """:func:`backward_pass` as one CasADi Function over the horizon (cached per shape).
+def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
+    """One stage of :func:`backward_pass` as a CasADi Function; :func:`backward_function` maps it
+    over the horizon.
 
     ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
     the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
@@ -332,10 +337,6 @@ def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Func
     positive curvature the box-QP's answer is the clipped Newton step, computed directly.
     ``bounded=False`` builds the pass without the box-QP (every stage's step is Newton's).
     """
-    key = (nx, nu, T, bool(bounded))
-    fn = _BACKWARD_FNS.get(key)
-    if fn is not None:
-        return fn
     SX = ca.SX
     nV = nx + nx * nx + 3 + nu
     V = SX.sym("V", nV)
@@ -426,9 +427,22 @@ def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Func
         step = ca.Function("ilqr_backward_step", [Vm, Dm, Cm], post(Vm, Dm, Cm, k_m, K_m, f_m))
     else:
         step = ca.Function("ilqr_backward_step", [V, D, C], [Vn, kt, ca.vec(Kt)])
-    # The stage is compiled to C once per (nx, nu, bounded) (any T): the loop over the stages
-    # is CasADi's mapaccum calling it.
-    fn = compiled(step).mapaccum("ilqr_backward", T)
+    return step
+
+
+def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
+    """The pass over T stages: CasADi's ``mapaccum`` of :func:`backward_step`, which is compiled
+    to C once per (nx, nu, bounded) for any T and cached across processes
+    (:func:`infoctl.function_cache.compiled`, keyed by this module's source)."""
+    key = (nx, nu, T, bool(bounded))
+    fn = _BACKWARD_FNS.get(key)
+    if fn is not None:
+        return fn
+    step = compiled(
+        lambda: backward_step(nx, nu, bounded),
+        content_hash("ilqr_backward_step", _SOURCE, nx, nu, bool(bounded)),
+    )
+    fn = step.mapaccum("ilqr_backward", T)
     _BACKWARD_FNS[key] = fn
     return fn
 

@@ -3,9 +3,10 @@
 Notation (as in :mod:`infoctl.ocp`): state ``x`` (nx,), input ``u`` (nu,), parameters ``p``
 (np,), horizon ``T``; a trajectory is ``xs`` (T+1, nx), ``us`` (T, nu).
 
-Transcription. The decision vector is ``w = [vec(X); vec(U)]`` with ``X = [x_0 .. x_T]``
-(nx, T+1) and ``U = [u_0 .. u_{T-1}]`` (nu, T), column-major, so ``w[t*nx:(t+1)*nx] = x_t``.
-The NLP is::
+Transcription. The decision vector is ordered stage by stage,
+``w = [x_0; u_0; x_1; u_1; ...; x_{T-1}; u_{T-1}; x_T]`` (:func:`stage_layout`), and so are the
+constraints (gap t follows gap t-1): the order fatrop's structure detection needs, used for
+IPOPT as well (the same NLP, one transcription for both NLP solvers). The NLP is::
 
     min_w   h(x_T, p) + sum_{t<T} l(x_t, u_t, p)
     s.t.    x_{t+1} - f(x_t, u_t, p) = 0            t = 0..T-1   (the "gaps", g (nx*T,))
@@ -44,7 +45,17 @@ import numpy as np
 from infoctl.ocp import OCP, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
 
-__all__ = ["solve_ipopt", "IpoptOptions", "IPOPT_STATUS", "map_status", "EXPAND_MAX_PARAMS"]
+__all__ = [
+    "solve_ipopt",
+    "solve_fatrop",
+    "IpoptOptions",
+    "FatropOptions",
+    "IPOPT_STATUS",
+    "FATROP_STATUS",
+    "map_status",
+    "EXPAND_MAX_PARAMS",
+    "stage_layout",
+]
 
 #: IPOPT return status (``solver.stats()["return_status"]``) -> our status (``infoctl.ocp.STATUSES``).
 #: Any string not listed here (including CasADi errors) maps to ``"failed"``.
@@ -174,10 +185,10 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     ``expand_error`` (why not, if it was requested and failed).
     """
     T, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.np
-    X = ca.MX.sym("X", nx, T + 1)
-    U = ca.MX.sym("U", nu, T)
+    Z, xT = ca.MX.sym("Z", nx + nu, T), ca.MX.sym("xT", nx)
+    X, U = ca.horzcat(Z[:nx, :], xT), Z[nx:, :]
     P = ca.MX.sym("p", npar)
-    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    w = ca.vertcat(ca.vec(Z), xT)
     F = _dynamics_map(ocp)
     gaps = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
 
@@ -194,54 +205,79 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 
     callback = _LastIterate(w.numel(), gaps.numel(), npar)
     verbose = opts["verbose"]
+    plugin = opts.get("plugin", "ipopt")
     base: dict[str, Any] = {
-        "ipopt.print_level": 5 if verbose else 0,
-        "ipopt.sb": "yes",
         "print_time": bool(verbose),
         # NaN warnings of the function evaluations go to stderr; the status reports them instead.
         "show_eval_warnings": bool(verbose),
-        "ipopt.max_iter": int(opts["max_iter"]),
-        "ipopt.tol": float(opts["tol"]),
-        "ipopt.hessian_approximation": _HESSIANS[opts["hessian"]],
-        # IPOPT relaxes the bounds by bound_relax_factor * max(1, |bound|) (default 1e-8); a
-        # smaller relaxation keeps the returned inputs within 1e-8 of their bounds (they are
-        # clipped as well). It is not 0 because x_0 may sit on a state bound with the dynamics
-        # then forcing x_1 onto it too: an exactly empty interior would stall the barrier method.
-        "ipopt.bound_relax_factor": float(opts["bound_relax_factor"]),
-        "ipopt.honor_original_bounds": "yes",
         "iteration_callback": callback,
         # lam_p would be the gradient of the Lagrangian in p (the ~2e5 belief factors): a
         # function CasADi would build and evaluate for an output nobody reads.
         "calc_lam_p": False,
     }
-    if opts["warm"]:
-        # Multipliers are used only when IPOPT is told to; small pushes keep the warm start from
-        # being pushed away from the bounds it came from.
+    if plugin == "fatrop":
         base.update(
             {
-                "ipopt.warm_start_init_point": "yes",
-                "ipopt.warm_start_bound_push": 1e-9,
-                "ipopt.warm_start_slack_bound_push": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9,
-                "ipopt.mu_init": 1e-6,
+                # the stage structure (nx, nu per stage) from the stage-wise order of w and g
+                "structure_detection": "auto",
+                "equality": [True] * int(gaps.numel()),
+                "fatrop.print_level": 10 if verbose else 0,
+                "fatrop.max_iter": int(opts["max_iter"]),
+                "fatrop.tol": float(opts["tol"]),
             }
         )
+        prefix = "fatrop"
+    else:
+        base.update(
+            {
+                "ipopt.print_level": 5 if verbose else 0,
+                "ipopt.sb": "yes",
+                "ipopt.max_iter": int(opts["max_iter"]),
+                "ipopt.tol": float(opts["tol"]),
+                "ipopt.hessian_approximation": _HESSIANS[opts["hessian"]],
+                # IPOPT relaxes the bounds by bound_relax_factor * max(1, |bound|) (default 1e-8);
+                # a smaller relaxation keeps the returned inputs within 1e-8 of their bounds (they
+                # are clipped as well). It is not 0 because x_0 may sit on a state bound with the
+                # dynamics then forcing x_1 onto it too: an exactly empty interior would stall the
+                # barrier method.
+                "ipopt.bound_relax_factor": float(opts["bound_relax_factor"]),
+                "ipopt.honor_original_bounds": "yes",
+            }
+        )
+        prefix = "ipopt"
+        if opts["warm"]:
+            # Multipliers are used only when IPOPT is told to; small pushes keep the warm start
+            # from being pushed away from the bounds it came from.
+            base.update(
+                {
+                    "ipopt.warm_start_init_point": "yes",
+                    "ipopt.warm_start_bound_push": 1e-9,
+                    "ipopt.warm_start_slack_bound_push": 1e-9,
+                    "ipopt.warm_start_mult_bound_push": 1e-9,
+                    "ipopt.mu_init": 1e-6,
+                }
+            )
     for k, v in (opts["ipopt_options"] or {}).items():
-        base[k if "." in k else f"ipopt.{k}"] = v
+        base[k if "." in k else f"{prefix}.{k}"] = v
 
     expanded, expand_error = False, ""
     solver = None
     if opts["expand"]:
         try:
-            solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_stage(), {**base, "expand": True})
+            solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_stage(), {**base, "expand": True})
             expanded = True
         except RuntimeError as e:  # MX nodes without an SX form (e.g. linear solves) do not expand
             expand_error = str(e).strip().splitlines()[-1]
+    if solver is None and plugin == "fatrop":
+        # fatrop takes no assembled Hessian (nlpsol's hess_lag), and CasADi's own Hessian of an
+        # MX graph with big parameters is the build of minutes the assembled one avoids.
+        why = expand_error or f"{ocp.np} parameters > EXPAND_MAX_PARAMS = {EXPAND_MAX_PARAMS}, expand=None"
+        raise RuntimeError(f"fatrop needs an NLP that expands to SX, and this one does not ({why})")
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
         if opts["hessian"] == "exact":
             extra["hess_lag"] = _hess_lag(ocp, F)
-        solver = ca.nlpsol(f"{ocp.name}_ms", "ipopt", nlp_traj, {**base, **extra})
+        solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_traj, {**base, **extra})
 
     Xn, Un, Pn = ca.MX.sym("X", nx, T + 1), ca.MX.sym("U", nu, T), ca.MX.sym("p", npar)
     gap_fun = ca.Function("gaps", [Xn, Un, Pn], [Xn[:, 1:] - F(Xn[:, :T], Un, Pn)])
@@ -292,8 +328,8 @@ def _hess_lag(ocp: OCP, F: ca.Function) -> ca.Function:
 
     W, P = ca.MX.sym("w", nw), ca.MX.sym("p", ocp.np)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nx * T)
-    X = ca.reshape(W[: nx * (T + 1)], nx, T + 1)
-    U = ca.reshape(W[nx * (T + 1) :], nu, T)
+    Zw = ca.reshape(W[: nz * T], nz, T)
+    X, U = ca.horzcat(Zw[:nx, :], W[nz * T :]), Zw[nx:, :]
     Lg = ca.reshape(lam_g, nx, T)
     c = cost_hess(X[:, :T], U, P)  # l, lx, lu, lxx (nx, nx T), luu (nu, nu T), lux (nu, nx T)
     d = DH(X[:, :T], ca.vertcat(U, Lg), P)
@@ -319,25 +355,35 @@ def _hess_pattern(T: int, nx: int, nu: int) -> tuple[np.ndarray, np.ndarray, np.
     """Upper-triangle entries (row, col in w) of the stage blocks, in column-major order, and
     where each one sits in ``vals = [vec(Hxx); vec(Huu); vec(Hux); vec(Hxx_T)]`` of
     :func:`_hess_lag` (Hxx (nx, nx T), Huu (nu, nu T), Hux (nu, nx T) stacked by t)."""
-    ox = nx * (T + 1)  # offset of u_0 in w
+    nz = nx + nu  # x_t at w[t nz:], u_t at w[t nz + nx:] (stage_layout)
     r, c, s = [], [], []
     o_uu, o_ux = nx * nx * T, nx * nx * T + nu * nu * T
     o_T = o_ux + nu * nx * T
     for t in range(T):
         for j in range(nx):
             for i in range(j + 1):  # xx: (i, t nx + j) of Hxx
-                r.append(t * nx + i), c.append(t * nx + j), s.append((t * nx + j) * nx + i)
+                r.append(t * nz + i), c.append(t * nz + j), s.append((t * nx + j) * nx + i)
         for j in range(nu):
             for i in range(nx):  # x_t, u_t: (j, t nx + i) of Hux = d2 / du_j dx_i
-                r.append(t * nx + i), c.append(ox + t * nu + j), s.append(o_ux + (t * nx + i) * nu + j)
+                r.append(t * nz + i), c.append(t * nz + nx + j), s.append(o_ux + (t * nx + i) * nu + j)
             for i in range(j + 1):  # uu: (i, t nu + j) of Huu
-                r.append(ox + t * nu + i), c.append(ox + t * nu + j), s.append(o_uu + (t * nu + j) * nu + i)
+                r.append(t * nz + nx + i), c.append(t * nz + nx + j), s.append(o_uu + (t * nu + j) * nu + i)
     for j in range(nx):
         for i in range(j + 1):
-            r.append(T * nx + i), c.append(T * nx + j), s.append(o_T + j * nx + i)
+            r.append(T * nz + i), c.append(T * nz + j), s.append(o_T + j * nx + i)
     rows, cols, src = np.array(r), np.array(c), np.array(s)
     order = np.lexsort((rows, cols))  # column-major: the nonzero order of a CasADi Sparsity
     return rows[order], cols[order], src[order]
+
+
+def stage_layout(T: int, nx: int, nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where the states and inputs sit in the stage-wise decision vector
+    ``w = [x_0; u_0; ...; x_{T-1}; u_{T-1}; x_T]``: index arrays ix (T+1, nx) and iu (T, nu),
+    ``w[ix] = xs``, ``w[iu] = us``."""
+    nz = nx + nu
+    ix = np.vstack([np.arange(T)[:, None] * nz + np.arange(nx), T * nz + np.arange(nx)[None, :]])
+    iu = np.arange(T)[:, None] * nz + nx + np.arange(nu)
+    return ix, iu
 
 
 def _initial_guess(ocp: OCP, u_init, x_init) -> tuple[np.ndarray, np.ndarray]:
@@ -492,8 +538,24 @@ def solve_ipopt(
     returned with status ``"failed"``. Raises ValueError for malformed ``u_init``, ``x_init``,
     ``hessian`` or ``warm_start``.
     """
-    t_start = time.perf_counter()
     o = options if options is not None else IpoptOptions.from_options(kw)
+    opts = {
+        "plugin": "ipopt",
+        "hessian": o.hessian,
+        "expand": o.expand,
+        "max_iter": o.max_iter,
+        "tol": o.tol,
+        "verbose": o.verbose,
+        "bound_relax_factor": o.bound_relax_factor,
+        "ipopt_options": dict(o.ipopt_options or {}),
+    }
+    return _solve(ocp, u_init, x_init, warm_start, opts)
+
+
+def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str, Any]) -> Solution:
+    """The shared body of :func:`solve_ipopt` and :func:`solve_fatrop` (``opts["plugin"]``)."""
+    t_start = time.perf_counter()
+    plugin = opts["plugin"]
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
     nw, ng = nx * (T + 1) + nu * T, nx * T
     xs0, us0 = _initial_guess(ocp, u_init, x_init)
@@ -508,19 +570,10 @@ def solve_ipopt(
                 f"got {lam_x0.shape} and {lam_g0.shape}"
             )
 
-    expand = o.expand
+    expand = opts["expand"]
     if expand is None:
         expand = isinstance(ocp.symbols[0], ca.SX) or ocp.np <= EXPAND_MAX_PARAMS
-    opts = {
-        "hessian": o.hessian,
-        "expand": bool(expand),
-        "max_iter": o.max_iter,
-        "tol": o.tol,
-        "verbose": o.verbose,
-        "bound_relax_factor": o.bound_relax_factor,
-        "warm": warm_start is not None,
-        "ipopt_options": dict(o.ipopt_options or {}),
-    }
+    opts = {**opts, "expand": bool(expand), "warm": warm_start is not None}
     key = _options_key(horizon=T, **opts)
     cache = ocp.cached("shooting", dict)
     built = key not in cache
@@ -538,7 +591,7 @@ def solve_ipopt(
                 cost_history=[],
                 iterations=0,
                 status="failed",
-                solver="ipopt",
+                solver=plugin,
                 message=msg,
                 wall_time_s=time.perf_counter() - t_start,
                 timings={"build": time.perf_counter() - t0, "solve": 0.0, "gains": 0.0},
@@ -561,7 +614,7 @@ def solve_ipopt(
             cost_history=history,
             iterations=iterations,
             status=status,
-            solver="ipopt",
+            solver=plugin,
             message=message,
             wall_time_s=time.perf_counter() - t_start,
             timings=timings,
@@ -574,11 +627,14 @@ def solve_ipopt(
         return result(xs0, us0, "failed", problem, 0, [], {"build": t_build, "solve": 0.0, "gains": 0.0}, {})
 
     # Variable bounds: x_0 fixed (IPOPT treats lbx == ubx as a parameter), x_1..x_T and u boxed.
-    lbx_X = np.column_stack([ocp.x0, np.tile(ocp.x_min[:, None], T)])
-    ubx_X = np.column_stack([ocp.x0, np.tile(ocp.x_max[:, None], T)])
-    lbx = np.concatenate([lbx_X.ravel(order="F"), np.tile(ocp.u_min, T)])
-    ubx = np.concatenate([ubx_X.ravel(order="F"), np.tile(ocp.u_max, T)])
-    w0 = np.concatenate([xs0.ravel(), us0.ravel()])  # row-major (T+1, nx) == vec of (nx, T+1)
+    ix, iu = stage_layout(T, nx, nu)
+    lbx, ubx, w0 = np.empty(nw), np.empty(nw), np.empty(nw)
+    lbx[ix], ubx[ix] = (
+        np.vstack([ocp.x0, np.tile(ocp.x_min, (T, 1))]),
+        np.vstack([ocp.x0, np.tile(ocp.x_max, (T, 1))]),
+    )
+    lbx[iu], ubx[iu] = np.tile(ocp.u_min, (T, 1)), np.tile(ocp.u_max, (T, 1))
+    w0[ix], w0[iu] = xs0, us0
     args: dict[str, Any] = {"x0": w0, "p": ocp.p_dm, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
     if lam_x0 is not None:
         args.update(lam_x0=lam_x0, lam_g0=lam_g0)
@@ -604,14 +660,24 @@ def solve_ipopt(
     info["return_status"] = return_status
     info["w"] = w
 
-    xs = w[: nx * (T + 1)].reshape(T + 1, nx).copy()
-    u_raw = w[nx * (T + 1) :].reshape(T, nu)
+    xs = w[ix].copy()
+    u_raw = w[iu]
     with np.errstate(invalid="ignore"):
         over = np.maximum(ocp.u_min - u_raw, u_raw - ocp.u_max)
     info["u_violation_before_clip"] = float(max(0.0, np.nanmax(over, initial=0.0)))
     us = np.clip(u_raw, ocp.u_min, ocp.u_max)
-    status = map_status(return_status) if not error else "failed"
-    message = error or return_status
+    if error:
+        status = "failed"
+    elif plugin == "fatrop":
+        unified = str(stats.get("unified_return_status", ""))
+        status = FATROP_STATUS.get(unified, "failed")
+        if status == "failed" and iterations >= opts["max_iter"]:
+            status = "max_iterations"  # fatrop's flag 1, which CasADi reports as unknown
+        message = f"fatrop return flag {return_status} ({unified})"
+    else:
+        status = map_status(return_status)
+    if error or plugin != "fatrop":
+        message = error or return_status
 
     timings = {"build": t_build, "solve": t_solve, "gains": 0.0}
     extra: dict[str, Any] = {}
@@ -629,3 +695,74 @@ def solve_ipopt(
     else:
         status = "failed" if status == "converged" else status
     return result(xs, us, status, message, iterations, history, timings, extra)
+
+
+#: CasADi's ``unified_return_status`` of a fatrop solve (fatrop's own ``return_status`` is an
+#: integer flag) -> our status; anything else is ``"failed"``.
+FATROP_STATUS: dict[str, str] = {
+    "SOLVER_RET_SUCCESS": "converged",
+    "SOLVER_RET_LIMITED": "max_iterations",
+    "SOLVER_RET_INFEASIBLE": "infeasible",
+}
+
+
+@dataclass(frozen=True)
+class FatropOptions:
+    """Every option of :func:`solve_fatrop` (its docstring says what each does)."""
+
+    expand: bool | None = None
+    max_iter: int = 1000
+    tol: float = 1e-8
+    verbose: bool = False
+    fatrop_options: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
+        object.__setattr__(self, "max_iter", int(self.max_iter))
+        object.__setattr__(self, "tol", float(self.tol))
+        object.__setattr__(self, "verbose", bool(self.verbose))
+
+    @classmethod
+    def from_options(cls, given: dict) -> FatropOptions:
+        """The options of a ``**options`` dict; TypeError naming an unknown key."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        for key in given:
+            if key not in fields:
+                raise TypeError(f"solve_fatrop: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
+        return cls(**given)
+
+
+def solve_fatrop(
+    ocp: OCP,
+    u_init=None,
+    x_init=None,
+    *,
+    warm_start: Solution | None = None,
+    options: FatropOptions | None = None,
+    **kw,
+) -> Solution:
+    """Solve ``ocp`` by the same direct-multiple-shooting NLP as :func:`solve_ipopt`, with
+    fatrop (the structure-exploiting interior-point solver inside casadi >= 3.6) as NLP solver.
+
+    The NLP is ordered stage by stage (module docstring) and fatrop finds its stage structure
+    itself (``structure_detection="auto"``; the gaps are declared equalities). Arguments and
+    result as :func:`solve_ipopt` (``solver="fatrop"``, the gains from the shared backward pass),
+    with options ``expand``, ``max_iter``, ``tol``, ``verbose`` and ``fatrop_options`` (further
+    fatrop options; keys without a dot get the ``fatrop.`` prefix). ``warm_start``: a previous
+    Solution of this problem whose multipliers ``info["lam_x"]``, ``info["lam_g"]`` are passed
+    to fatrop as its initial multipliers. fatrop's ``return_status`` maps by ``FATROP_STATUS``;
+    its failures (and CasADi's) are statuses, never exceptions.
+    """
+    o = options if options is not None else FatropOptions.from_options(kw)
+    opts = {
+        "plugin": "fatrop",
+        "hessian": "exact",
+        "expand": o.expand,
+        "max_iter": o.max_iter,
+        "tol": o.tol,
+        "verbose": o.verbose,
+        "bound_relax_factor": 0.0,
+        "ipopt_options": dict(o.fatrop_options or {}),
+    }
+    return _solve(ocp, u_init, x_init, warm_start, opts)
