@@ -35,6 +35,7 @@ import casadi as ca
 import numpy as np
 
 from .inference.information import information_model
+from .solver_bench import format_solvers, run_solvers
 
 __all__ = [
     "run_bench",
@@ -222,7 +223,7 @@ def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -
 def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
     from .recognition import solver_options
     from .solvers.ilqr import solve_ilqr
-    from .solvers.shooting import solve_ipopt
+    from .solvers.shooting import solve_fatrop, solve_ipopt
 
     # The scenario's own solver options (as `infoctl plan` and the recognition loop use them).
     ocp = scenario.plan_ocp(scenario.prior(), 0)
@@ -230,6 +231,8 @@ def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
     opts = solver_options(scenario, solver) | overrides
     if solver == "ilqr":
         run = lambda: solve_ilqr(ocp, u0, **opts)  # noqa: E731
+    elif solver == "fatrop":
+        run = lambda: solve_fatrop(ocp, u0, **opts)  # noqa: E731
     else:
         run = lambda: solve_ipopt(ocp, u0, **opts)  # noqa: E731
     t0 = time.perf_counter()
@@ -364,9 +367,10 @@ def run_bench(
     }
 
     plans = {}
-    for solver in ("ilqr", "ipopt"):
+    for solver in ("ilqr", "ipopt", "fatrop"):
         plans[solver] = {"fast": _plan(s, solver, 3 if quick else 5)}
     plans["ipopt_vs_ilqr"] = plans["ipopt"]["fast"]["plan_s"] / plans["ilqr"]["fast"]["plan_s"]
+    plans["fatrop_vs_ipopt"] = plans["fatrop"]["fast"]["plan_s"] / plans["ipopt"]["fast"]["plan_s"]
     if not quick:
         _detach(s)
         for solver in ("ilqr",):
@@ -422,6 +426,7 @@ def run_bench(
     finger = Path(s.path).parent / "finger.toml"
     if not quick and finger_path is not False and (finger_path or finger.exists()):
         out["finger"] = _finger_bench(finger_path or finger, 3)
+    out["solvers"] = run_solvers(quick)
     out["peak_mb"] = _peak_mb()
     out["total_s"] = time.perf_counter() - t_all
     return out
@@ -464,6 +469,12 @@ def format_bench(result: dict) -> str:
         )
     if "ipopt_vs_ilqr" in result["plans"]:
         lines.append(f"IPOPT plan time / iLQR plan time: {result['plans']['ipopt_vs_ilqr']:.2f}")
+    if "fatrop_vs_ipopt" in result["plans"]:
+        fa, ip = result["plans"]["fatrop"]["fast"], result["plans"]["ipopt"]["fast"]
+        lines.append(
+            f"fatrop plan time / IPOPT plan time: {result['plans']['fatrop_vs_ipopt']:.2f}; cost "
+            f"{(fa['cost'] - ip['cost']) / abs(ip['cost']):.2e} relative to IPOPT's ({fa['status']})"
+        )
 
     def update_line(name, u):
         return (
@@ -547,6 +558,11 @@ def format_bench(result: dict) -> str:
             f"{'':<12}{r['N']:>6}{r['T']:>6}{r['derivatives_s'] * 1e3:>9.1f}ms{r['costs_s'] * 1e3:>9.1f}ms{plan}"
             f"  {note}"
         )
+    if "solvers" in result:
+        split = {"arm": result["plans"]["ilqr"]["fast"]}
+        if "finger" in result:
+            split["finger"] = result["finger"]["ilqr"]
+        lines += format_solvers(result["solvers"], split)
     lines += ["", f"peak memory (max RSS): {result['peak_mb']:.0f} MB; bench time {result['total_s']:.1f} s"]
     return "\n".join(lines)
 

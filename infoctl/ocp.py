@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import blas
-from .function_cache import content_hash, persistent
+from .function_cache import compiled, content_hash, persistent
 from .numpy_call import NumpyCall
 
 __all__ = [
@@ -216,6 +216,11 @@ class OCP:
         p: optional CasADi column symbol of parameters that stay fixed during one solve.
         p_value: (np,) value of ``p``; change it with :meth:`with_parameters`, which keeps the
             compiled Functions (and the solvers' caches) of this problem.
+        compile: compile the derivative, rollout and cost Functions the solvers call to C with
+            the system compiler (:func:`infoctl.function_cache.compiled`, cached on disk by
+            :meth:`content_key`; seconds once per problem, then several times faster per call
+            on small models). Problems whose Functions do not serialise (Python callbacks) are
+            never compiled.
 
     Example (a pendulum, solved by both solvers)::
 
@@ -242,6 +247,7 @@ class OCP:
         p_value=None,
         name: str = "ocp",
         stage_cost_batch=None,
+        compile: bool = False,
     ) -> None:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
@@ -298,6 +304,7 @@ class OCP:
         self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
         self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
         self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
+        self.compile = bool(compile)
         self._cache: dict = {}
         if stage_cost_batch is not None:
             self.set_stage_cost_batch(stage_cost_batch)
@@ -567,7 +574,12 @@ class OCP:
             ck = self.content_key()
             if ck is None:
                 return make()
-            return persistent(content_hash(ck, key), make)
+            value = persistent(content_hash(ck, key), make)
+            if not self.compile:
+                return value
+            if isinstance(value, ca.Function):
+                return compiled(lambda: value, content_hash(ck, key, "c"))
+            return tuple(compiled(lambda f=f: f, content_hash(ck, key, "c", i)) for i, f in enumerate(value))
 
         return self.cached(key, build)
 

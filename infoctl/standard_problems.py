@@ -22,8 +22,9 @@ UNICYCLE_WEIGHTS = (10.0, 1.0)
 UNICYCLE_DT = 0.1
 
 
-def unicycle(boxed: bool = False, horizon: int = 100) -> OCP:
-    """crocoddyl's unicycle as an :class:`OCP` (see the module docstring); u in [-1, 1] if boxed."""
+def unicycle(boxed: bool = False, horizon: int = 100, compile: bool = False) -> OCP:
+    """crocoddyl's unicycle as an :class:`OCP` (see the module docstring); u in [-1, 1] if boxed;
+    ``compile``: :class:`OCP`'s."""
     x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 2)
     dt = UNICYCLE_DT
     f = ca.vertcat(x[0] + ca.cos(x[2]) * u[0] * dt, x[1] + ca.sin(x[2]) * u[0] * dt, x[2] + u[1] * dt)
@@ -42,10 +43,11 @@ def unicycle(boxed: bool = False, horizon: int = 100) -> OCP:
         u_min=None if lim is None else [-lim, -lim],
         u_max=None if lim is None else [lim, lim],
         name="unicycle_boxed" if boxed else "unicycle",
+        compile=compile,
     )
 
 
-def pendulum(horizon: int = 80) -> OCP:
+def pendulum(horizon: int = 80, compile: bool = False) -> OCP:
     """The README's pendulum swing-up: ``theta'' = -9.81 sin(theta) - 0.1 theta' + u``, Euler
     dt = 0.05, ``|u| <= 4``, running cost ``0.01 u^2 + 0.1 (theta - pi)^2``, terminal cost
     ``100 ((theta - pi)^2 + theta'^2)``, ``x0 = 0``."""
@@ -62,4 +64,5 @@ def pendulum(horizon: int = 80) -> OCP:
         u_min=[-4],
         u_max=[4],
         name="pendulum",
+        compile=compile,
     )

@@ -431,18 +431,17 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
 
 
 def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
-    """The pass over T stages: CasADi's ``mapaccum`` of :func:`backward_step`, which is compiled
-    to C once per (nx, nu, bounded) for any T and cached across processes
+    """The pass over T stages: CasADi's ``mapaccum`` of :func:`backward_step`, compiled to C
+    once per (nx, nu, T, bounded) and cached across processes
     (:func:`infoctl.function_cache.compiled`, keyed by this module's source)."""
     key = (nx, nu, T, bool(bounded))
     fn = _BACKWARD_FNS.get(key)
     if fn is not None:
         return fn
-    step = compiled(
-        lambda: backward_step(nx, nu, bounded),
-        content_hash("ilqr_backward_step", _SOURCE, nx, nu, bool(bounded)),
+    fn = compiled(
+        lambda: backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T),
+        content_hash("ilqr_backward", _SOURCE, nx, nu, T, bool(bounded)),
     )
-    fn = step.mapaccum("ilqr_backward", T)
     _BACKWARD_FNS[key] = fn
     return fn
 
