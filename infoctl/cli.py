@@ -138,7 +138,6 @@ def _solve(sc, solver, r=None, **opts):
 
 
 def cmd_plan(a) -> int:
-    from . import plots
     from .results import check_writable, write_json
 
     check_writable(a.json, a.force)
@@ -154,12 +153,13 @@ def cmd_plan(a) -> int:
     if a.json:
         write_json(_timing_free(a, out), a.json)
     if a.plot:
+        from . import plots  # matplotlib: only when a plot is asked for
+
         plots.plan_plot(sol, np.array(out["mi"]), sc.dt, a.plot)
     return 0 if np.all(np.isfinite(sol.u)) else 3
 
 
 def cmd_compare(a) -> int:
-    from . import plots
     from .results import check_writable, write_json
 
     check_writable(a.json, a.force)
@@ -208,6 +208,8 @@ def cmd_compare(a) -> int:
     if a.json:
         write_json(_timing_free(a, out | _provenance(sc)), a.json)
     if a.plot:
+        from . import plots  # matplotlib: only when a plot is asked for
+
         plots.compare_plot(sols, sc.dt, a.plot, sc.spec.state_labels)
     return 0 if all(np.all(np.isfinite(s.u)) for s in sols.values()) else 3
 
@@ -224,7 +226,6 @@ def _episode_arrays(ep) -> dict:
 
 
 def cmd_recognize(a) -> int:
-    from . import plots
     from .recognition import episode_json, run_episode
     from .results import check_writable, write_json, write_npz
 
@@ -255,6 +256,8 @@ def cmd_recognize(a) -> int:
                 npz.unlink(missing_ok=True)
             raise
     if a.plot:
+        from . import plots  # matplotlib: only when a plot is asked for
+
         plots.episode_plot(ep, sc, fig)
     if ep.updates == 0:
         _say(f"error: no belief update was made: {ep.stop_reason}")
@@ -322,7 +325,6 @@ def format_rows(rows: list[dict]) -> str:
 def cmd_evaluate(a) -> int:
     from concurrent.futures import ProcessPoolExecutor
 
-    from . import plots
     from .results import check_writable, write_json
 
     check_writable(a.json, a.force)
@@ -368,6 +370,8 @@ def cmd_evaluate(a) -> int:
     if a.json:
         write_json(_timing_free(a, out), a.json)
     if a.plot:
+        from . import plots  # matplotlib: only when a plot is asked for
+
         plots.evaluate_plot(rows, a.plot)
     return 0
 

@@ -105,7 +105,9 @@ def test_box_double_integrator_bounds_active_and_respected():
     assert s.info["u_violation_before_clip"] <= 1e-8
     # Active set from IPOPT's bound multipliers (an interior point leaves active inputs up to
     # ~1e-6 inside their bound, so distance alone does not classify them).
-    lam_u = s.info["lam_x"][2 * 31 :]
+    from infoctl.solvers.shooting import stage_layout
+
+    lam_u = s.info["lam_x"][stage_layout(30, 2, 1)[1][:, 0]]  # w is ordered stage by stage
     active = np.abs(lam_u) > 1e-6
     assert active.sum() >= 5, "the bound should be active on several steps"
     assert np.all(np.abs(np.abs(s.u[active, 0]) - 0.5) < 1e-5)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
-from scipy.optimize import minimize
 
 __all__ = ["GaussianProcess", "GP_FILE_VERSION"]
 
@@ -212,6 +211,9 @@ class GaussianProcess:
         sf = np.empty(dy)
         sn = np.empty(dy)
         D2 = np.stack([(Z[:, d : d + 1] - Z[:, d : d + 1].T) ** 2 for d in range(dz)])  # (dz, N, N)
+        # scipy.optimize costs a large share of a cold start and only a fit needs it
+        from scipy.optimize import minimize
+
         for a in range(dy):
             y = Y[:, a]
             ystd = float(y.std()) if y.std() > 0 else 1.0

@@ -19,11 +19,18 @@ from ...inference.belief import GaussianBelief
 from ...inference.gp import GaussianProcess
 from ..base import PlanningProblem, Scenario, ScenarioKind, fitted_gp, planning_problem
 from .dynamics import ArmParams, arm_dynamics
-from .figures import arm_figures
 from .plant import ArmPlant, arm_training_data
 from .schema import DIMS, SCHEMA, check
 
-__all__ = ["KIND", "arm_params"]
+__all__ = ["KIND", "arm_params", "figures"]
+
+
+def figures(*args, **kwargs):
+    """:func:`~infoctl.scenarios.arm.figures.arm_figures`, imported on first use (it pulls in
+    matplotlib and the recognition loop, which planning does not need)."""
+    from .figures import arm_figures
+
+    return arm_figures(*args, **kwargs)
 
 
 def arm_params(c: dict) -> ArmParams:
@@ -121,7 +128,7 @@ KIND = ScenarioKind(
     plant=_plant,
     p_dyn=_p_dyn,
     check=check,
-    figures=arm_figures,
+    figures=figures,
     state_labels=("q (rad)", "qdot (rad/s)"),
     mi_map_ranges=_mi_map_ranges,
     denser_training=_denser_training,

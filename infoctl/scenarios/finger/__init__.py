@@ -36,12 +36,20 @@ import numpy as np
 from ...config import ConfigError
 from ...inference.gp import GaussianProcess
 from ..base import PlanningProblem, Scenario, ScenarioKind, fitted_gp, planning_problem
-from .figures import finger_figures
 from .plant import OBJECTS, FingerPlant
 from .schema import DIMS, SCHEMA
 from .sysid import NarxModel
 
-__all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE"]
+__all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE", "figures"]
+
+
+def figures(*args, **kwargs):
+    """:func:`~infoctl.scenarios.finger.figures.finger_figures`, imported on first use (it pulls
+    in matplotlib and the recognition loop, which planning does not need)."""
+    from .figures import finger_figures
+
+    return finger_figures(*args, **kwargs)
+
 
 REGENERATE = ".venv/bin/python scripts/build_finger.py --out {path} --seed 0"
 _GP_CACHE_VERSION = 1
@@ -182,6 +190,6 @@ KIND = ScenarioKind(
     load=_finger_load,
     problem=_finger_problem,
     plant=_finger_plant,
-    figures=finger_figures,
+    figures=figures,
     state_labels=("q3 (rad)", "qdot3 (rad/s)", "q4 (rad)", "qdot4 (rad/s)"),
 )
