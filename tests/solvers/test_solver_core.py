@@ -9,6 +9,7 @@ import functools
 import casadi as ca
 import numpy as np
 import pytest
+from problems import unicycle as _unicycle
 
 from infoctl import function_cache
 from infoctl.numpy_call import NumpyCall
@@ -16,7 +17,7 @@ from infoctl.ocp import OCP
 from infoctl.solvers import ilqr as ilqr_module
 from infoctl.solvers.lqr import backward_pass
 from infoctl.solvers.shooting import solve_fatrop, solve_ipopt, stage_layout
-from infoctl.standard_problems import pendulum, unicycle
+from infoctl.standard_problems import pendulum
 
 
 def _double_integrator(T=30):
@@ -30,8 +31,8 @@ def _problems():
     return {
         "double_integrator": _double_integrator(),
         "pendulum": pendulum(),
-        "unicycle": unicycle(False, horizon=40),
-        "unicycle_boxed": unicycle(True, horizon=40),
+        "unicycle": _unicycle(40),
+        "unicycle_boxed": _unicycle(40, boxed=True),
     }
 
 
@@ -57,7 +58,7 @@ def test_boxed_unicycle_stops_at_a_point_ipopt_confirms():
     """The issue's boxed unicycle (T = 100): iLQR's "converged" plan (J = 893.18) is a local
     optimum, not a premature stop: IPOPT started there stays within 1e-7 of its cost. The optimum
     IPOPT finds from u = 0 (J = 892.486) is another one: iLQR started there stays within 1e-6."""
-    ocp = unicycle(True)
+    ocp = _unicycle(100, boxed=True)
     u0 = np.zeros((100, 2))
     il = ilqr_module.solve_ilqr(ocp, u0)
     assert il.converged
@@ -196,4 +197,4 @@ def test_ocp_functions_are_cached_across_problems(tmp_path, monkeypatch):
     sb = ilqr_module.solve_ilqr(b, np.zeros((80, 1)))
     assert len(list((tmp_path / "functions").glob("*.casadi"))) == n_entries
     np.testing.assert_array_equal(sa.u, sb.u)
-    assert unicycle().content_key() != a.content_key()
+    assert _unicycle().content_key() != a.content_key()
