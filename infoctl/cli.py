@@ -9,8 +9,8 @@ written with its ``stop_reason``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +23,8 @@ EXAMPLES = """examples:
   infoctl compare models/arm.toml --json results/compare.json --plot results/compare.png
   infoctl recognize models/arm.toml --object D=1 --seed 0 --json results/d1.json --plot results/d1
   infoctl evaluate models/arm.toml --trials 3 --workers 2 --json results/eval.json
+  infoctl evaluate models/arm.toml --trials 10 --out results/eval --resume
+  infoctl report results/eval
   infoctl figures models/arm.toml --out results/figures
   infoctl bench --quick
 """
@@ -53,7 +55,8 @@ def _provenance(sc, seed=None, extra=None) -> dict:
 
 def _timing_free(a, obj):
     """With ``--no-timings``: the result without its wall-clock fields (``timings``, ``*time_s``,
-    ``*time_s_mean``), the only ones that differ between two runs of the same scenario and seed."""
+    ``*time_s_mean``; not ``interaction_time_s*``, simulated time), the only ones that differ
+    between two runs of the same scenario and seed."""
     if not getattr(a, "no_timings", False):
         return obj
     if isinstance(obj, dict):
@@ -61,6 +64,7 @@ def _timing_free(a, obj):
             k: _timing_free(a, v)
             for k, v in obj.items()
             if not (k == "timings" or k.endswith("time_s") or k.endswith("time_s_mean"))
+            or k.startswith("interaction_time_s")  # simulated seconds, not wall clock
         }
     if isinstance(obj, list):
         return [_timing_free(a, v) for v in obj]
@@ -259,109 +263,108 @@ def _safe(s: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in s)
 
 
-_WORKER_SC = {}
-
-
-def _eval_one(job):
-    from .recognition import episode_json, run_episode
-
-    path, obj, controller, solver, r, seed, n_max = job
-    sc = _WORKER_SC.get(path)
-    if sc is None:
-        sc = _WORKER_SC[path] = _load(path)
-    ep = run_episode(sc, obj, controller, solver, r, seed, n_max=n_max)
-    return episode_json(ep, sc)
-
-
-def evaluate_rows(results: list[dict]) -> list[dict]:
-    """Aggregate episode JSONs per (object, controller label)."""
-    groups: dict = {}
-    for e in results:
-        label = e["controller"] if e["controller"] != "info" else f"info r={e['r']:g}"
-        groups.setdefault((e["object"], label), []).append(e)
-    rows = []
-    for (obj, label), es in groups.items():
-        utr = [e["updates_to_recognition"] for e in es if e["updates_to_recognition"] is not None]
-        rows.append(
-            {
-                "object": obj,
-                "controller": label,
-                "trials": len(es),
-                "recognition_rate": float(np.mean([e["correct"] for e in es])),
-                "updates_mean": float(np.mean(utr)) if utr else None,
-                "final_std_mean": float(np.mean([np.mean(e["belief"][-1]["std"]) for e in es])),
-                "energy_mean": float(np.mean([e["energy"]["total"] for e in es])),
-                "energy_first_update_mean": float(np.mean([e["energy"]["per_update"][0] for e in es])),
-                "max_abs_gain": float(np.max([e["max_abs_gain"] for e in es])),
-                "planning_time_s_mean": float(np.mean([e["planning_time_s"] for e in es])),
-            }
-        )
-    return rows
-
-
-def format_rows(rows: list[dict]) -> str:
-    head = f"{'object':<10}{'controller':<16}{'n':>3}{'rate':>6}{'upd':>6}{'std':>9}{'energy':>10}{'E(n=0)':>9}{'max|K|':>9}{'plan s':>8}"
-    lines = [head]
-    for r in rows:
-        upd = "-" if r["updates_mean"] is None else f"{r['updates_mean']:.1f}"
-        lines.append(
-            f"{r['object']:<10}{r['controller']:<16}{r['trials']:>3}{r['recognition_rate']:>6.2f}{upd:>6}"
-            f"{r['final_std_mean']:>9.3g}{r['energy_mean']:>10.3g}{r['energy_first_update_mean']:>9.3g}"
-            f"{r['max_abs_gain']:>9.3g}{r['planning_time_s_mean']:>8.1f}"
-        )
-    return "\n".join(lines)
-
-
 def cmd_evaluate(a) -> int:
-    from concurrent.futures import ProcessPoolExecutor
+    from .evaluation.episodes import make_jobs
+    from .evaluation.report import format_comparisons, format_rows
+    from .evaluation.run import STORE_FILES, check_store, run_episodes, store_header, write_outputs
+    from .evaluation.store import EpisodeStore
+    from .results import check_writable
 
-    from . import plots
-    from .results import check_writable, write_json
-
-    check_writable(a.json, a.force)
-    check_writable(a.plot, a.force)
+    if a.resume and not a.out:
+        raise UsageError("--resume: needs --out DIR, the store to resume")
+    for f in (a.json, a.plot, a.csv):
+        check_writable(f, a.force)
     sc = _load(a.scenario)
     objects = a.objects or sc.names
     for o in objects:
         sc.object_index(o)
     controllers = a.controllers or list(CONTROLLER_NAMES)
-    jobs = []
-    for obj in objects:
-        for ctl in controllers:
-            rs = (a.r or list(sc.config["planning"]["r_values"])) if ctl == "info" else [None]
-            for r in rs:
-                for k in range(a.trials):
-                    jobs.append((str(sc.path), obj, ctl, a.solver, r, a.seed + k, a.n_max))
-    t0 = time.perf_counter()
-    results = []
-    _say(f"evaluate: {len(jobs)} episodes on {a.workers} worker(s)")
-    if a.workers <= 1:
-        for i, j in enumerate(jobs):
-            results.append(_eval_one(j))
-            _say(
-                f"  [{i + 1}/{len(jobs)}] {j[1]} {j[2]} seed {j[5]}: {results[-1]['recognized']} ({time.perf_counter() - t0:.0f} s)"
-            )
-    else:
-        import multiprocessing as mp
+    r_values = a.r or list(sc.config["planning"]["r_values"])
+    seeds = range(a.seed, a.seed + a.trials)
+    jobs = make_jobs(sc, objects, controllers, r_values, seeds, a.solver, a.n_max)
+    # Jobs name the file by its absolute path, where every worker (local or Dask) loads it.
+    jobs = [dataclasses.replace(j, scenario=str(Path(j.scenario).resolve())) for j in jobs]
+    header = store_header(sc, a.n_max)
+    store = check_store(a.out, a.resume, header, str(sc.path)) if a.out else None
+    client = None
+    if a.scheduler:
+        from .evaluation.runners import connect
 
-        from .blas import limit_threads
-
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(a.workers, mp_context=ctx, initializer=limit_threads) as ex:
-            for i, res in enumerate(ex.map(_eval_one, jobs)):
-                results.append(res)
-                j = jobs[i]
-                _say(
-                    f"  [{i + 1}/{len(jobs)}] {j[1]} {j[2]} seed {j[5]}: {res['recognized']} ({time.perf_counter() - t0:.0f} s)"
-                )
-    rows = evaluate_rows(results)
-    table = format_rows(rows)
-    print(table, file=sys.stderr if a.json == "-" else sys.stdout)
-    out = {"rows": rows, "episodes": results, "trials": a.trials, "seed": a.seed} | _provenance(sc, a.seed)
-    if a.json:
-        write_json(_timing_free(a, out), a.json)
+        client = connect(a.scheduler, a.scheduler_timeout)
+    if a.out and store is None:
+        store = EpisodeStore.create(a.out, header)
+    if store is not None:
+        store.remove_temporaries()
+    where = f"the cluster at {a.scheduler}" if client else f"{a.workers} worker(s)"
+    held = len(store.keys() & {j.key for j in jobs}) if store else 0
+    _say(f"evaluate: {len(jobs)} episodes ({held} already in the store) on {where}")
+    try:
+        new, lost = run_episodes(jobs, store, a.workers, client)
+    finally:
+        if client is not None:
+            client.close()
+    records = store.records() if store is not None else new
+    files = {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": None}
     if a.plot:
-        plots.evaluate_plot(rows, a.plot)
+        files["confusion"] = str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
+    timings = not a.no_timings
+    s = write_outputs(header, records, files, timings, lambda o: _timing_free(a, o))
+    if store is not None:
+        write_outputs(
+            header,
+            records,
+            {k: store.root / v for k, v in STORE_FILES.items()},
+            timings,
+            lambda o: _timing_free(a, o),
+        )
+    out = sys.stderr if a.json == "-" else sys.stdout
+    print(format_rows(s["rows"]), file=out)
+    if s["comparisons"]:
+        print(
+            "\npaired on the same seeds (McNemar exact on recognised; t-test and sign-flip on energy):",
+            file=out,
+        )
+        print(format_comparisons(s["comparisons"]), file=out)
+    failed = s["store"]["failed"]
+    if lost:
+        for j, why in lost:
+            _say(f"error: {j.describe()}: the cluster could not run it ({why}); --resume runs it again")
+    if failed:
+        _say(f"{failed} episode(s) failed; their errors are in the records")
+    return 3 if (lost or failed) else 0
+
+
+def cmd_report(a) -> int:
+    from .evaluation.report import format_comparisons, format_rows
+    from .evaluation.run import STORE_FILES, write_outputs
+    from .evaluation.store import EpisodeStore
+    from .results import check_writable
+
+    for f in (a.json, a.plot, a.csv):
+        check_writable(f, a.force)
+    store = EpisodeStore.open(a.store)
+    records = store.records()
+    timings = not a.no_timings
+    strip = lambda o: _timing_free(a, o)
+    s = write_outputs(
+        store.header, records, {k: store.root / v for k, v in STORE_FILES.items()}, timings, strip
+    )
+    files = {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": None}
+    if a.plot:
+        files["confusion"] = str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
+    write_outputs(store.header, records, files, timings, strip)
+    out = sys.stderr if a.json == "-" else sys.stdout
+    print(format_rows(s["rows"]), file=out)
+    if s["comparisons"]:
+        print(
+            "\npaired on the same seeds (McNemar exact on recognised; t-test and sign-flip on energy):",
+            file=out,
+        )
+        print(format_comparisons(s["comparisons"]), file=out)
+    _say(
+        f"report: {len(records)} episodes; wrote "
+        + ", ".join(str(store.root / v) for v in STORE_FILES.values())
+    )
     return 0
 
 
@@ -417,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def force(sp):
         sp.add_argument("--force", action="store_true", help="overwrite existing output files")
-        if sp.prog.split()[-1] in ("plan", "compare", "recognize", "evaluate"):
+        if sp.prog.split()[-1] in ("plan", "compare", "recognize", "evaluate", "report"):
             sp.add_argument(
                 "--no-timings",
                 action="store_true",
@@ -506,8 +509,40 @@ def build_parser() -> argparse.ArgumentParser:
         "--r", type=float, nargs="+", help="r values of the info controller (default planning.r_values)"
     )
     sp.add_argument("--n-max", type=int, help="override belief.n_max")
-    sp.add_argument("--json", help="write the results as JSON to FILE, or - for stdout")
-    sp.add_argument("--plot", help="write the summary figure (PNG) to FILE")
+    sp.add_argument("--json", help="write the summary as JSON to FILE, or - for stdout")
+    sp.add_argument(
+        "--plot",
+        help="write the summary figure (PNG) to FILE and the confusion matrices to FILE_confusion.png",
+    )
+    sp.add_argument(
+        "--csv", help="write the per-episode table as CSV to FILE (and as .parquet beside it with pyarrow)"
+    )
+    sp.add_argument(
+        "--out",
+        metavar="DIR",
+        help="episode store: every finished episode is written to DIR at once (atomically), with the summary",
+    )
+    sp.add_argument("--resume", action="store_true", help="run only the episodes the store --out DIR lacks")
+    sp.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help='run the episodes on the Dask cluster at ADDRESS (tcp://host:8786; pip install -e ".[cluster]")',
+    )
+    sp.add_argument(
+        "--scheduler-timeout", type=float, default=10.0, help="seconds to wait for the scheduler (default 10)"
+    )
+    force(sp)
+
+    sp = add(
+        "report",
+        cmd_report,
+        "rebuild an evaluation's summary, CSV and figures from its episode store",
+        "infoctl report results/eval --no-timings",
+    )
+    sp.add_argument("store", metavar="DIR", help="the store of infoctl evaluate --out DIR")
+    sp.add_argument("--json", help="also write the summary as JSON to FILE, or - for stdout")
+    sp.add_argument("--plot", help="also write the summary figure (PNG) to FILE")
+    sp.add_argument("--csv", help="also write the per-episode table to FILE")
     force(sp)
 
     sp = add(
@@ -540,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_args(a) -> None:
+    if getattr(a, "scheduler_timeout", None) is not None and not a.scheduler_timeout > 0:
+        raise UsageError(f"--scheduler-timeout: must be > 0, got {a.scheduler_timeout}")
     for k in ("trials", "workers", "n_max", "grid"):
         v = getattr(a, k, None)
         if v is not None and v < 1:

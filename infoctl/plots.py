@@ -18,7 +18,16 @@ import numpy as np  # noqa: E402
 
 from .results import umask  # noqa: E402
 
-__all__ = ["save", "mi_map", "compare_plot", "plan_plot", "belief_axis", "episode_plot", "evaluate_plot"]
+__all__ = [
+    "save",
+    "mi_map",
+    "compare_plot",
+    "plan_plot",
+    "belief_axis",
+    "episode_plot",
+    "evaluate_plot",
+    "confusion_plot",
+]
 
 
 def save(fig, path, pdf: bool = False) -> list[Path]:
@@ -135,21 +144,48 @@ def episode_plot(episode, scenario, path, pdf=False):
 
 
 def evaluate_plot(rows: list[dict], path, pdf=False):
-    """Evaluation summary: recognition rate, energy, updates and max |K| per (object, controller)."""
+    """Evaluation summary per (object, controller): recognition rate, energy, updates to
+    recognition and interaction time, each with its 95 % interval as error bars (Wilson for the
+    rate, Student-t for the means; rows without an interval have none), and max |K|."""
     labels = [f"{r['object']}\n{r['controller']}" for r in rows]
     keys = [
-        ("recognition_rate", "recognition rate"),
-        ("energy_mean", "energy per episode (sum u^2 dt)"),
-        ("updates_mean", "updates to recognition"),
-        ("max_abs_gain", "max |K|"),
+        ("recognition_rate", "recognition_rate_ci95", "recognition rate"),
+        ("energy_mean", "energy_ci95", "energy per episode (sum u^2 dt)"),
+        ("updates_mean", "updates_ci95", "updates to recognition"),
+        ("interaction_time_s_mean", "interaction_time_s_ci95", "interaction time (s, simulated)"),
+        ("max_abs_gain", None, "max |K|"),
     ]
     fig, axes = plt.subplots(len(keys), 1, figsize=(max(6, 0.7 * len(rows)), 2.6 * len(keys)))
     x = np.arange(len(rows))
-    for a, (k, title) in zip(axes, keys, strict=True):
-        vals = [np.nan if r.get(k) is None else float(r[k]) for r in rows]
-        a.bar(x, vals, color="tab:blue")
+    for a, (k, ci, title) in zip(axes, keys, strict=True):
+        vals = np.array([np.nan if r.get(k) is None else float(r[k]) for r in rows])
+        err = None
+        if ci is not None:
+            lo = np.array([np.nan if r.get(ci) is None else r[ci][0] for r in rows])
+            hi = np.array([np.nan if r.get(ci) is None else r[ci][1] for r in rows])
+            err = np.nan_to_num(np.vstack([vals - lo, hi - vals]), nan=0.0).clip(min=0.0)
+        a.bar(x, vals, color="tab:blue", yerr=err, capsize=3, ecolor="k")
         a.set_title(title)
         a.set_xticks(x, labels if a is axes[-1] else [""] * len(rows), fontsize=7)
-    fig.suptitle("Evaluation over objects, controllers and seeds")
+    fig.suptitle("Evaluation over objects, controllers and seeds (bars: 95 % intervals)")
+    fig.tight_layout()
+    return save(fig, path, pdf)
+
+
+def confusion_plot(confusion: dict, path, pdf=False):
+    """One confusion matrix per controller: ``confusion[label] = {"objects": names, "counts":
+    counts}``, counts[i][j] the episodes on object i recognised as object j."""
+    labels = list(confusion)
+    fig, axes = plt.subplots(1, len(labels), figsize=(3.4 * len(labels), 3.4), squeeze=False)
+    for a, lab in zip(axes[0], labels, strict=True):
+        names, C = confusion[lab]["objects"], np.asarray(confusion[lab]["counts"])
+        a.imshow(C, cmap="Blues", vmin=0, vmax=max(1, int(C.sum(1).max())))
+        for i, j in np.ndindex(C.shape):
+            a.text(j, i, str(C[i, j]), ha="center", va="center", color="k" if C[i, j] <= C.max() / 2 else "w")
+        a.set_xticks(range(len(names)), names, rotation=45, fontsize=7)
+        a.set_yticks(range(len(names)), names, fontsize=7)
+        a.set_xlabel("recognised")
+        a.set_ylabel("true")
+        a.set_title(lab)
     fig.tight_layout()
     return save(fig, path, pdf)
