@@ -263,17 +263,45 @@ def _safe(s: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in s)
 
 
-def cmd_evaluate(a) -> int:
-    from .evaluation.episodes import make_jobs
+def _print_summary(a, s: dict) -> None:
     from .evaluation.report import format_comparisons, format_rows
-    from .evaluation.run import STORE_FILES, check_store, run_episodes, store_header, write_outputs
-    from .evaluation.store import EpisodeStore
+
+    out = sys.stderr if a.json == "-" else sys.stdout
+    print(format_rows(s["rows"]), file=out)
+    if s["comparisons"]:
+        print(
+            "\npaired on the same seeds (McNemar exact on recognised; t-test and sign-flip on energy):",
+            file=out,
+        )
+        print(format_comparisons(s["comparisons"]), file=out)
+
+
+def cmd_evaluate(a) -> int:
+    from .evaluation.run import check_store
     from .results import check_writable
 
     if a.resume and not a.out:
         raise UsageError("--resume: needs --out DIR, the store to resume")
     for f in (a.json, a.plot, a.csv):
         check_writable(f, a.force)
+    store = check_store(a.out, a.resume) if a.out else None
+    client = None
+    if a.scheduler:
+        from .evaluation.runners import connect
+
+        client = connect(a.scheduler, a.scheduler_timeout)
+    try:
+        return _evaluate(a, store, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _evaluate(a, store, client) -> int:
+    from .evaluation.episodes import make_jobs
+    from .evaluation.run import STORE_FILES, run_episodes, store_header, write_outputs
+    from .evaluation.store import EpisodeStore
+
     sc = _load(a.scenario)
     objects = a.objects or sc.names
     for o in objects:
@@ -285,12 +313,8 @@ def cmd_evaluate(a) -> int:
     # Jobs name the file by its absolute path, where every worker (local or Dask) loads it.
     jobs = [dataclasses.replace(j, scenario=str(Path(j.scenario).resolve())) for j in jobs]
     header = store_header(sc, a.n_max)
-    store = check_store(a.out, a.resume, header, str(sc.path)) if a.out else None
-    client = None
-    if a.scheduler:
-        from .evaluation.runners import connect
-
-        client = connect(a.scheduler, a.scheduler_timeout)
+    if store is not None:
+        store.check_scenario(header["scenario_hash"], str(sc.path))
     if a.out and store is None:
         store = EpisodeStore.create(a.out, header)
     if store is not None:
@@ -298,11 +322,7 @@ def cmd_evaluate(a) -> int:
     where = f"the cluster at {a.scheduler}" if client else f"{a.workers} worker(s)"
     held = len(store.keys() & {j.key for j in jobs}) if store else 0
     _say(f"evaluate: {len(jobs)} episodes ({held} already in the store) on {where}")
-    try:
-        new, lost = run_episodes(jobs, store, a.workers, client)
-    finally:
-        if client is not None:
-            client.close()
+    new, lost = run_episodes(jobs, store, a.workers, client)
     records = store.records() if store is not None else new
     files = {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": None}
     if a.plot:
@@ -317,14 +337,7 @@ def cmd_evaluate(a) -> int:
             timings,
             lambda o: _timing_free(a, o),
         )
-    out = sys.stderr if a.json == "-" else sys.stdout
-    print(format_rows(s["rows"]), file=out)
-    if s["comparisons"]:
-        print(
-            "\npaired on the same seeds (McNemar exact on recognised; t-test and sign-flip on energy):",
-            file=out,
-        )
-        print(format_comparisons(s["comparisons"]), file=out)
+    _print_summary(a, s)
     failed = s["store"]["failed"]
     if lost:
         for j, why in lost:
@@ -335,7 +348,6 @@ def cmd_evaluate(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from .evaluation.report import format_comparisons, format_rows
     from .evaluation.run import STORE_FILES, write_outputs
     from .evaluation.store import EpisodeStore
     from .results import check_writable
@@ -353,14 +365,7 @@ def cmd_report(a) -> int:
     if a.plot:
         files["confusion"] = str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
     write_outputs(store.header, records, files, timings, strip)
-    out = sys.stderr if a.json == "-" else sys.stdout
-    print(format_rows(s["rows"]), file=out)
-    if s["comparisons"]:
-        print(
-            "\npaired on the same seeds (McNemar exact on recognised; t-test and sign-flip on energy):",
-            file=out,
-        )
-        print(format_comparisons(s["comparisons"]), file=out)
+    _print_summary(a, s)
     _say(
         f"report: {len(records)} episodes; wrote "
         + ", ".join(str(store.root / v) for v in STORE_FILES.values())

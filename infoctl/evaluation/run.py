@@ -44,16 +44,16 @@ def store_header(sc, n_max: int | None) -> dict:
     }
 
 
-def check_store(out, resume: bool, header: dict, scenario: str) -> EpisodeStore | None:
-    """The existing store to resume (checked against ``header``), or None when a new one is to
-    be made at ``out``; StoreError (nothing touched) when neither is allowed."""
+def check_store(out, resume: bool) -> EpisodeStore | None:
+    """The existing store at ``out`` to resume, or None when a new one is to be made there;
+    StoreError (nothing touched) when neither is allowed. The caller checks the store's scenario
+    content (:meth:`EpisodeStore.check_scenario`) once the scenario is loaded."""
     if not EpisodeStore.exists(out):
         return None  # missing or empty: a new store (also for --resume: nothing to resume yet)
     p = Path(out)
-    if not (p / "store.json").exists() and p.is_dir():
+    if p.is_dir() and not (p / "store.json").exists():
         raise StoreError(f"{p}: not a store (no store.json) and not empty; give a new directory to --out")
     store = EpisodeStore.open(p)
-    store.check_scenario(header["scenario_hash"], scenario)
     if not resume:
         raise StoreError(
             f"{p}: is a store already; add --resume to run its missing episodes, or give another --out"

@@ -63,7 +63,7 @@ def connect(address: str, timeout: float = 10.0):
             '--scheduler: needs Dask distributed, the cluster extra: pip install -e ".[cluster]"'
         ) from None
     try:
-        return Client(address, timeout=timeout, set_as_default=False)
+        return Client(address, timeout=timeout)
     except (OSError, TimeoutError, ValueError) as e:
         raise ClusterUnavailable(
             f"--scheduler: {address}: cannot connect ({type(e).__name__}: {e})"
