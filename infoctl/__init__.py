@@ -33,6 +33,7 @@ __all__ = [
     "solve_ipopt",
     "load_scenario",
     "run_episode",
+    "EpisodeStore",
 ]
 
 
@@ -55,4 +56,8 @@ def __getattr__(name):
         from .recognition import run_episode
 
         return run_episode
+    if name == "EpisodeStore":
+        from .evaluation.store import EpisodeStore
+
+        return EpisodeStore
     raise AttributeError(name)
