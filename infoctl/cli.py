@@ -341,7 +341,7 @@ def _evaluate(a, store, client) -> int:
     failed = s["store"]["failed"]
     if lost:
         for j, why in lost:
-            _say(f"error: {j.describe()}: the cluster could not run it ({why}); --resume runs it again")
+            _say(f"error: {j.describe()}: it could not run ({why}); --resume runs it again")
     if failed:
         _say(f"{failed} episode(s) failed; their errors are in the records")
     return 3 if (lost or failed) else 0

@@ -307,3 +307,20 @@ def test_dask_cluster_losing_a_worker_gives_the_local_summary(setup, cluster, tm
     assert held < N_EPISODES, "the worker was lost only after the run"
     assert [f.name for f in _episodes(store)] == [f.name for f in _episodes(ref)]
     assert (store / "summary.json").read_bytes() == (ref / "summary.json").read_bytes()
+
+
+def test_a_failing_episode_is_recorded_with_its_error(setup, monkeypatch):
+    scen, cache, ref = setup
+    monkeypatch.setenv("INFOCTL_CACHE", str(cache))
+    from infoctl.evaluation.episodes import Job, run_job
+    from infoctl.scenarios.base import load
+
+    sc = load(scen)
+    good = json.loads(_episodes(ref)[0].read_text())
+    job = Job(str(scen), good["scenario_hash"], "D=1", "info", "ilqr", float("nan"), 0, 2)
+    rec = run_job(job)  # r = nan: the episode raises; the job returns its record
+    assert "error" in rec and "r:" in rec["error"] and rec["key"] == job.key
+    assert rec["scenario_hash"] == good["scenario_hash"] and sc.names == ["D=1", "D=3", "D=5"]
+    other = Job(str(scen), "0" * 16, "D=1", "pd-high", None, None, 0, 2)
+    with pytest.raises(RuntimeError, match="not the one the jobs were made from"):
+        run_job(other)  # another scenario content is the run's error, not an episode's

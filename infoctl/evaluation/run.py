@@ -99,9 +99,9 @@ def run_episodes(jobs: list[Job], store: EpisodeStore | None, workers: int = 1, 
         )
         lost = run_dask(todo, client, on_done)
     elif workers <= 1:
-        run_serial(todo, on_done, on_start)
+        lost = run_serial(todo, on_done, on_start)
     else:
-        run_pool(todo, workers, on_done, on_start)
+        lost = run_pool(todo, workers, on_done, on_start)
     prog.close()
     return new, lost
 

@@ -5,8 +5,8 @@ order they finish), so the caller can store it at once; ``on_start(job)`` when o
 the runner can tell. Every worker process sets its BLAS threads with
 :func:`infoctl.blas.limit_threads` (the local pool as its initializer; Dask workers, started by
 ``dask worker`` outside infoctl, in :func:`~infoctl.evaluation.episodes.run_job`'s first call). Dask reruns the task of a worker that is lost mid-episode on another worker
-(up to the scheduler's ``allowed-failures``); an episode whose task still cannot finish is not
-recorded, so ``--resume`` runs it again.
+(up to the scheduler's ``allowed-failures``); an episode whose task still cannot finish (or
+whose local pool worker died) is not recorded but returned as lost, so ``--resume`` runs it again.
 """
 
 from __future__ import annotations
@@ -24,21 +24,24 @@ class ClusterUnavailable(ValueError):
     """The scheduler cannot be reached, or the cluster extra is not installed."""
 
 
-def run_serial(jobs: Sequence[Job], on_done: OnDone, on_start=None) -> None:
+def run_serial(jobs: Sequence[Job], on_done: OnDone, on_start=None) -> list[tuple[Job, str]]:
     for j in jobs:
         if on_start:
             on_start(j)
         on_done(j, run_job(j))
+    return []
 
 
-def run_pool(jobs: Sequence[Job], workers: int, on_done: OnDone, on_start=None) -> None:
-    """A spawn process pool of ``workers`` processes."""
+def run_pool(jobs: Sequence[Job], workers: int, on_done: OnDone, on_start=None) -> list[tuple[Job, str]]:
+    """A spawn process pool of ``workers`` processes; the jobs whose worker failed (with why)."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     from ..blas import limit_threads
 
     ctx = mp.get_context("spawn")
+    lost = []
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=limit_threads) as ex:
         pending = {}
         todo = list(jobs)
@@ -51,7 +54,17 @@ def run_pool(jobs: Sequence[Job], workers: int, on_done: OnDone, on_start=None) 
                     on_start(j)
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
-                on_done(pending.pop(f), f.result())
+                j = pending.pop(f)
+                try:
+                    rec = f.result()
+                except BrokenProcessPool as e:  # a worker died: nothing more runs in this pool
+                    lost += [(k, f"BrokenProcessPool: {e}") for k in [j, *pending.values(), *todo]]
+                    return lost
+                except Exception as e:  # noqa: BLE001 - outside the episode (run_job records those)
+                    lost.append((j, f"{type(e).__name__}: {e}"))
+                    continue
+                on_done(j, rec)
+    return lost
 
 
 def connect(address: str, timeout: float = 10.0):
