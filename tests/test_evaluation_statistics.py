@@ -100,6 +100,23 @@ def test_sign_flip_matches_scipy_permutation_test(n):
     assert r["exact"] and r["p_value"] == pytest.approx(ref.pvalue, rel=1e-12)
 
 
+def test_sign_flip_beyond_the_exact_limit_draws_close_to_the_enumeration():
+    rng = np.random.default_rng(8)
+    x = rng.normal(1, 1, 17)
+    y = x + rng.normal(0.25, 1.0, 17)
+    r = sign_flip_test(x, y)
+    ref = stats.permutation_test(
+        (x, y),
+        lambda a, b, axis: np.mean(a - b, axis=axis),
+        permutation_type="samples",
+        n_resamples=np.inf,
+        alternative="two-sided",
+    )
+    # 2^16 draws: binomial std of p below 0.002.
+    assert not r["exact"] and r["p_value"] == pytest.approx(ref.pvalue, abs=0.008)
+    assert sign_flip_test(np.arange(30.0) + 1.0, np.zeros(30))["p_value"] == pytest.approx(1 / 65537)
+
+
 def test_sign_flip_one_pair_and_none():
     # One pair: the two sign patterns give |d| both, so p = 1.
     assert sign_flip_test([1.0], [3.0])["p_value"] == 1.0

@@ -8,7 +8,8 @@
   recognised by A only, c by B only): two-sided ``p = min(1, 2 P[Bin(b + c, 1/2) <= min(b, c)])``;
   and on the paired differences d of energy the paired t-test ``t = dbar / (s_d / sqrt(n))`` and
   the exact sign-flip permutation test (all 2^n sign patterns of d; ``p`` the fraction whose
-  ``|sum|`` is at least the observed one).
+  ``|sum|`` is at least the observed one; beyond 16 pairs 2^16 seeded draws, ``p = (hits + 1) /
+  (draws + 1)``).
 - Calibration of the final belief ``N(mu, Sigma)`` against the true theta: the normalised
   estimation error squared ``NEES = (mu - theta)^T Sigma^-1 (mu - theta)`` (a Cholesky solve;
   chi^2 with dim theta degrees of freedom when the belief is calibrated) and whether theta lies
@@ -114,7 +115,10 @@ def sign_flip_test(x: Sequence[float], y: Sequence[float]) -> dict:
     sums = np.abs((1 - 2 * bits) @ d)
     # Ties within round-off of the observed sum count as "at least as extreme".
     tol = 1e-12 * max(1.0, float(np.abs(d).sum()))
-    return {"pairs": int(n), "p_value": float(np.mean(sums >= obs - tol)), "exact": exact}
+    hits = int(np.sum(sums >= obs - tol))
+    # Drawn patterns: (hits + 1) / (draws + 1), the observed pattern counted once (never p = 0).
+    p = hits / len(bits) if exact else (hits + 1) / (len(bits) + 1)
+    return {"pairs": int(n), "p_value": float(p), "exact": exact}
 
 
 def nees(mean, cov, theta) -> float:
