@@ -34,6 +34,7 @@ __all__ = [
     "solve_fatrop",
     "load_scenario",
     "run_episode",
+    "EpisodeStore",
 ]
 
 
@@ -60,4 +61,8 @@ def __getattr__(name):
         from .recognition import run_episode
 
         return run_episode
+    if name == "EpisodeStore":
+        from .evaluation.store import EpisodeStore
+
+        return EpisodeStore
     raise AttributeError(name)
