@@ -324,7 +324,7 @@ def cmd_evaluate(a) -> int:
     objects = a.objects or sc.names
     for o in objects:
         sc.object_index(o)
-    controllers = a.controllers or list(CONTROLLER_NAMES)
+    controllers = a.controllers or [c for c in CONTROLLER_NAMES if sc.supports(c)]
     jobs = []
     for obj in objects:
         for ctl in controllers:

@@ -41,8 +41,9 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    """One key: ``kind`` in {float, int, str, bool, vector, matrix, strings}; ``length`` for
-    vectors (an int, or the name of another key whose length it must match); ``low``/``high``
+    """One key: ``kind`` in {float, int, str, bool, vector, matrix, rows, strings}; ``length`` for
+    vectors (an int, or the name of another key whose length it must match; for ``rows``, a list
+    of vectors, the length of each row); ``low``/``high``
     bounds (``strict`` makes them exclusive); ``finite`` forbids inf (NaN is never allowed)."""
 
     kind: str
@@ -200,6 +201,22 @@ def _check(where: str, v, f: Field, length: int | None):
         if not v:
             raise ConfigError(f"{where}: is empty")
         return np.array([_check_number(f"{where}[{i}]", e, f, False) for i, e in enumerate(v)])
+    if f.kind == "rows":
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"{where}: expected a non-empty list of rows, got {v!r}")
+        rows = [[e] if isinstance(e, int | float) and length == 1 else e for e in v]
+        for i, r in enumerate(rows):
+            if not isinstance(r, list) or (length is not None and len(r) != length):
+                n = "" if length is None else f"{length} "
+                raise ConfigError(f"{where}[{i}]: expected a list of {n}numbers, got {r!r}")
+        if len({len(r) for r in rows}) > 1:
+            raise ConfigError(f"{where}: rows of different lengths")
+        return np.array(
+            [
+                [_check_number(f"{where}[{i}][{j}]", e, f, False) for j, e in enumerate(r)]
+                for i, r in enumerate(rows)
+            ]
+        )
     if f.kind == "matrix":
         if not isinstance(v, list) or not all(isinstance(r, list) for r in v):
             raise ConfigError(f"{where}: expected a list of rows, got {v!r}")
@@ -247,8 +264,10 @@ def validate(
     for section, fields in schema.items():
         sec = raw.get(section)
         if sec is None:
-            raise ConfigError(f"{source}: {section}: missing section")
-        if not isinstance(sec, dict):
+            if any(f.required for f in fields.values()):
+                raise ConfigError(f"{source}: {section}: missing section")
+            sec = {}  # a section of optional keys only may be left out
+        elif not isinstance(sec, dict):
             raise ConfigError(f"{source}: {section}: expected a table, got {sec!r}")
         for k in sec:
             if k not in fields:
@@ -257,7 +276,7 @@ def validate(
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
-            sec = raw[section]
+            sec = raw.get(section, {})
             for k, f in fields.items():
                 where = f"{source}: {section}.{k}"
                 if k in out[section]:

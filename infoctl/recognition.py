@@ -206,6 +206,11 @@ def run_episode(
     """Run one recognition episode on object ``obj`` (a name of the scenario's database)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    if not scenario.supports(controller):
+        raise ValueError(
+            f"{scenario.path}: --controller: {controller} needs the [controllers] section "
+            "(target, pd_high, pd_low), which this scenario does not have"
+        )
     true_idx = scenario.object_index(obj)
     plant = scenario.plant(obj)
     rng = np.random.default_rng(seed)

@@ -9,7 +9,7 @@ import pytest
 
 from infoctl.scenarios.finger.manifold import descriptor, fit_manifold, most_similar_pair
 from infoctl.scenarios.finger.plant import DEFAULT_XML, OBJECTS, X0, FingerPlant, finger_xml, random_inputs
-from infoctl.scenarios.finger.sysid import NarxModel, evaluate_fit, record_excitation
+from infoctl.scenarios.finger.sysid import evaluate_fit, finger_narx, record_excitation
 
 DATA = DEFAULT_XML.parent / "finger_data.npz"
 
@@ -75,7 +75,7 @@ def test_features_contact_stiffness_and_rubbing():
 
 
 def test_narx_casadi_equals_numpy(data):
-    model = NarxModel.from_arrays(data)
+    model = finger_narx(data)
     x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 2)
     f = ca.Function("f", [x, u], [model.casadi(x, u)])
     xm, um = ca.MX.sym("x", 4), ca.MX.sym("u", 2)
@@ -96,7 +96,7 @@ def test_narx_one_step_on_fresh_data(data):
     The builder's held-out one-step NRMSEs are 0.02-0.05 (fit 95-98 %). Persistence already scores
     ~0.09 because the velocity is smooth at 10 ms, so a bound relative to the signal's std alone
     (e.g. 0.1) would not tell a model from copying; 0.06 and 2/3 of persistence do."""
-    model = NarxModel.from_arrays(data)
+    model = finger_narx(data)
     rng = np.random.default_rng(12345)
     recs = [record_excitation(None, 10.0, rng), record_excitation("papercup", 10.0, rng)]
     ev = evaluate_fit(model, recs)

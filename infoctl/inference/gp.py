@@ -18,14 +18,57 @@ duplicates act as repeated noisy measurements of the same point.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 from scipy.optimize import minimize
 
-__all__ = ["GaussianProcess", "GP_FILE_VERSION"]
+__all__ = ["GaussianProcess", "GP_FILE_VERSION", "HyperparameterBoundWarning", "warn_at_bounds"]
 
 #: Version of the ``.npz`` layout written by :meth:`GaussianProcess.save`.
 GP_FILE_VERSION = 1
+
+
+class HyperparameterBoundWarning(UserWarning):
+    """A fitted hyper-parameter ended on a bound of its search interval (scikit-learn's
+    ConvergenceWarning for the same situation)."""
+
+
+#: What a hyper-parameter on a bound usually means, per (parameter, bound).
+_BOUND_MEANING = {
+    ("length-scale", "lower"): "the GP interpolates its noise along this input; sample it more densely",
+    ("length-scale", "upper"): "the output hardly varies along this input",
+    ("signal std", "lower"): "the output is hardly more than noise",
+    (
+        "signal std",
+        "upper",
+    ): "the output grows faster than the data's spread (a trend the kernel does not model)",
+    ("noise std", "lower"): "the noise is at the floor min_noise_ratio x std(y)",
+    ("noise std", "upper"): "the GP explains the output as noise",
+}
+
+
+def warn_at_bounds(a: int, dx: int, log_value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[str]:
+    """Warn (:class:`HyperparameterBoundWarning`) for every hyper-parameter of output ``a`` that
+    ended on a bound: ``log_value``, ``lo``, ``hi`` are ``[log ell (dz), log alpha, log sigma]``
+    and their bounds; the test is scikit-learn's (``numpy.isclose`` in log space). Returns the
+    messages."""
+    dz = log_value.size - 2
+    names = [f"length-scale of input {f'x[{d}]' if d < dx else f'theta[{d - dx}]'}" for d in range(dz)]
+    names += ["signal std", "noise std"]
+    out = []
+    for i, name in enumerate(names):
+        for side, b in (("lower", lo[i]), ("upper", hi[i])):
+            if np.isclose(b, log_value[i]):
+                what = name.split(" of ")[0]
+                msg = (
+                    f"GP fit: output y[{a}]: the {name} ended at its {side} bound "
+                    f"({np.exp(log_value[i]):.4g}): {_BOUND_MEANING[(what, side)]}"
+                )
+                warnings.warn(msg, HyperparameterBoundWarning, stacklevel=3)
+                out.append(msg)
+    return out
 
 
 def as_array(name: str, value, ndim: int) -> np.ndarray:
@@ -190,7 +233,9 @@ class GaussianProcess:
         gets [1e-2, 1e1]); ``alpha`` in [1e-2, 1e1] x std(y_a);
         ``sigma`` in [min_noise_ratio, 1] x std(y_a), so the signal-to-noise ratio
         ``alpha/sigma`` is at most 1e1 / min_noise_ratio (1e4 by default) and the condition
-        number of ``K + sigma^2 I`` at most about ``1 + N alpha^2 / sigma^2``. The upper bounds
+        number of ``K + sigma^2 I`` at most about ``1 + N alpha^2 / sigma^2``. A hyper-parameter
+        that ends on one of these bounds is reported by a :class:`HyperparameterBoundWarning`
+        naming the output, the input and the value (:func:`warn_at_bounds`). The upper bounds
         matter for the moments: an unbounded fit of a linear trend (the arm's f1 is linear in
         qdot) runs to alpha ~ 100 std(y), and then the epistemic terms
         ``alpha^2 - Tr((K + sigma^2 I)^{-1} Lambda)`` cancel catastrophically.
@@ -235,6 +280,7 @@ class GaussianProcess:
                     best = res
             if best is None:
                 raise ValueError(f"Y[:, {a}]: hyper-parameter fit failed from every start")
+            warn_at_bounds(a, X.shape[1], best.x, lo, hi)
             ell[a] = np.exp(best.x[:dz])
             sf[a] = np.exp(best.x[dz])
             sn[a] = np.exp(best.x[dz + 1])

@@ -18,6 +18,7 @@ where I is the symbolic MI of :mod:`infoctl.inference.information`. Everything t
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,9 +32,9 @@ from ..config import COMMON, ConfigError, Field, content_hash, read_toml
 from ..config import validate as validate_sections
 from ..inference.belief import GaussianBelief
 from ..inference.gp import GaussianProcess
-from ..inference.information import InformationModel, information_model
 from ..inference.sparse_gp import SparseGaussianProcess
 from ..ocp import OCP
+from ..problem import InfoEnergyProblem
 
 __all__ = [
     "Scenario",
@@ -41,6 +42,8 @@ __all__ = [
     "PlanningProblem",
     "BUILTIN_KINDS",
     "register",
+    "ENTRY_POINT_GROUP",
+    "plugin_entry_points",
     "get_kind",
     "kind_names",
     "load",
@@ -70,94 +73,34 @@ def load_cached(cls, path: Path, refit: bool):
 
 
 class PlanningProblem:
-    """The info-energy OCP of one scenario, parametric in (belief, n, r).
+    """A scenario's :class:`~infoctl.problem.InfoEnergyProblem`, seen through its belief object.
+
+    The cost is written once, in :mod:`infoctl.problem`; this layer only takes a
+    :class:`GaussianBelief` and keeps the names the loop uses (``ocp`` is the problem's template
+    OCP, ``parameters(belief, n, r, p_dyn)``, ``mutual_information(xs, p)``).
 
     Args:
-        model: the :class:`InformationModel` of the scenario's GP.
-        dynamics: ``(x, u, p_dyn) -> x_next`` CasADi expression builder.
-        n_dyn: length of ``p_dyn``.
-        x0, horizon, bounds: as :class:`~infoctl.ocp.OCP`.
-        barrier_lo, barrier_hi: (nx,) barrier positions (+-inf: no barrier on that state).
-        info_weight, barrier_weight, barrier_slope, rho0, rho_decay: cost constants.
+        problem: the :class:`~infoctl.problem.InfoEnergyProblem`.
     """
 
-    def __init__(
-        self,
-        model: InformationModel,
-        dynamics,
-        n_dyn: int,
-        nx: int,
-        nu: int,
-        x0,
-        horizon: int,
-        u_min,
-        u_max,
-        x_min,
-        x_max,
-        barrier_lo,
-        barrier_hi,
-        info_weight: float,
-        barrier_weight: float,
-        barrier_slope: float,
-        rho0: float,
-        rho_decay: float,
-    ) -> None:
-        self.model = model
-        self.rho0, self.rho_decay = float(rho0), float(rho_decay)
-        self.n_dyn = n_dyn
-        x = ca.MX.sym("x", nx)
-        u = ca.MX.sym("u", nu)
-        npi = model.n_params
-        p = ca.MX.sym("p", npi + 2 + n_dyn)
-        p_dyn = p[npi + 2 :]
-
-        def cost_row(X, U, P):
-            """(1, T) running costs l(x_t, u_t) of the columns of X (nx, T), U (nu, T); with
-            T = 1 it is the stage cost itself, so the per-stage and the whole-trajectory paths of
-            infoctl.ocp share one expression."""
-            row = info_weight * ca.exp(-P[npi] * model.mi_expr(X, P[:npi])) + P[npi + 1] * ca.sum1(U**2)
-            for j in range(nx):
-                if np.isfinite(barrier_hi[j]):
-                    row = row + barrier_weight * ca.exp(-barrier_slope * (barrier_hi[j] - X[j, :]))
-                if np.isfinite(barrier_lo[j]):
-                    row = row + barrier_weight * ca.exp(-barrier_slope * (X[j, :] - barrier_lo[j]))
-            return row
-
-        l = cost_row(x, u, p)
-        state_cost = cost_row(x, ca.MX.zeros(nu), p)  # h(x) = l(x, 0)
-        self.ocp = OCP(
-            x,
-            u,
-            dynamics(x, u, p_dyn),
-            l,
-            state_cost,
-            x0=x0,
-            horizon=horizon,
-            u_min=u_min,
-            u_max=u_max,
-            x_min=x_min,
-            x_max=x_max,
-            p=p,
-            p_value=np.zeros(p.numel()),
-            name="info_energy",
-            stage_cost_batch=cost_row,
-        )
-        self.cost_row = cost_row
-        Xs = ca.MX.sym("X", nx, horizon + 1)
-        pi = ca.MX.sym("p", npi)
-        self.mi_traj = ca.Function("mi_traj", [Xs, pi], [model.mi_expr(Xs[: model.dx, :], pi)])
+    def __init__(self, problem: InfoEnergyProblem) -> None:
+        self.info = problem
+        self.model = problem.model
+        self.n_dyn = problem.n_dyn
+        self.rho0, self.rho_decay = problem.rho0, problem.rho_decay
+        self.ocp = problem.template
+        self.cost_row = problem.cost_row
 
     def rho(self, n: int) -> float:
         """rho(n) = rho0 exp(-rho_decay n^2)."""
-        return self.rho0 * float(np.exp(-self.rho_decay * n**2))
+        return self.info.rho(n)
 
     def parameters(self, belief: GaussianBelief, n: int, r: float, p_dyn) -> np.ndarray:
-        p_info = self.model.pack(self.model.factors(belief.mean, belief.cov))
-        return np.concatenate([p_info, [self.rho(n), r], np.asarray(p_dyn, float).reshape(self.n_dyn)])
+        return self.info.parameters(belief.mean, belief.cov, n, r, p_dyn)
 
     def mutual_information(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
         """I[theta, y | x_t] along xs (T+1, nx) for the parameters p: (T+1,)."""
-        return np.asarray(self.mi_traj(np.asarray(xs).T, ca.DM(p[: self.model.n_params]))).reshape(-1)
+        return self.info.mi_from_parameters(xs, p)
 
 
 @dataclass
@@ -230,6 +173,14 @@ class Scenario:
         ocp = prob.ocp.with_parameters(prob.parameters(belief, n, r, self.dynamics_parameters(belief)))
         return ocp if x0 is None else ocp.with_x0(x0)
 
+    def supports(self, controller: str) -> bool:
+        """Whether the scenario can run ``controller``: the PD baselines need the
+        ``[controllers]`` section's target and gains (optional for some kinds)."""
+        if controller.startswith("pd-"):
+            c = self.config.get("controllers") or {}
+            return all(c.get(k) is not None for k in ("target", "pd_high", "pd_low"))
+        return True
+
     def u_init(self) -> np.ndarray:
         return np.tile(self.config["planning"]["u_init"], (self.horizon, 1))
 
@@ -256,27 +207,31 @@ def _to_json(o):
 def planning_problem(
     s: Scenario, dynamics, n_dyn: int, nx: int, nu: int, barrier_lo, barrier_hi
 ) -> PlanningProblem:
-    """The info-energy problem of a scenario from its ``planning`` section and its dynamics."""
+    """The info-energy problem of a scenario from its ``planning`` section and its dynamics
+    ``(x, u, p_dyn) -> x_next`` (``p_dyn`` of length ``n_dyn``, :attr:`ScenarioKind.p_dyn`)."""
     p = s.config["planning"]
+    if len(p["x0"]) != nx or len(p["u_min"]) != nu:
+        raise ValueError(f"planning_problem: expected nx = {nx}, nu = {nu} in the planning section")
     return PlanningProblem(
-        information_model(s.gp),
-        dynamics,
-        n_dyn=n_dyn,
-        nx=nx,
-        nu=nu,
-        x0=p["x0"],
-        horizon=p["horizon"],
-        u_min=p["u_min"],
-        u_max=p["u_max"],
-        x_min=p["x_min"],
-        x_max=p["x_max"],
-        barrier_lo=barrier_lo,
-        barrier_hi=barrier_hi,
-        info_weight=p["info_weight"],
-        barrier_weight=p["barrier_weight"],
-        barrier_slope=p["barrier_slope"],
-        rho0=p["rho0"],
-        rho_decay=p["rho_decay"],
+        InfoEnergyProblem(
+            s.gp,
+            dynamics if n_dyn else (lambda x, u: dynamics(x, u, ca.MX(0, 1))),
+            x0=p["x0"],
+            horizon=p["horizon"],
+            u_min=p["u_min"],
+            u_max=p["u_max"],
+            x_min=p["x_min"],
+            x_max=p["x_max"],
+            r=p["r"],
+            info_weight=p["info_weight"],
+            rho=p["rho0"],
+            rho_decay=p["rho_decay"],
+            barrier_lo=barrier_lo,
+            barrier_hi=barrier_hi,
+            barrier_weight=p["barrier_weight"],
+            barrier_slope=p["barrier_slope"],
+            n_dyn=n_dyn,
+        )
     )
 
 
@@ -327,7 +282,8 @@ class ScenarioKind:
         schema: the kind's own sections (``{section: {key: Field}}``); the :data:`COMMON`
             sections (planning, belief, solver, gp) are added to it, and a kind may override one.
         dims: ``{"__nx__": nx, "__nu__": nu, "__dtheta__": dtheta}``, the lengths of the vectors
-            of the common sections.
+            of the common sections; or ``raw TOML dict -> dims`` for a kind whose sizes come from
+            the file (a None entry: any length).
         load: ``(config, path, refit) -> {"gp", "names", "thetas" (L, dtheta), "extras"?}``: the
             fitted (or cached, :func:`fitted_gp`) GP and the object database.
         problem: ``Scenario -> PlanningProblem`` (usually through :func:`planning_problem`).
@@ -346,7 +302,7 @@ class ScenarioKind:
 
     name: str
     schema: dict[str, dict[str, Field]]
-    dims: dict[str, int]
+    dims: dict[str, int] | Callable[[dict], dict]
     load: Callable[..., dict]
     problem: Callable[[Scenario], PlanningProblem]
     plant: Callable[[Scenario, int], Any]
@@ -368,7 +324,13 @@ class ScenarioKind:
 BUILTIN_KINDS: dict[str, str] = {
     "arm": "infoctl.scenarios.arm",
     "finger": "infoctl.scenarios.finger",
+    "custom": "infoctl.scenarios.custom",
 }
+
+#: The entry-point group through which an installed package registers a kind: an entry point
+#: ``name = "package.module:KIND"`` (or ``"package.module"``, a module with ``KIND``) makes
+#: ``kind = "name"`` load that :class:`ScenarioKind`; it is imported only when a file names it.
+ENTRY_POINT_GROUP = "infoctl.scenarios"
 
 _REGISTRY: dict[str, ScenarioKind] = {}
 
@@ -381,15 +343,48 @@ def register(kind: ScenarioKind) -> ScenarioKind:
     return kind
 
 
+def plugin_entry_points() -> dict:
+    """name -> entry point of the group :data:`ENTRY_POINT_GROUP` (read from the installed
+    distributions' metadata; nothing is imported). A bundled kind's name is not overridden."""
+    try:
+        eps = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    except Exception:  # broken metadata of some installed distribution: no plugins, not a crash
+        return {}
+    return {ep.name: ep for ep in eps if ep.name not in BUILTIN_KINDS}
+
+
 def kind_names() -> list[str]:
-    """Every kind a scenario file may name."""
-    return sorted(set(BUILTIN_KINDS) | set(_REGISTRY))
+    """Every kind a scenario file may name: bundled, registered, and installed plugins."""
+    return sorted(set(BUILTIN_KINDS) | set(_REGISTRY) | set(plugin_entry_points()))
+
+
+def _load_plugin(name: str, ep) -> ScenarioKind:
+    """The :class:`ScenarioKind` of an entry point (the object itself, or a module's ``KIND``)."""
+    where = f"kind: {name!r} (entry point {ep.value!r} of {ENTRY_POINT_GROUP})"
+    try:
+        obj = ep.load()
+    except Exception as e:  # a plugin's import error is the plugin's, not infoctl's: report it
+        raise ConfigError(f"{where}: cannot load it ({type(e).__name__}: {e})") from None
+    kind = getattr(obj, "KIND", obj)
+    if not isinstance(kind, ScenarioKind):
+        raise ConfigError(
+            f"{where}: expected a ScenarioKind (or a module with KIND), got {type(kind).__name__}"
+        )
+    if kind.name != name:
+        raise ConfigError(f"{where}: its ScenarioKind is called {kind.name!r}")
+    return kind
 
 
 def get_kind(name: str) -> ScenarioKind:
-    """The :class:`ScenarioKind` called ``name``; ConfigError listing the known kinds otherwise."""
+    """The :class:`ScenarioKind` called ``name``: registered, bundled (:data:`BUILTIN_KINDS`,
+    imported by name) or an installed plugin (:data:`ENTRY_POINT_GROUP`, only that one loaded);
+    ConfigError listing the known kinds otherwise."""
     if name not in _REGISTRY and name in BUILTIN_KINDS:
         register(importlib.import_module(BUILTIN_KINDS[name]).KIND)
+    if name not in _REGISTRY:
+        ep = plugin_entry_points().get(name)
+        if ep is not None:
+            register(_load_plugin(name, ep))
     if name not in _REGISTRY:
         raise ConfigError(f"kind: expected one of {', '.join(kind_names())}, got {name!r}")
     return _REGISTRY[name]
@@ -402,8 +397,12 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
     name = raw.get("kind")
     if not isinstance(name, str) or name not in kind_names():
         raise ConfigError(f"{source}: kind: expected one of {', '.join(kind_names())}, got {name!r}")
-    kind = get_kind(name)
-    return validate_sections(raw, source, name, kind.full_schema, kind.dims, kind.check)
+    try:
+        kind = get_kind(name)
+    except ConfigError as e:
+        raise ConfigError(f"{source}: {e}") from None
+    dims = kind.dims(raw) if callable(kind.dims) else kind.dims
+    return validate_sections(raw, source, name, kind.full_schema, dims, kind.check)
 
 
 def load_scenario_file(path) -> tuple[dict, dict]:

@@ -35,11 +35,12 @@ import numpy as np
 
 from ...config import ConfigError
 from ...inference.gp import GaussianProcess
+from ...narx import NarxModel
 from ..base import PlanningProblem, Scenario, ScenarioKind, fitted_gp, planning_problem
 from .figures import finger_figures
 from .plant import OBJECTS, FingerPlant
 from .schema import DIMS, SCHEMA
-from .sysid import NarxModel
+from .sysid import NARX_KEYS, finger_narx
 
 __all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE"]
 
@@ -69,7 +70,7 @@ def _read_artefact(c: dict, path: Path) -> dict:
     except Exception as e:  # zip/npy errors come as many types (BadZipFile, ValueError, OSError...)
         raise _bad_artefact(path, f, f"cannot read it ({type(e).__name__}: {e})") from None
     need = ["X", "Theta", "Y", "names", "thetas"]
-    need += [f"narx_{j}_{k}" for j in ("FFJ3", "FFJ4") for k in ("lin", "V", "cb", "w", "zmean", "zscale")]
+    need += list(NARX_KEYS)
     missing = [k for k in need if k not in d]
     if missing:
         raise _bad_artefact(path, f, f"missing {', '.join(missing)}")
@@ -88,7 +89,7 @@ def _read_artefact(c: dict, path: Path) -> dict:
     if unknown:
         raise _bad_artefact(path, f, f"unknown objects {unknown} (the plant has {', '.join(OBJECTS)})")
     try:
-        narx = NarxModel.from_arrays(d)
+        narx = finger_narx(d)
     except (KeyError, ValueError) as e:
         raise _bad_artefact(path, f, f"bad NARX parameters ({e})") from None
     return {

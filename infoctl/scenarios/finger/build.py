@@ -34,7 +34,7 @@ from infoctl.scenarios.finger.plant import (
     finger_xml,
     random_inputs,
 )
-from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, select_narx, split_record
+from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, select_finger_narx, split_record
 
 __all__ = ["KEYS", "build", "main", "mirror_training_set"]
 
@@ -100,7 +100,7 @@ def build(seed: int, free_s: float, contact_s: float, n_traj: int, n_per_obj: in
     # planner's region (u held, q anywhere): even ones are fitted, odd ones held out
     fit_recs = list(fit_recs) + rand_recs[0::2]
     rand_test = rand_recs[1::2]
-    narx, selection = select_narx(fit_recs, seed=seed)
+    narx, selection = select_finger_narx(fit_recs, seed=seed)
     report = {
         "all": evaluate_fit(narx, test_recs, horizon=T),
         "free": evaluate_fit(narx, test_recs[:1], horizon=T),
