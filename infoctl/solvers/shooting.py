@@ -431,7 +431,9 @@ def solve_ipopt(
             iteration when the exact Hessian of the model is expensive, e.g. a big GP).
         expand: expand the NLP's MX graph into SX (``nlpsol``'s ``expand``). None (default,
             "auto"): expand SX models always (their Functions are SX already, the expansion only
-            inlines the map) and MX models with at most ``EXPAND_MAX_PARAMS`` parameters. A
+            inlines the map) and MX models with at most ``EXPAND_MAX_PARAMS`` parameters and no
+            whole-trajectory cost (``OCP.stage_cost_batch``: the info-energy cost, whose GP
+            products expand into a graph that is slower to build and to evaluate). A
             bigger ``p`` means big matrix parameters (the GP belief factors), where every
             matrix product would become one SX node per scalar operation, replicated over the
             T steps of the map: build time and memory grow like T n^2 while the evaluation gains
@@ -510,7 +512,10 @@ def solve_ipopt(
 
     expand = o.expand
     if expand is None:
-        expand = isinstance(ocp.symbols[0], ca.SX) or ocp.np <= EXPAND_MAX_PARAMS
+        # an MX cost given as a whole-trajectory row (the GP's MI) is matrix products over the
+        # training set: as SX, one node per scalar product, slower to build and to evaluate
+        small = ocp.np <= EXPAND_MAX_PARAMS and ocp.stage_cost_batch is None
+        expand = isinstance(ocp.symbols[0], ca.SX) or small
     opts = {
         "hessian": o.hessian,
         "expand": bool(expand),
