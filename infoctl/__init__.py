@@ -6,7 +6,7 @@ them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
 from .inference.belief import GaussianBelief, update
-from .inference.gp import GaussianProcess
+from .inference.gp import GaussianProcess, HyperparameterBoundWarning
 from .inference.information import (
     InformationModel,
     cross_covariance,
@@ -15,6 +15,7 @@ from .inference.information import (
     trajectory_moments,
 )
 from .ocp import OCP, Solution
+from .problem import InfoEnergyProblem
 from .version import __version__
 
 __all__ = [
@@ -33,6 +34,11 @@ __all__ = [
     "solve_ipopt",
     "load_scenario",
     "run_episode",
+    "InfoEnergyProblem",
+    "HyperparameterBoundWarning",
+    "ScenarioKind",
+    "register_kind",
+    "NarxModel",
 ]
 
 
@@ -51,6 +57,14 @@ def __getattr__(name):
         from .scenarios.base import load
 
         return load
+    if name in ("ScenarioKind", "register_kind"):
+        from .scenarios.base import ScenarioKind, register
+
+        return ScenarioKind if name == "ScenarioKind" else register
+    if name == "NarxModel":
+        from .narx import NarxModel
+
+        return NarxModel
     if name == "run_episode":
         from .recognition import run_episode
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ EXAMPLES = """examples:
   infoctl evaluate models/arm.toml --trials 3 --workers 2 --json results/eval.json
   infoctl figures models/arm.toml --out results/figures
   infoctl bench --quick
+  infoctl identify logs.npz --out models/my_narx.npz
 """
 
 
@@ -376,6 +378,40 @@ def cmd_figures(a) -> int:
     return 0
 
 
+def cmd_identify(a) -> int:
+    from .narx import identify, read_logs
+    from .results import check_writable, write_json
+
+    check_writable(a.out, a.force)
+    check_writable(a.json, a.force)
+    x, u, dt_file = read_logs(a.logs)
+    if a.dt is not None and (not np.isfinite(a.dt) or a.dt <= 0):
+        raise UsageError(f"--dt: must be > 0, got {a.dt}")
+    if a.dt is not None and dt_file is not None and not np.isclose(a.dt, dt_file, rtol=1e-9, atol=0):
+        raise UsageError(f"--dt: {a.dt:g} differs from the logs' dt = {dt_file:g}")
+    dt = a.dt if a.dt is not None else dt_file
+    if dt is None:
+        raise UsageError(f"{a.logs}: dt: not in the file; give --dt")
+    model, report = identify(x, u, dt, seed=a.seed, holdout=a.holdout)
+    model.save(a.out, report)
+    ev = report["held_out"]
+    _say(
+        f"NARX: {model.nu} joint(s), dt = {dt:g}, {report['trajectories']['fit']} trajectories fitted, "
+        f"{report['trajectories']['held_out']} held out; (units, ridge) = {tuple(report['selection']['choice'])}"
+    )
+    for n in model.names:
+        one = ev[f"{n}_onestep_q_fit"], ev[f"{n}_onestep_qd_fit"]
+        free = ev.get(f"{n}_freerun_q_fit", float("nan")), ev.get(f"{n}_freerun_qd_fit", float("nan"))
+        _say(
+            f"  {n}: held-out fit (100 (1 - NRMSE)) one-step q {one[0]:.1f} %, qdot {one[1]:.1f} %; "
+            f"{report['freerun_horizon']}-step free-run q {free[0]:.1f} %, qdot {free[1]:.1f} %"
+        )
+    _say(f'wrote {a.out} (use it as [custom] dynamics = "narx:{a.out}")')
+    if a.json:
+        write_json(report, a.json)
+    return 0
+
+
 def cmd_bench(a) -> int:
     from .results import check_writable, write_json
 
@@ -524,6 +560,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--n-max", type=int, help="override belief.n_max")
 
     sp = add(
+        "identify",
+        cmd_identify,
+        'identify a NARX model of logged trajectories (for [custom] dynamics = "narx:MODEL.npz")',
+        "infoctl identify logs.npz --out models/my_narx.npz --json -",
+    )
+    sp.add_argument("logs", help="an .npz with x (K, T+1, nx) and u (K, T, nu), the state as (q, qdot) pairs")
+    sp.add_argument("--out", required=True, help="the model file to write (.npz)")
+    sp.add_argument("--dt", type=float, help="sampling period (default: the logs' dt)")
+    sp.add_argument(
+        "--holdout", type=float, default=0.2, help="fraction of the trajectories held out (default 0.2)"
+    )
+    sp.add_argument("--seed", type=int, default=0, help="seed of the network's initial weights (default 0)")
+    sp.add_argument("--json", help="write the fit report as JSON to FILE, or - for stdout")
+    force(sp)
+
+    sp = add(
         "bench",
         cmd_bench,
         "benchmark the fast paths against the naive baseline in one run",
@@ -552,6 +604,11 @@ def _check_args(a) -> None:
             raise UsageError(f"--r: must be a finite number >= 0, got {v}")
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one ``warning: ...`` line on stderr (no source line)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
 def main(argv=None) -> int:
     from .blas import limit_threads
     from .config import ConfigError
@@ -560,8 +617,10 @@ def main(argv=None) -> int:
     a = parser.parse_args(argv)
     limit_threads()  # one BLAS thread per process (infoctl.blas.limit_threads says why)
     try:
-        _check_args(a)
-        return a.fn(a)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            _check_args(a)
+            return a.fn(a)
     except (ConfigError, UsageError, ValueError, TypeError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

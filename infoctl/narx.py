@@ -46,6 +46,8 @@ __all__ = [
     "evaluate_fit",
     "split_record",
     "default_joint_names",
+    "read_logs",
+    "identify",
 ]
 
 #: Version of the ``.npz`` layout written by :meth:`NarxModel.save`.
@@ -369,3 +371,80 @@ def select_narx(
         if score > best_score:
             best, best_score, choice = m, score, (n_hidden, lam)
     return best, {"choice": choice, "scores": scores}
+
+
+def read_logs(path) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """Logged trajectories for :func:`identify`: ``x`` (K, T+1, nx), ``u`` (K, T, nu) and, if the
+    file has it, ``dt``; ValueError ``<path>: <key>: ...`` when the file or an array is wrong."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/npy errors come as many types (BadZipFile, ValueError, OSError...)
+        raise ValueError(f"{path}: cannot read it ({type(e).__name__}: {e})") from None
+    for k in ("x", "u"):
+        if k not in d:
+            raise ValueError(f"{path}: {k}: missing (expected x (K, T+1, nx) and u (K, T, nu))")
+    x, u = np.asarray(d["x"], float), np.asarray(d["u"], float)
+    if x.ndim != 3 or u.ndim != 3:
+        raise ValueError(
+            f"{path}: x, u: expected x (K, T+1, nx) and u (K, T, nu), got {x.shape} and {u.shape}"
+        )
+    K, T = u.shape[:2]
+    if x.shape[:2] != (K, T + 1):
+        raise ValueError(f"{path}: x: expected shape ({K}, {T + 1}, nx) to match u {u.shape}, got {x.shape}")
+    if x.shape[2] != 2 * u.shape[2]:
+        raise ValueError(
+            f"{path}: x: the state must be (q, qdot) pairs, one per input (nx = 2 nu), got nx = {x.shape[2]}, "
+            f"nu = {u.shape[2]}"
+        )
+    for k, a in (("x", x), ("u", u)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"{path}: {k}: contains NaN or Inf (first at index {tuple(np.argwhere(~np.isfinite(a))[0])})"
+            )
+    dt = None
+    if "dt" in d:
+        dt = float(np.asarray(d["dt"]).reshape(-1)[0]) if np.asarray(d["dt"]).size == 1 else -1.0
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"{path}: dt: expected one number > 0, got {d['dt']!r}")
+    return x, u, dt
+
+
+def identify(
+    x: np.ndarray, u: np.ndarray, dt: float, seed: int = 0, holdout: float = 0.2, grid=NARX_GRID
+) -> tuple[NarxModel, dict]:
+    """The NARX model of logged trajectories x (K, T+1, 2n), u (K, T, n), and its held-out fit.
+
+    With K >= 2 the last ``max(1, round(holdout K))`` trajectories are held out, else the last
+    ``holdout`` of the one trajectory in time. The model is :func:`select_narx` on the rest
+    (its own validation split inside that); the report is :func:`evaluate_fit` on the held-out
+    data (free-runs of ``min(100, T)`` steps), which the fit never saw.
+    """
+    if not 0 < holdout < 1:
+        raise ValueError(f"--holdout: expected a number in (0, 1), got {holdout}")
+    recs = [{"xs": xk, "us": uk} for xk, uk in zip(x, u, strict=True)]
+    K = len(recs)
+    if K >= 2:
+        k = max(1, int(round(holdout * K)))
+        fit, held = recs[: K - k], recs[K - k :]
+    else:
+        a, b = split_record(recs[0], 1 - holdout)
+        fit, held = [a], [b]
+    n_val = min(int(round((1 - 0.8) * r["us"].shape[0])) for r in fit)
+    n_held = min(r["us"].shape[0] for r in held)
+    if n_val < 5 or n_held < 5:
+        raise ValueError(
+            f"x, u: trajectories too short to validate (T = {u.shape[1]}); need at least 25 steps"
+        )
+    names = default_joint_names(u.shape[2])
+    model, selection = select_narx(fit, dt, names, grid=grid, seed=seed, horizon=min(100, n_val))
+    horizon = min(100, n_held)
+    report = {
+        "trajectories": {"fit": len(fit), "held_out": len(held)},
+        "dt": dt,
+        "selection": {"choice": list(selection["choice"]), "scores": [list(s) for s in selection["scores"]]},
+        "freerun_horizon": horizon,
+        "held_out": evaluate_fit(model, held, horizon=horizon),
+        "seed": seed,
+    }
+    return model, report
