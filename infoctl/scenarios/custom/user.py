@@ -30,6 +30,8 @@ __all__ = ["UserModule", "check_training_arrays"]
 
 def _where_in(e: BaseException, path: Path) -> str:
     """`` (line N)`` of the deepest frame of the traceback inside the user's file, or ''."""
+    if isinstance(e, SyntaxError) and e.lineno and e.filename and Path(e.filename).resolve() == path:
+        return f" (line {e.lineno})"
     frames = [f for f in traceback.extract_tb(e.__traceback__) if Path(f.filename).resolve() == path]
     return f" (line {frames[-1].lineno})" if frames else ""
 
