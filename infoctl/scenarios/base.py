@@ -1,18 +1,16 @@
 """Scenarios: the kind contract and registry, and from a validated file to the GP, the plant, the
 prior and the planning OCP.
 
-A scenario kind (the arm, the finger, a user's robot) is a :class:`ScenarioKind`: its schema, how
-it loads (GP, objects), its planning problem, its plant and, optionally, its figures. The kinds
-bundled with infoctl are found by name (:data:`BUILTIN_KINDS`, imported on first use), so this
-module imports none of them. A :class:`Scenario` holds everything one experiment needs; its
-:class:`PlanningProblem` is the info-energy OCP built once, symbolically, with
-
-``l(x, u) = w exp(-rho(n) I[theta, y | x]) + r u^T u + sum_j B (exp(-s (hi_j - x_j)) + exp(-s (x_j - lo_j)))``,
-``h(x) = l(x, 0)``, ``rho(n) = rho0 exp(-rho_decay n^2)``,
-
-where I is the symbolic MI of :mod:`infoctl.inference.information`. Everything that changes between plans
-(the belief factors, rho(n), r, the dynamics' parameter estimate) is the OCP parameter vector
-``p = [p_info; rho; r; p_dyn]``, so the same CasADi Functions and solver objects serve every plan.
+A scenario kind (the arm, the finger, ``custom``, a lab's robot) is a :class:`ScenarioKind`: its
+schema, how it loads (GP, objects), its planning problem, its plant and, optionally, its figures.
+Kinds are found by name: the bundled ones (:data:`BUILTIN_KINDS`, imported on first use, so this
+module imports none of them), the registered ones (:func:`register`) and those of installed
+packages (entry points of the group :data:`ENTRY_POINT_GROUP`, only the one named is imported).
+A :class:`Scenario` holds everything one experiment needs; its :class:`PlanningProblem` is the
+scenario's :class:`~infoctl.problem.InfoEnergyProblem` (the cost is written there, once), whose
+parameter vector ``p = [p_info; rho; r; p_dyn]`` carries everything that changes between plans
+(the belief factors, rho(n), r, the dynamics' parameter estimate), so the same CasADi Functions
+and solver objects serve every plan.
 """
 
 from __future__ import annotations

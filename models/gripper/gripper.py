@@ -8,7 +8,7 @@ robot"). Units: cm, s, N, kg.
 - Object ``theta = [k, c]``: its stiffness k (N/cm) and damping c (N s/cm). The contact force is
   ``f = max(0, k q + c qdot)`` while q > 0 (the object pushes, it does not pull), 0 otherwise.
 - Motion: ``m qddot = u - b qdot - f``, m = 0.1 kg, b = 0.2 N s/cm.
-- Sensor: the contact force plus Gaussian noise of std 0.05 N (one observation, dy = 1).
+- Sensor: the contact force plus Gaussian noise of std 0.25 N (one observation, dy = 1).
 
 The true plant (:func:`step`) integrates with 10 semi-implicit Euler sub-steps per control period
 and the exact contact law; the planning model (:func:`dynamics`) takes one semi-implicit Euler
@@ -22,7 +22,7 @@ import numpy as np
 DT = 0.025  # s, the scenario's planning.dt
 MASS = 0.1
 DAMPING = 0.2
-NOISE = 0.05
+NOISE = 0.25
 EPS = 0.05  # cm, width of the smoothed contact in the planning model
 
 #: The training set's grid: positions and velocities, and the objects' (k, c) grid.
