@@ -14,6 +14,7 @@ from .inference.information import (
     mutual_information,
     trajectory_moments,
 )
+from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
 from .version import __version__
 
@@ -27,6 +28,7 @@ __all__ = [
     "trajectory_moments",
     "GaussianBelief",
     "update",
+    "OnlineBelief",
     "OCP",
     "Solution",
     "solve_ilqr",

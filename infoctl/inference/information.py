@@ -532,28 +532,28 @@ class InformationModel:
         self._traj_fns[n_samples] = fn
         return fn
 
-    def epistemic(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact") -> np.ndarray:
-        """``E_theta[Cov_f(f(x_s, theta), f(x_t, theta))]`` (dy n, dy n), time-major, no noise.
+    def epistemic_features(
+        self, xs: np.ndarray, fac: BeliefFactors
+    ) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """Whitened per-sample vectors of the GP's epistemic covariance, one pair per output a.
 
-        Computed from Cholesky factors: with ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L) (E: the training
-        points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``, so
+        With ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L)
+        (E: the training points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``. Returns
+        ``(F (n, N L), d)`` per output, rows the samples xs (n, dx), such that
 
-        - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``):
-          ``alpha^2 kx(x_s, x_t) - <F_s, F_t>``;
-        - FITC (:mod:`infoctl.inference.sparse_gp`, ``V_s = Lm^{-1} B_s``, ``W_s = La^{-1} V_s``): test points
-          independent given the inducing values, ``<W_s, W_t> + [s = t] (alpha^2 - |V_s|^2)``.
+        - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``, ``d`` None):
+          ``E_theta[Cov_f(f(x_s), f(x_t))] = alpha^2 kx(x_s, x_t) - <F_s, F_t>``;
+        - FITC (:mod:`infoctl.inference.sparse_gp`, ``V_s = Lm^{-1} B_s``, ``F_s = La^{-1} V_s``,
+          ``d_s = alpha^2 - |V_s|^2``): test points independent given the inducing values,
+          ``<F_s, F_t> + [s = t] d_s``.
 
-        Every inner product is of whitened vectors, so the latent variance ``alpha^2 - |F_s|^2``
-        is a difference of two accurate numbers; the quadratic form in the explicit inverse loses
-        it when alpha is large. ``form="paper"`` keeps the same-sample blocks only
-        (the paper's delta_xx').
+        A sample's vectors do not depend on the other samples, so an online belief
+        (:mod:`infoctl.inference.online_belief`) computes them once per sample.
         """
-        if form not in FORMS:
-            raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
-        gp, dy, nt = self.gp, self.dy, xs.shape[0]
+        gp, nt = self.gp, xs.shape[0]
         sparse = hasattr(gp, "Lm")
-        out = np.zeros((nt * dy, nt * dy))
-        for a in range(dy):
+        out = []
+        for a in range(self.dy):
             C = self._Q_factor(a, fac.mu, fac.Sigma, fac.Ls)
             d2 = np.sum(((xs[:, None, :] - self.Xu[None, :, :]) / self.ellx[a]) ** 2, -1)  # (nt, G)
             kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)
@@ -563,17 +563,49 @@ class InformationModel:
             if sparse:
                 V = solve_triangular(gp.Lm[a], rhs, lower=True)
                 Wv = solve_triangular(gp.La[a], V, lower=True)
-                Wf = Wv.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
-                Ea = Wf @ Wf.T
-                Vf = V.reshape(Nn, nt, -1)
-                Ea[np.diag_indices(nt)] += gp.signal_std[a] ** 2 - np.sum(Vf**2, axis=(0, 2))
+                F = Wv.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
+                d = gp.signal_std[a] ** 2 - np.sum(V.reshape(Nn, nt, -1) ** 2, axis=(0, 2))
             else:
-                F = solve_triangular(gp.L[a], rhs, lower=True)
-                Ff = F.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1)
-                dd = np.sum(((xs[:, None, :] - xs[None, :, :]) / self.ellx[a]) ** 2, -1)
-                Ea = gp.signal_std[a] ** 2 * np.exp(-0.5 * dd) - Ff @ Ff.T
-            if form == "paper":
-                Ea = np.diag(np.diag(Ea))
+                Fw = solve_triangular(gp.L[a], rhs, lower=True)
+                F, d = Fw.reshape(Nn, nt, -1).transpose(1, 0, 2).reshape(nt, -1), None
+            out.append((F, d))
+        return out
+
+    def epistemic_block(self, a: int, xs, F, d, xs2=None, F2=None, form: str = "exact") -> np.ndarray:
+        """``E_theta[Cov_f]`` of output a between the samples xs (n, dx) and xs2 (n2, dx) from
+        their :meth:`epistemic_features` ``F``, ``F2`` (``xs2`` None: xs with itself, where
+        FITC's ``d`` and the paper form's same-sample terms apply; ``d`` is used only then). ``form="paper"`` keeps
+        the same-sample terms only; between two different sets of samples it is then 0."""
+        same = xs2 is None
+        xs2, F2 = (xs, F) if same else (xs2, F2)
+        if form == "paper" and not same:
+            return np.zeros((xs.shape[0], xs2.shape[0]))
+        if hasattr(self.gp, "Lm"):  # FITC
+            Ea = F @ F2.T
+            if same:
+                Ea[np.diag_indices(xs.shape[0])] += d
+        else:
+            dd = np.sum(((xs[:, None, :] - xs2[None, :, :]) / self.ellx[a]) ** 2, -1)
+            Ea = self.gp.signal_std[a] ** 2 * np.exp(-0.5 * dd) - F @ F2.T
+        if form == "paper":
+            Ea = np.diag(np.diag(Ea))
+        return Ea
+
+    def epistemic(self, xs: np.ndarray, fac: BeliefFactors, form: str = "exact") -> np.ndarray:
+        """``E_theta[Cov_f(f(x_s, theta), f(x_t, theta))]`` (dy n, dy n), time-major, no noise,
+        from the whitened vectors of :meth:`epistemic_features` (:meth:`epistemic_block`).
+
+        Every inner product is of whitened vectors, so the latent variance ``alpha^2 - |F_s|^2``
+        is a difference of two accurate numbers; the quadratic form in the explicit inverse loses
+        it when alpha is large. ``form="paper"`` keeps the same-sample blocks only
+        (the paper's delta_xx').
+        """
+        if form not in FORMS:
+            raise ValueError(f"form: expected one of {FORMS}, got {form!r}")
+        dy, nt = self.dy, xs.shape[0]
+        out = np.zeros((nt * dy, nt * dy))
+        for a, (F, d) in enumerate(self.epistemic_features(xs, fac)):
+            Ea = self.epistemic_block(a, xs, F, d, form=form)
             out[a::dy, a::dy] = 0.5 * (Ea + Ea.T)
         return out
 

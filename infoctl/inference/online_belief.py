@@ -1,0 +1,290 @@
+"""A belief conditioned online on every sample so far: one new block row of a Cholesky factor each.
+
+Notation (``docs/method.md``, "Belief update"): the anchor belief ``theta ~ N(mu_a, Sigma_a)``
+(the belief the object was created with); the samples ``(x_1, y_1) .. (x_n, y_n)`` observed so
+far, stacked time-major into ``Y_n`` (n dy); under moment matching at the anchor, theta and all
+samples are jointly Gaussian with the stacked means ``M_n``, cross-covariance ``C_n``
+(dtheta, n dy) and covariance ``S_n`` (n dy, n dy) of
+:func:`infoctl.inference.information.trajectory_moments`: the exact cross-covariance between
+any two samples, of one touch or of different touches (the GP's error is one function, so two
+samples at nearby states share it), and the observation noise on the same sample only. Then
+
+``mu_n = mu_a + C_n S_n^{-1} (Y_n - M_n)``,  ``Sigma_n = Sigma_a - C_n S_n^{-1} C_n^T``,
+
+the batch update :func:`infoctl.inference.belief.update` on the concatenation of every sample.
+
+Incremental form. With ``S_n = L_n L_n^T`` (lower), ``r_n = L_n^{-1} (Y_n - M_n)`` and
+``W_n = L_n^{-1} C_n^T`` (n dy, dtheta): ``mu_n = mu_a + W_n^T r_n``, ``Sigma_n = Sigma_a - W_n^T W_n``.
+A block of new samples (one sample, or a trajectory) with self-covariance ``S_bb``,
+cross-covariance ``S_ob`` to the old samples, means ``M_b`` and ``C_b``, adds one block row to
+``L``: ``l = L_n^{-1} S_ob``, ``D D^T = S_bb - l^T l``, and
+
+``r_b = D^{-1} (Y_b - M_b - l^T r_n)``,  ``W_b = D^{-1} (C_b^T - l^T W_n)``,
+``mu += W_b^T r_b``,  ``Sigma -= W_b^T W_b``:
+
+O(n^2) per sample (one triangular solve with L_n) plus the new sample's cross-covariances with
+the old ones; ``L`` is never refactorised. The per-sample parts of the covariance are kept
+(``kx`` rows for the belief part, whitened vectors for the GP's epistemic part:
+:meth:`~infoctl.inference.information.InformationModel.epistemic_features`), so a new sample's
+cross-covariances are inner products with the stored ones.
+
+Design choices (documented in ``docs/method.md``, "Online belief"):
+
+- **The anchor is fixed.** Every moment is matched at the anchor belief; the factors of the
+  anchor are computed once. Moment matching at a newer belief would change every old sample's
+  moments, i.e. refactorise.
+- **Bounded memory: re-anchoring as a summary.** With ``max_samples`` = K, when a new block would
+  make more than K samples, the object re-anchors (:meth:`reanchor`): the current posterior
+  becomes the anchor and the old samples are dropped, summarised by it. What this gives up: the
+  cross-covariance between the dropped samples and the later ones (the later samples are then
+  treated as independent of the dropped ones given theta, so the GP error they share is counted
+  again, as the touch-by-touch update does at every touch), in exchange for moments matched at the
+  newer, narrower belief. ``max_samples`` None keeps every sample (memory O(n^2) for L).
+- **Documented repair** (as :mod:`infoctl.inference.belief`): the noise-free part of ``S_bb - l^T l``
+  is positive semi-definite in exact arithmetic; if round-off makes the factorisation fail, its
+  negative eigenvalues (round-off level, else :class:`BeliefUpdateError`) are clipped at 0 before
+  the noise is added back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+
+from .belief import BeliefUpdateError, GaussianBelief
+from .gp import GaussianProcess
+from .information import FORMS, check_belief, information_model
+
+__all__ = ["OnlineBelief"]
+
+
+class OnlineBelief:
+    """theta ~ N(mean, cov) conditioned jointly on every sample observed so far.
+
+    Args:
+        gp: the observation model (full GP or the sparse FITC GP).
+        mu: (dtheta,) anchor mean.  Sigma: (dtheta, dtheta) anchor covariance (SPD).
+        form: ``"exact"`` (default) or ``"paper"`` cross-covariance between different samples
+            (:mod:`infoctl.inference.information`).
+        max_samples: None (keep every sample), or K >= 1: re-anchor at the current posterior when
+            more than K samples would be kept (module docstring: what that gives up).
+
+    Attributes:
+        n_samples: samples in the current window (since the last re-anchoring).
+        n_observed: samples observed in total.  reanchors: how many times it re-anchored.
+        anchor: the :class:`~infoctl.inference.belief.GaussianBelief` the moments are matched at.
+    """
+
+    def __init__(
+        self, gp: GaussianProcess, mu, Sigma, form: str = "exact", max_samples: int | None = None
+    ) -> None:
+        if form not in FORMS:
+            raise ValueError(f"form: expected one of {', '.join(FORMS)}, got {form!r}")
+        if max_samples is not None and (
+            isinstance(max_samples, bool) or int(max_samples) != max_samples or max_samples < 1
+        ):
+            raise ValueError(f"max_samples: expected None or an integer >= 1, got {max_samples!r}")
+        self.gp, self.form = gp, form
+        self.max_samples = None if max_samples is None else int(max_samples)
+        self.model = information_model(gp)
+        self.dx, self.dy, self.dtheta = gp.dx, gp.dy, gp.dtheta
+        self.n_observed = 0
+        self.reanchors = 0
+        mu, Sigma, _ = check_belief(mu, Sigma, self.dtheta)
+        self._anchor_at(mu, Sigma)
+
+    # ------------------------------------------------------------------ state
+    def _anchor_at(self, mu: np.ndarray, Sigma: np.ndarray) -> None:
+        m = self.model
+        self.anchor = GaussianBelief(mu, Sigma)
+        self._fac = m.factors(mu, Sigma, epistemic=False)
+        self._mu, self._Sigma = mu.copy(), Sigma.copy()
+        self.n_samples = 0
+        cap = 64
+        dy = self.dy
+        self._xs = np.empty((cap, self.dx))
+        self._K = np.empty((cap, dy, m.G))  # kx_a over the G distinct training x rows
+        self._F: list[np.ndarray] | None = None  # epistemic vectors per output, (cap, k_a)
+        self._d: list[np.ndarray | None] = [None] * dy
+        self._L = np.zeros((cap * dy, cap * dy))
+        self._r = np.empty(cap * dy)
+        self._W = np.empty((cap * dy, self.dtheta))
+
+    def _grow(self, need: int) -> None:
+        cap = self._xs.shape[0]
+        if need <= cap:
+            return
+        new = max(need, 2 * cap)
+        dy, n = self.dy, self.n_samples
+        xs, K = np.empty((new, self.dx)), np.empty((new, dy, self.model.G))
+        xs[:n], K[:n] = self._xs[:n], self._K[:n]
+        self._xs, self._K = xs, K
+        if self._F is not None:
+            F = []
+            for f in self._F:
+                g = np.empty((new, f.shape[1]))
+                g[:n] = f[:n]
+                F.append(g)
+            self._F = F
+            self._d = [None if d is None else np.r_[d[:n], np.empty(new - n)] for d in self._d]
+        L = np.zeros((new * dy, new * dy))
+        L[: n * dy, : n * dy] = self._L[: n * dy, : n * dy]
+        r, W = np.empty(new * dy), np.empty((new * dy, self.dtheta))
+        r[: n * dy], W[: n * dy] = self._r[: n * dy], self._W[: n * dy]
+        self._L, self._r, self._W = L, r, W
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Posterior mean (dtheta,)."""
+        return self._mu.copy()
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Posterior covariance (dtheta, dtheta), symmetric."""
+        return 0.5 * (self._Sigma + self._Sigma.T)
+
+    @property
+    def belief(self) -> GaussianBelief:
+        """The posterior as a :class:`~infoctl.inference.belief.GaussianBelief`."""
+        return GaussianBelief(self.mean, self.cov)
+
+    def reanchor(self) -> None:
+        """Make the current posterior the anchor and drop the samples (summarised by it)."""
+        self._anchor_at(self.mean, self.cov)
+        self.reanchors += 1
+
+    # ------------------------------------------------------------------ observations
+    def observe(self, x, y) -> None:
+        """Condition on one more sample: x (dx,), y (dy,)."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if x.shape != (self.dx,):
+            raise ValueError(f"x: expected shape ({self.dx},), got {x.shape}")
+        if y.shape != (self.dy,):
+            raise ValueError(f"y: expected shape ({self.dy},), got {y.shape}")
+        self.observe_trajectory(x[None, :], y[None, :])
+
+    def observe_trajectory(self, xs, ys) -> None:
+        """Condition on a block of samples xs (n, dx), ys (n, dy) (one block row of the factor).
+
+        Raises ValueError naming ``xs`` or ``ys`` on bad shapes or non-finite values, and
+        :class:`~infoctl.inference.belief.BeliefUpdateError` when the joint covariance is
+        indefinite beyond round-off; the belief is then unchanged.
+        """
+        xs = np.asarray(xs, dtype=float)
+        ys = np.asarray(ys, dtype=float)
+        if xs.ndim != 2 or xs.shape[1] != self.dx or xs.shape[0] < 1:
+            raise ValueError(f"xs: expected shape (n, {self.dx}), got {xs.shape}")
+        if ys.shape != (xs.shape[0], self.dy):
+            raise ValueError(
+                f"ys: expected shape ({xs.shape[0]}, {self.dy}) to match xs {xs.shape}, got {ys.shape}"
+            )
+        if not np.all(np.isfinite(xs)):
+            raise ValueError("xs: contains NaN or Inf")
+        if not np.all(np.isfinite(ys)):
+            raise ValueError("ys: contains NaN or Inf")
+        if self.max_samples is not None:
+            if xs.shape[0] > self.max_samples:  # a block longer than the window: in pieces
+                for k in range(0, xs.shape[0], self.max_samples):
+                    self.observe_trajectory(xs[k : k + self.max_samples], ys[k : k + self.max_samples])
+                return
+            if self.n_samples + xs.shape[0] > self.max_samples:
+                self.reanchor()
+        self._add(xs, ys)
+        self.n_observed += xs.shape[0]
+
+    def _features(self, xs: np.ndarray):
+        """Per-sample parts of the moments at the anchor: kx rows K (nb, dy, G), means M (nb dy,),
+        C (dtheta, nb dy) and the epistemic vectors."""
+        m, fac, dy, G = self.model, self._fac, self.dy, self.model.G
+        nb = xs.shape[0]
+        K = np.empty((nb, dy, G))
+        for a in range(dy):
+            d2 = np.sum(((xs[:, None, :] - m.Xu[None, :, :]) / m.ellx[a]) ** 2, -1)
+            K[:, a] = np.exp(-0.5 * d2)
+        M = np.empty((nb, dy))
+        Ct = np.empty((nb, dy, self.dtheta))
+        for a in range(dy):
+            sa = slice(a * G, (a + 1) * G)
+            M[:, a] = K[:, a] @ fac.v[sa]
+            Ct[:, a] = K[:, a] @ fac.V[sa]
+        return K, M.reshape(-1), Ct.reshape(nb * dy, self.dtheta).T, m.epistemic_features(xs, fac)
+
+    def _mean_part(self, Ka: np.ndarray, Kb: np.ndarray) -> np.ndarray:
+        """Belief part ``Kx_s^T Wm Kx_t`` (na dy, nb dy), time-major, for kx rows Ka, Kb."""
+        Wm, dy, G = self._fac.Wm, self.dy, self.model.G
+        nb = Kb.shape[0]
+        WK = np.zeros((dy * G, nb, dy))
+        for b in range(dy):
+            WK[:, :, b] = Wm[:, b * G : (b + 1) * G] @ Kb[:, b].T
+        WK = WK.reshape(dy, G, nb, dy)
+        out = np.einsum("sag,agtb->satb", Ka, WK)
+        return out.reshape(Ka.shape[0] * dy, nb * dy)
+
+    def _add(self, xs: np.ndarray, ys: np.ndarray) -> None:
+        m, dy, nb, n = self.model, self.dy, xs.shape[0], self.n_samples
+        K, M, C, feats = self._features(xs)
+        # self block: belief part + epistemic part + noise
+        Sbb = self._mean_part(K, K)
+        for a, (F, d) in enumerate(feats):
+            Ea = m.epistemic_block(a, xs, F, d, form=self.form)
+            Sbb[a::dy, a::dy] += 0.5 * (Ea + Ea.T)
+        Sbb = 0.5 * (Sbb + Sbb.T)
+        noise = np.tile(self.gp.noise_std**2, nb)
+        o = n * dy
+        if n:
+            Sob = self._mean_part(self._K[:n], K)
+            for a, (F, d) in enumerate(feats):
+                Sob[a::dy, a::dy] += m.epistemic_block(
+                    a, self._xs[:n], self._F[a][:n], None, xs, F, form=self.form
+                )
+            L = self._L[:o, :o]
+            lo = solve_triangular(L, Sob, lower=True, check_finite=False)
+            schur = Sbb - lo.T @ lo
+            r_old, W_old = self._r[:o], self._W[:o]
+            rhs_r = ys.reshape(-1) - M - lo.T @ r_old
+            rhs_W = C.T - lo.T @ W_old
+        else:
+            lo = np.zeros((0, nb * dy))
+            schur = Sbb
+            rhs_r, rhs_W = ys.reshape(-1) - M, C.T
+        schur = 0.5 * (schur + schur.T)
+        schur[np.diag_indices_from(schur)] += noise
+        try:
+            D = cholesky(schur, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            D = cholesky(_project(schur, noise), lower=True, check_finite=False)
+        rb = solve_triangular(D, rhs_r, lower=True, check_finite=False)
+        Wb = solve_triangular(D, rhs_W, lower=True, check_finite=False)
+        # commit
+        self._grow(n + nb)
+        if self._F is None:
+            cap = self._xs.shape[0]
+            self._F = [np.empty((cap, F.shape[1])) for F, _ in feats]
+            self._d = [None if d is None else np.empty(cap) for _, d in feats]
+        e = (n + nb) * dy
+        self._xs[n : n + nb], self._K[n : n + nb] = xs, K
+        for a, (F, d) in enumerate(feats):
+            self._F[a][n : n + nb] = F
+            if d is not None:
+                self._d[a][n : n + nb] = d
+        self._L[o:e, :o] = lo.T
+        self._L[o:e, o:e] = D
+        self._r[o:e], self._W[o:e] = rb, Wb
+        self.n_samples = n + nb
+        self._mu = self._mu + Wb.T @ rb
+        S = self._Sigma - Wb.T @ Wb
+        self._Sigma = 0.5 * (S + S.T)
+
+
+def _project(A: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """A with its noise-free part projected on the positive semi-definite cone (module docstring)."""
+    A0 = A - np.diag(noise)
+    w, V = np.linalg.eigh(A0)
+    if w.min() < -1e-6 * max(1.0, w.max()):
+        raise BeliefUpdateError(
+            f"joint covariance of the new samples given the old ones is indefinite beyond round-off "
+            f"(eigenvalue {w.min():.3g}, largest {w.max():.3g})"
+        )
+    A0 = (V * np.maximum(w, 0.0)) @ V.T
+    return 0.5 * (A0 + A0.T) + np.diag(noise)
