@@ -234,7 +234,7 @@ class OnlineBelief:
         o = n * dy
         if n:
             Sob = self._mean_part(self._K[:n], K)
-            for a, (F, d) in enumerate(feats):
+            for a, (F, _) in enumerate(feats):
                 Sob[a::dy, a::dy] += m.epistemic_block(
                     a, self._xs[:n], self._F[a][:n], None, xs, F, form=self.form
                 )
