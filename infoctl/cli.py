@@ -32,7 +32,7 @@ EXAMPLES = """examples:
 #: (``SOLVERS``, ``CONTROLLERS``; a test checks that they agree), spelled out here so that the
 #: parser does not import the solvers.
 SOLVER_NAMES = ("ilqr", "ipopt")
-CONTROLLER_NAMES = ("info", "pd-high", "pd-low", "open-loop")
+CONTROLLER_NAMES = ("info", "info-mpc", "pd-high", "pd-low", "open-loop")
 
 
 class UsageError(ValueError):
@@ -213,6 +213,10 @@ def _episode_arrays(ep) -> dict:
             out[f"n{r.n}_plan_u"], out[f"n{r.n}_plan_x"], out[f"n{r.n}_plan_K"] = r.plan_u, r.plan_x, r.plan_K
     out["belief_mean"] = np.array([b.mean for b in ep.beliefs])
     out["belief_cov"] = np.array([b.cov for b in ep.beliefs])
+    if ep.online is not None:  # info-mpc: the belief after every sample and the step times
+        run = ep.online
+        out |= {"trace_t": run.t, "trace_mean": run.means, "trace_cov": run.covs}
+        out["step_compute_s"] = run.step_compute_s
     return out
 
 
@@ -277,7 +281,7 @@ def evaluate_rows(results: list[dict]) -> list[dict]:
     """Aggregate episode JSONs per (object, controller label)."""
     groups: dict = {}
     for e in results:
-        label = e["controller"] if e["controller"] != "info" else f"info r={e['r']:g}"
+        label = e["controller"] if e["r"] is None else f"{e['controller']} r={e['r']:g}"
         groups.setdefault((e["object"], label), []).append(e)
     rows = []
     for (obj, label), es in groups.items():
@@ -294,6 +298,7 @@ def evaluate_rows(results: list[dict]) -> list[dict]:
                 "energy_first_update_mean": float(np.mean([e["energy"]["per_update"][0] for e in es])),
                 "max_abs_gain": float(np.max([e["max_abs_gain"] for e in es])),
                 "planning_time_s_mean": float(np.mean([e["planning_time_s"] for e in es])),
+                "interaction_time_s_mean": float(np.mean([e["interaction_time_s"] for e in es])),
             }
         )
     return rows
@@ -328,7 +333,7 @@ def cmd_evaluate(a) -> int:
     jobs = []
     for obj in objects:
         for ctl in controllers:
-            rs = (a.r or list(sc.config["planning"]["r_values"])) if ctl == "info" else [None]
+            rs = (a.r or list(sc.config["planning"]["r_values"])) if ctl in ("info", "info-mpc") else [None]
             for r in rs:
                 for k in range(a.trials):
                     jobs.append((str(sc.path), obj, ctl, a.solver, r, a.seed + k, a.n_max))

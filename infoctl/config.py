@@ -94,6 +94,14 @@ COMMON: dict[str, dict[str, Field]] = {
         "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+        "history": Field(
+            "str",
+            "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "
+            "from the prior) or the last touch from the previous belief (touch)",
+            choices=("all", "touch"),
+            required=False,
+            default="touch",
+        ),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
@@ -137,6 +145,47 @@ COMMON: dict[str, dict[str, Field]] = {
             "(false: every plan from u_init, the paper's)",
             required=False,
             default=False,
+        ),
+    },
+    "mpc": {
+        "horizon": Field(
+            "int",
+            "info-mpc: receding horizon in control steps (default: planning.horizon)",
+            low=1,
+            required=False,
+            default=None,
+        ),
+        "replan_every": Field(
+            "int", "info-mpc: replan every k control steps", low=1, required=False, default=1
+        ),
+        "max_iter": Field(
+            "int",
+            "info-mpc: solver iterations per replan (1: real-time iteration)",
+            low=1,
+            required=False,
+            default=1,
+        ),
+        "max_time_s": Field(
+            "float",
+            "info-mpc: stop after this many seconds of motion (default: belief.n_max touches)",
+            low=0.0,
+            strict=True,
+            required=False,
+            default=None,
+        ),
+        "belief_refresh": Field(
+            "int",
+            "info-mpc: rebuild the planning belief's factors every k control steps",
+            low=1,
+            required=False,
+            default=10,
+        ),
+        "window": Field(
+            "int",
+            "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",
+            low=1,
+            required=False,
+            default=500,
         ),
     },
     "gp": {
@@ -244,8 +293,11 @@ def validate(
         "name": raw.get("name", kind),
         "description": raw.get("description", ""),
     }
+    raw_sections = {k: v for k, v in raw.items() if k in schema}
     for section, fields in schema.items():
         sec = raw.get(section)
+        if sec is None and not any(f.required for f in fields.values()):
+            sec = raw_sections.setdefault(section, {})  # an optional section: every key defaulted
         if sec is None:
             raise ConfigError(f"{source}: {section}: missing section")
         if not isinstance(sec, dict):
@@ -257,7 +309,7 @@ def validate(
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
-            sec = raw[section]
+            sec = raw_sections[section]
             for k, f in fields.items():
                 where = f"{source}: {section}.{k}"
                 if k in out[section]:

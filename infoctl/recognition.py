@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
+from .inference.online_belief import OnlineBelief
 from .ocp import Solution
+from .online import OnlineRun, run_info_mpc
 from .results import versions
 from .scenarios.base import Scenario
 from .solvers.ilqr import ILQROptions, solve_ilqr
@@ -41,10 +43,14 @@ __all__ = [
     "solver_settings",
     "provenance",
     "episode_json",
+    "online_json",
+    "PLANNED",
 ]
 
-CONTROLLERS = ("info", "pd-high", "pd-low", "open-loop")
+CONTROLLERS = ("info", "info-mpc", "pd-high", "pd-low", "open-loop")
 SOLVERS = ("ilqr", "ipopt")
+#: the controllers that plan with a solver and an energy weight r
+PLANNED = ("info", "info-mpc")
 
 
 @dataclass
@@ -88,6 +94,10 @@ class Episode:
     recognized: str = ""
     correct: bool = False
     stop_reason: str = ""
+    #: simulated seconds of motion until the stop (batch: updates x T x dt)
+    interaction_time_s: float = 0.0
+    #: info-mpc only: the :class:`~infoctl.online.OnlineRun` (belief trace, step compute times)
+    online: OnlineRun | None = None
 
     @property
     def updates(self) -> int:
@@ -217,13 +227,19 @@ def run_episode(
     ep = Episode(
         object=obj,
         controller=controller,
-        solver=solver if controller == "info" else None,
-        r=(float(scenario.config["planning"]["r"] if r is None else r) if controller == "info" else None),
+        solver=solver if controller in PLANNED else None,
+        r=(float(scenario.config["planning"]["r"] if r is None else r) if controller in PLANNED else None),
         seed=seed,
         beliefs=[belief],
     )
+    if controller == "info-mpc":  # online control, infoctl.online
+        return _online_episode(scenario, ep, plant, rng, true_idx, n_max, solver_options or {}, progress)
     prob = scenario.problem
     warm = bool(scenario.config["solver"]["warm_start"])
+    # history "all": one joint update from the prior on every touch so far (OnlineBelief)
+    joint = (
+        OnlineBelief(scenario.gp, belief.mean, belief.cov, bcfg["form"]) if bcfg["history"] == "all" else None
+    )
     sol = None
     for n in range(n_max):
         prev, sol = sol, None
@@ -246,8 +262,12 @@ def run_episode(
         mi_exec = prob.mutual_information(xs, p)
         mi_plan = prob.mutual_information(sol.x, p) if sol is not None else None
         try:
-            mu_new, S_new = update(scenario.gp, xs, ys, belief.mean, belief.cov, form=bcfg["form"])
-            new_belief = GaussianBelief(mu_new, S_new)
+            if joint is not None:
+                joint.observe_trajectory(xs, ys)
+                new_belief = joint.belief
+            else:
+                mu_new, S_new = update(scenario.gp, xs, ys, belief.mean, belief.cov, form=bcfg["form"])
+                new_belief = GaussianBelief(mu_new, S_new)
         except (BeliefUpdateError, ValueError) as e:
             ep.stop_reason = f"belief update {n} failed: {e}"
             break
@@ -285,10 +305,91 @@ def run_episode(
             break
     else:
         ep.stop_reason = f"n_max = {n_max} updates"
+    ep.interaction_time_s = ep.updates * T * scenario.dt
     idx = scenario.nearest(ep.beliefs[-1])
     ep.recognized = scenario.names[idx]
     ep.correct = idx == true_idx
     return ep
+
+
+def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, progress) -> Episode:
+    """Run info-mpc (:func:`infoctl.online.run_info_mpc`) and record it as an Episode with one
+    record (the whole motion; its plan is the first replan) and beliefs [prior, final]."""
+    run = run_info_mpc(
+        scenario,
+        plant,
+        rng,
+        ep.r,
+        ep.solver,
+        solver_options(scenario, ep.solver) | extra_options,
+        n_max=n_max,
+        progress=progress,
+    )
+    prior = ep.beliefs[0]
+    p = scenario.problem.parameters(prior, 0, 0.0, scenario.dynamics_parameters(prior))
+    model = scenario.problem.model
+    mi = np.array([float(model.mi_fn(x[: model.dx], p[: model.n_params])) for x in run.xs])
+    first = run.first_plan
+    statuses = [rp["status"] for rp in run.replans]
+    ep.records.append(
+        UpdateRecord(
+            n=0,
+            mean=prior.mean,
+            cov=prior.cov,
+            plan_u=None if first is None else first.u,
+            plan_x=None if first is None else first.x,
+            plan_K=None if first is None else first.K,
+            xs=run.xs,
+            us=run.us,
+            ys=run.ys,
+            mi_plan=None,
+            mi_executed=mi,
+            energy=float(np.sum(run.us**2) * scenario.dt),
+            max_abs_gain=max((rp["max_abs_gain"] for rp in run.replans if rp["used"]), default=0.0),
+            status=max(set(statuses), key=statuses.count) if statuses else "n/a",
+            iterations=int(sum(rp["iterations"] for rp in run.replans)),
+            planning_time_s=float(sum(rp["time_s"] for rp in run.replans)),
+            cost=None if first is None else float(first.cost),
+        )
+    )
+    ep.beliefs.append(run.final)
+    ep.online = run
+    ep.interaction_time_s = run.interaction_time_s
+    ep.stop_reason = run.stop_reason
+    idx = scenario.nearest(run.final)
+    ep.recognized = scenario.names[idx]
+    ep.correct = idx == true_idx
+    return ep
+
+
+def online_json(run: OnlineRun, sc: Scenario) -> dict:
+    """The info-mpc part of an episode's JSON: settings, step compute times, replans, belief trace."""
+    sct = run.step_compute_s
+    statuses: dict = {}
+    for rp in run.replans:
+        statuses[rp["status"]] = statuses.get(rp["status"], 0) + 1
+    nearest = [sc.nearest(GaussianBelief(m, c)) for m, c in zip(run.means, run.covs, strict=True)]
+    return {
+        "mpc": dataclasses.asdict(run.settings),
+        "step_compute_s": {
+            "median": float(np.median(sct)) if sct.size else None,
+            "max": float(np.max(sct)) if sct.size else None,
+            "mean": float(np.mean(sct)) if sct.size else None,
+        },
+        "replans": {
+            "count": len(run.replans),
+            "statuses": statuses,
+            "failed_steps": [rp["step"] for rp in run.replans if not rp["used"]],
+            "iterations_total": int(sum(rp["iterations"] for rp in run.replans)),
+        },
+        "reanchors": run.reanchors,
+        "belief_trace": {
+            "t": run.t.tolist(),
+            "mean": run.means.tolist(),
+            "std": np.sqrt(np.diagonal(run.covs, axis1=1, axis2=2)).tolist(),
+            "nearest": [sc.names[i] for i in nearest],
+        },
+    }
 
 
 def episode_json(ep: Episode, sc: Scenario) -> dict:
@@ -310,6 +411,7 @@ def episode_json(ep: Episode, sc: Scenario) -> dict:
         ],
         "energy": {"per_update": [r.energy for r in recs], "total": ep.energy},
         "max_abs_gain": ep.max_abs_gain,
+        "interaction_time_s": ep.interaction_time_s,
         "planning_time_s": ep.planning_time_s,
         "plans": [
             {
@@ -324,4 +426,4 @@ def episode_json(ep: Episode, sc: Scenario) -> dict:
             }
             for r in recs
         ],
-    }
+    } | ({} if ep.online is None else online_json(ep.online, sc))

@@ -42,8 +42,13 @@ Design choices (documented in ``docs/method.md``, "Online belief"):
   newer, narrower belief. ``max_samples`` None keeps every sample (memory O(n^2) for L).
 - **Documented repair** (as :mod:`infoctl.inference.belief`): the noise-free part of ``S_bb - l^T l``
   is positive semi-definite in exact arithmetic; if round-off makes the factorisation fail, its
-  negative eigenvalues (round-off level, else :class:`BeliefUpdateError`) are clipped at 0 before
-  the noise is added back.
+  negative eigenvalues are clipped at 0 before the noise is added back. Round-off is measured
+  against the new block's own covariance ``S_bb`` (below ``1e-6 max(1, max |S_bb|)``, else
+  :class:`BeliefUpdateError`), as the batch update measures it against the whole joint
+  covariance: the epistemic terms ``alpha^2 kx - <F_s, F_t>`` lose ``alpha^2`` times the
+  conditioning of ``K + sigma^2 I`` times the machine epsilon, which for a sample that the old ones
+  nearly determine is not small against its conditional variance. Where the repair acts, the result
+  differs from the batch update's (which repairs the whole joint matrix at once).
 """
 
 from __future__ import annotations
@@ -253,7 +258,7 @@ class OnlineBelief:
         try:
             D = cholesky(schur, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
-            D = cholesky(_project(schur, noise), lower=True, check_finite=False)
+            D = cholesky(_project(schur, noise, np.abs(Sbb).max()), lower=True, check_finite=False)
         rb = solve_triangular(D, rhs_r, lower=True, check_finite=False)
         Wb = solve_triangular(D, rhs_W, lower=True, check_finite=False)
         # commit
@@ -277,11 +282,12 @@ class OnlineBelief:
         self._Sigma = 0.5 * (S + S.T)
 
 
-def _project(A: np.ndarray, noise: np.ndarray) -> np.ndarray:
-    """A with its noise-free part projected on the positive semi-definite cone (module docstring)."""
+def _project(A: np.ndarray, noise: np.ndarray, scale: float) -> np.ndarray:
+    """A with its noise-free part projected on the positive semi-definite cone (module docstring);
+    ``scale``: the size of the unconditioned block, against which round-off is measured."""
     A0 = A - np.diag(noise)
     w, V = np.linalg.eigh(A0)
-    if w.min() < -1e-6 * max(1.0, w.max()):
+    if w.min() < -1e-6 * max(1.0, scale):
         raise BeliefUpdateError(
             f"joint covariance of the new samples given the old ones is indefinite beyond round-off "
             f"(eigenvalue {w.min():.3g}, largest {w.max():.3g})"

@@ -332,7 +332,9 @@ class ScenarioKind:
             fitted (or cached, :func:`fitted_gp`) GP and the object database.
         problem: ``Scenario -> PlanningProblem`` (usually through :func:`planning_problem`).
         plant: ``(Scenario, object index) -> plant`` with ``execute(policy, x0, T, rng) -> (xs
-            (T+1, nx), us (T, nu), ys (T+1, dy))``.
+            (T+1, nx), us (T, nu), ys (T+1, dy))`` and, for the online controller ``info-mpc``,
+            the stepwise ``start(x0, rng) -> (x, y)`` and ``advance(u, rng) -> (x, u applied, y)``
+            that give the same samples as ``execute`` step by step.
         p_dyn: ``(Scenario, belief) -> (n_dyn,)``, the planning model's parameters for a belief.
         check: ``(config, source) -> None``, cross-field checks beyond the schema (ConfigError).
         figures: ``(Scenario, out, seed, solver, n_max, progress) -> [written paths]``, the kind's

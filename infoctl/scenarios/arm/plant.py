@@ -50,6 +50,20 @@ class ArmPlant:
                 q, qd = p.q_min, max(qd, 0.0)
         return np.array([q, qd])
 
+    def start(self, x0, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Stepwise interface: put the arm at ``x0`` (2,); returns x (2,) and its observation y (2,)."""
+        self._x = np.asarray(x0, float).reshape(2).copy()
+        return self._x.copy(), self.observe(self._x, rng)
+
+    def advance(self, u, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stepwise interface: one control period from the current state with ``u`` (clipped to
+        the torque limits); returns x (2,), the applied u (1,) and y (2,) at x. ``start`` first."""
+        u = np.clip(np.asarray(u, float).reshape(1), self.u_min, self.u_max)
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"u: must be finite, got {u}")
+        self._x = self.step(self._x, u)
+        return self._x.copy(), u, self.observe(self._x, rng)
+
     def execute(
         self, policy: Callable[[int, np.ndarray], np.ndarray], x0, T: int, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

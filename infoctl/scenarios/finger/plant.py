@@ -392,6 +392,19 @@ class FingerPlant:
         mujoco.mj_forward(self.model, d)
         return self._noisy(y, rng)
 
+    def start(self, x0: np.ndarray, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+        """Stepwise interface: :meth:`reset` to ``x0`` and :meth:`probe`; returns x (4,) and y (3,)
+        (as ``execute``'s first sample)."""
+        x = self.reset(x0)
+        return x, self.probe(rng)
+
+    def advance(self, u, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stepwise interface: :meth:`step` with ``u`` (clipped); returns x (4,), the applied u (2,)
+        and y (3,) (as one step of ``execute``)."""
+        u = self.clip(u)
+        x, y = self.step(u, rng)
+        return x, u, y
+
     def execute(
         self,
         policy: Callable[[int, np.ndarray], np.ndarray],

@@ -1,0 +1,294 @@
+"""Online information control (controller ``info-mpc``): replan at the control rate from the current
+state and belief, with a belief conditioned on every sample so far.
+
+Notation (``docs/method.md``, "Online control"): control period dt, steps k = 0, 1, ...; state
+x_k, input u_k, observation y_k; the receding horizon H (``[mpc] horizon``, default the scenario's
+T). Every ``[mpc] replan_every`` = m steps the info-energy OCP of the scenario
+(:class:`~infoctl.scenarios.base.PlanningProblem`, horizon H) is solved from x_k with the
+planning belief, warm-started from the previous plan shifted by m steps (inputs, states and, for
+iLQR, the augmented-Lagrangian multipliers of the state bounds; IPOPT gets the shifted primal
+trajectory only), with at most ``[mpc] max_iter`` solver iterations (1: a real-time iteration).
+Between replans the plan's inputs are applied with its feedback gains,
+``u_k = u_bar_j + K_j (x_k - x_bar_j)`` (j steps into the plan), clipped by the plant.
+
+- **The belief** takes every sample as it arrives (:class:`~infoctl.inference.online_belief.OnlineBelief`
+  from the prior, window ``[mpc] window`` samples): ``y_0`` at ``x_0`` (the plant's first
+  sample, as a batch touch has it), then ``y_k`` after every step.
+- **The planning belief** (the belief factors of the OCP, which cost tens of milliseconds to
+  build) is refreshed from the online belief every ``[mpc] belief_refresh`` steps; between
+  refreshes the plans use the last one.
+- **rho of elapsed time**: ``rho(t) = rho0 exp(-rho_decay (t / (T dt))^2)`` at the refresh time
+  t = k dt. At t = n T dt (the start of batch touch n) it equals the batch loop's
+  ``rho(n) = rho0 exp(-rho_decay n^2)``, so the online controller trades information against
+  energy over contact time as the batch loop does over touches. A function of the information
+  gathered would make the cost's weight depend on the noisy observations through a second path
+  (the MI term already falls as the belief narrows); elapsed time is deterministic and gives the
+  same schedule in every episode.
+- **Stop**: when ``||Sigma||_F^2 < eps`` (``[belief] eps``) after a sample, or after
+  ``[mpc] max_time_s`` seconds of motion (default: ``n_max`` touches, ``n_max T dt``).
+- **A failed replan** (an exception of the solver, status ``failed``, or a plan that is not
+  finite) keeps the previous plan's remaining inputs and gains; its status is recorded and the
+  episode goes on. Past the end of the previous plan its last input is held without feedback;
+  before any plan succeeded, the scenario's ``u_init`` is applied.
+
+``step_compute_s`` is the wall time of each control step's computation: the planning-belief
+refresh (when due), the replan (when due) and the belief update, not the plant's simulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import ConfigError
+from .inference.belief import BeliefUpdateError, GaussianBelief
+from .inference.online_belief import OnlineBelief
+from .ocp import Solution
+from .scenarios.base import PlanningProblem, Scenario
+from .solvers.ilqr import solve_ilqr
+from .solvers.shooting import solve_ipopt
+
+__all__ = ["MPCSettings", "OnlineRun", "mpc_settings", "rho_of_time", "shift_plan", "run_info_mpc"]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """The ``[mpc]`` section resolved against the scenario (defaults filled in)."""
+
+    horizon: int
+    replan_every: int
+    max_iter: int
+    max_time_s: float
+    belief_refresh: int
+    window: int | None
+
+
+def mpc_settings(scenario: Scenario, n_max: int | None = None) -> MPCSettings:
+    """The scenario's ``[mpc]`` settings; ConfigError ``<file>: mpc.<key>: ...`` when they do not fit."""
+    m, T, dt = scenario.config["mpc"], scenario.horizon, scenario.dt
+    H = int(m["horizon"] or T)
+    n_max = int(scenario.config["belief"]["n_max"] if n_max is None else n_max)
+    max_time = float(m["max_time_s"] if m["max_time_s"] is not None else n_max * T * dt)
+    if m["replan_every"] > H:
+        raise ConfigError(
+            f"{scenario.path}: mpc.replan_every: must be <= the horizon {H} (mpc.horizon), got {m['replan_every']}"
+        )
+    if max_time < dt:
+        raise ConfigError(
+            f"{scenario.path}: mpc.max_time_s: must be >= planning.dt = {dt:g}, got {max_time:g}"
+        )
+    return MPCSettings(
+        horizon=H,
+        replan_every=int(m["replan_every"]),
+        max_iter=int(m["max_iter"]),
+        max_time_s=max_time,
+        belief_refresh=int(m["belief_refresh"]),
+        window=None if m["window"] is None else int(m["window"]),
+    )
+
+
+def rho_of_time(problem: PlanningProblem, t: float, touch_s: float) -> float:
+    """rho(t) = rho0 exp(-rho_decay (t / touch_s)^2), touch_s = T dt (module docstring)."""
+    return problem.rho0 * float(np.exp(-problem.rho_decay * (t / touch_s) ** 2))
+
+
+def shift_plan(sol: Solution, s: int) -> Solution:
+    """The plan ``s`` steps on: inputs, states, gains and the AL multipliers of the state bounds
+    advanced by s, the last entry repeated at the end (the warm start of the next replan)."""
+
+    def sh(a):
+        a = np.asarray(a)
+        return np.concatenate([a[s:], np.repeat(a[-1:], min(s, a.shape[0]), axis=0)])[: a.shape[0]]
+
+    info = dict(sol.info)
+    mult = info.get("al_multipliers")
+    if mult is not None:
+        info["al_multipliers"] = {k: sh(v) for k, v in mult.items()}
+    return dataclasses.replace(sol, u=sh(sol.u), x=sh(sol.x), K=sh(sol.K), info=info)
+
+
+@dataclass
+class OnlineRun:
+    """What one info-mpc episode did.
+
+    Shapes (n control steps): xs (n+1, nx), us (n, nu), ys (n+1, dy); t (n+1,) simulated time of
+    each sample; means (n+1, dtheta), covs (n+1, dtheta, dtheta) the online belief after each
+    sample; step_compute_s (n,); replans: one dict per replan (step, status, iterations, cost,
+    time_s, used).
+    """
+
+    xs: np.ndarray
+    us: np.ndarray
+    ys: np.ndarray
+    t: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    step_compute_s: np.ndarray
+    replans: list[dict] = field(default_factory=list)
+    first_plan: Solution | None = None
+    stop_reason: str = ""
+    reanchors: int = 0
+    settings: MPCSettings | None = None
+
+    @property
+    def interaction_time_s(self) -> float:
+        """Simulated seconds of motion until the stop."""
+        return float(self.us.shape[0] * (self.t[1] - self.t[0])) if self.us.shape[0] else 0.0
+
+    @property
+    def final(self) -> GaussianBelief:
+        return GaussianBelief(self.means[-1], self.covs[-1])
+
+
+def horizon_scenario(scenario: Scenario, H: int) -> Scenario:
+    """The scenario with planning horizon H (its planning problem built once and kept in extras)."""
+    if H == scenario.horizon:
+        return scenario
+    cache = scenario.extras.setdefault("mpc_horizon_scenarios", {})
+    if H not in cache:
+        cfg = dict(scenario.config)
+        cfg["planning"] = dict(cfg["planning"], horizon=H)
+        cache[H] = dataclasses.replace(scenario, config=cfg, _problem=None)
+    return cache[H]
+
+
+def _finite(sol: Solution) -> bool:
+    return bool(np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x)))
+
+
+def run_info_mpc(
+    scenario: Scenario,
+    plant,
+    rng: np.random.Generator,
+    r: float,
+    solver: str,
+    options: dict,
+    n_max: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> OnlineRun:
+    """One info-mpc episode on ``plant`` (the module docstring has the algorithm).
+
+    Args: scenario; plant with the stepwise ``start``/``advance``; rng (sensor noise); r energy
+    weight; solver ``"ilqr"`` or ``"ipopt"``; options the solver's (``max_iter`` is replaced by
+    ``[mpc] max_iter``); n_max sets the default ``max_time_s``.
+    """
+    st = mpc_settings(scenario, n_max)
+    sh = horizon_scenario(scenario, st.horizon)
+    prob = sh.problem
+    bcfg = scenario.config["belief"]
+    dt, touch_s = scenario.dt, scenario.horizon * scenario.dt
+    npi = prob.model.n_params
+    # final_gains off: the gains of the iteration's own backward pass (a real-time iteration
+    # takes one derivative evaluation, not two)
+    opts = dict(options) | (
+        {"max_iter": st.max_iter, "final_gains": False} if solver == "ilqr" else {"max_iter": st.max_iter}
+    )
+    n_steps = max(1, int(round(st.max_time_s / dt)))
+    prior = scenario.prior()
+    online = OnlineBelief(scenario.gp, prior.mean, prior.cov, bcfg["form"], max_samples=st.window)
+    x0 = np.asarray(scenario.config["planning"]["x0"], float)
+    u_hold = np.asarray(scenario.config["planning"]["u_init"], float)
+    x, y = plant.start(x0, rng)
+    xs, us, ys, ts = [x], [], [y], [0.0]
+    means, covs, compute = [], [], []
+    replans: list[dict] = []
+    stop = ""
+    try:
+        online.observe(x, y)
+    except (BeliefUpdateError, ValueError) as e:
+        stop = f"belief update at t = 0 failed: {e}"
+    means.append(online.mean)
+    covs.append(online.cov)
+    ocp_base = None
+    plan: Solution | None = None  # the plan being applied
+    j = 0  # steps into it
+    first_plan = None
+    k = 0
+    while not stop and k < n_steps:
+        t0 = time.perf_counter()
+        if k % st.belief_refresh == 0 or ocp_base is None:
+            b = online.belief
+            p = prob.parameters(b, 0, r, sh.dynamics_parameters(b))
+            p[npi] = rho_of_time(prob, k * dt, touch_s)
+            ocp_base = prob.ocp.with_parameters(p)
+        if k % st.replan_every == 0:
+            ocp = ocp_base.with_x0(x)
+            warm = None if plan is None else shift_plan(plan, j)
+            u0 = sh.u_init() if warm is None else warm.u
+            tp = time.perf_counter()
+            status, sol, message = "", None, ""
+            try:
+                if solver == "ilqr":
+                    sol = solve_ilqr(ocp, u0, warm_start=warm, **opts)
+                else:
+                    sol = solve_ipopt(ocp, u_init=u0, x_init=None if warm is None else warm.x, **opts)
+                status, message = sol.status, sol.message
+            except (ValueError, np.linalg.LinAlgError, RuntimeError) as e:
+                status, message = "error", str(e)
+            used = sol is not None and status != "failed" and _finite(sol)
+            replans.append(
+                {
+                    "step": k,
+                    "status": status if used or status == "error" else f"{status} (not used)",
+                    "iterations": 0 if sol is None else int(sol.iterations),
+                    "cost": None if sol is None or not np.isfinite(sol.cost) else float(sol.cost),
+                    "time_s": time.perf_counter() - tp,
+                    "used": bool(used),
+                    "max_abs_gain": float(np.abs(sol.K).max()) if used else None,
+                    "message": message,
+                }
+            )
+            if used:
+                plan, j = sol, 0
+                first_plan = first_plan or sol
+        if plan is None:
+            u = u_hold
+        elif j < plan.u.shape[0]:
+            u = plan.policy(j, x)
+        else:
+            u = plan.u[-1]
+        t_ctl = time.perf_counter() - t0
+        x, u_applied, y = plant.advance(u, rng)
+        t1 = time.perf_counter()
+        try:
+            online.observe(x, y)
+        except (BeliefUpdateError, ValueError) as e:
+            stop = f"belief update at step {k + 1} failed: {e}"
+        compute.append(t_ctl + time.perf_counter() - t1)
+        xs.append(x)
+        us.append(u_applied)
+        ys.append(y)
+        ts.append((k + 1) * dt)
+        means.append(online.mean)
+        covs.append(online.cov)
+        j += 1
+        k += 1
+        f2 = float(np.sum(online.cov**2))
+        if progress and k % max(1, int(round(0.1 / dt))) == 0:
+            progress(
+                f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
+                f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status']})"
+            )
+        if not stop and f2 < bcfg["eps"]:
+            stop = f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
+    if not stop:
+        stop = f"max_time_s = {st.max_time_s:g} s of motion"
+    nu = prob.ocp.nu
+    return OnlineRun(
+        xs=np.array(xs),
+        us=np.array(us).reshape(-1, nu),
+        ys=np.array(ys),
+        t=np.array(ts),
+        means=np.array(means),
+        covs=np.array(covs),
+        step_compute_s=np.array(compute),
+        replans=replans,
+        first_plan=first_plan,
+        stop_reason=stop,
+        reanchors=online.reanchors,
+        settings=st,
+    )
