@@ -263,6 +263,9 @@ def run_episode(
         mi_plan = prob.mutual_information(sol.x, p) if sol is not None else None
         try:
             if joint is not None:
+                # the earlier touches' moments re-matched at the current belief, then this touch:
+                # the prior conditioned on every touch so far (posterior linearisation)
+                joint.relinearize()
                 joint.observe_trajectory(xs, ys)
                 new_belief = joint.belief
             else:

@@ -156,3 +156,32 @@ def test_bad_input_names_the_argument(gp):
     assert ob.n_observed == 0
     np.testing.assert_array_equal(ob.mean, mu)
     assert infoctl.OnlineBelief is OnlineBelief
+
+
+def test_relinearize_conditions_the_prior_on_the_moments_at_the_posterior(gp):
+    # reference: the statistical linear regression y = A theta + b + e of the joint Gaussian at
+    # the anchor (trajectory_moments), then a Kalman update of the prior with it
+    mu, Sigma = random_belief(5)
+    rng = np.random.default_rng(11)
+    xs = path(rng, 8)
+    ys = observations(gp, xs, mu + 0.1, rng)
+    ob = OnlineBelief(gp, mu, Sigma)
+    ob.observe_trajectory(xs[:5], ys[:5])
+    anchor_mu, anchor_S = ob.mean, ob.cov
+    ob.relinearize()
+    ob.observe_trajectory(xs[5:], ys[5:])
+    M, C, S = infoctl.trajectory_moments(gp, xs, anchor_mu, anchor_S)
+    A = np.linalg.solve(anchor_S, C).T  # C^T Sigma_a^{-1}
+    b = M - A @ anchor_mu
+    Omega = S - A @ C
+    Kg = np.linalg.solve(A @ Sigma @ A.T + Omega, A @ Sigma).T  # Sigma A^T (A Sigma A^T + Omega)^{-1}
+    m_ref = mu + Kg @ (ys.reshape(-1) - A @ mu - b)
+    S_ref = Sigma - Kg @ A @ Sigma
+    np.testing.assert_allclose(ob.mean, m_ref, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(ob.cov, S_ref, rtol=0, atol=1e-8)
+    assert ob.relinearizations == 1 and ob.n_samples == 8
+    np.testing.assert_array_equal(ob.prior.mean, mu)
+    # it differs from the belief anchored at the prior (the moments moved)
+    fixed = OnlineBelief(gp, mu, Sigma)
+    fixed.observe_trajectory(xs, ys)
+    assert np.abs(fixed.cov - ob.cov).max() > 1e-6

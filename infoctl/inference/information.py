@@ -172,6 +172,12 @@ class BeliefFactors:
     Vh: np.ndarray
     U: dict | None = None
     R: np.ndarray | None = None
+    #: the same moments on the L distinct thetas (``mean_basis`` g_a(x) = B_a^T k_a(x), (L,)):
+    #: ``m_a = ce_a^T g_a``, ``C[:, a] = S_pre_a^T (ce_a o g_a)``, belief part
+    #: ``g_a(x)^T D_ab g_b(x')``; ce (dy, L), S_pre (dy, L, dtheta), D {(a, b): (L, L)}, a <= b
+    ce: np.ndarray | None = None
+    S_pre: np.ndarray | None = None
+    D: dict | None = None
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
@@ -301,6 +307,7 @@ class InformationModel:
             sa = slice(a * G, (a + 1) * G)
             v[sa] = P.T @ bce[a]
             V[sa] = P.T @ (bce[a][:, None] * S_pre[a][ti])
+        Dm: dict = {}
         for a in range(dy):
             sa = slice(a * G, (a + 1) * G)
             for b in range(a, dy):
@@ -308,7 +315,8 @@ class InformationModel:
                 Qs = self._Q(a, b, mu, Sigma, Ls)  # (L, L)
                 # Cov_theta of the L kernel factors first (small), then the sandwich: the
                 # expanded E[m m^T] - E[m] E[m]^T would cancel at the (G, G) level.
-                blk = self._B[a] @ (Qs - np.outer(ce[a], ce[b])) @ self._B[b].T
+                Dm[(a, b)] = Qs - np.outer(ce[a], ce[b])
+                blk = self._B[a] @ Dm[(a, b)] @ self._B[b].T
                 Wm[sa, sb] = blk
                 Wm[sb, sa] = blk.T
                 if self.lowrank:
@@ -318,8 +326,28 @@ class InformationModel:
         Ep = np.stack([self._epistemic_factors(a, mu, Sigma, Ls) for a in range(dy)]) if epistemic else None
         R = self._B.copy() if self.lowrank else None
         return BeliefFactors(
-            mu=mu, Sigma=Sigma, Ls=Ls, Wm=Wm, Ep=Ep, v=v, V=V, Vh=Vh, U=U if self.lowrank else None, R=R
+            mu=mu,
+            Sigma=Sigma,
+            Ls=Ls,
+            Wm=Wm,
+            Ep=Ep,
+            v=v,
+            V=V,
+            Vh=Vh,
+            U=U if self.lowrank else None,
+            R=R,
+            ce=ce,
+            S_pre=S_pre,
+            D=Dm,
         )
+
+    @property
+    def mean_basis(self) -> np.ndarray:
+        """``B`` (dy, G, L), ``B_a = P^T diag(beta_a) E``: ``g_a(x) = B_a^T k_a(x)`` (L,) are the
+        per-object sums of the GP weights, on which every moment is a small (L-sized) form
+        (:class:`BeliefFactors` ``ce``, ``S_pre``, ``D``): the accurate way to evaluate them, where
+        the expanded ``Kx^T Wm Kx`` sums large terms of opposite sign (docs/method.md)."""
+        return self._B
 
     def _epistemic_factors(self, a: int, mu, Sigma, Ls) -> np.ndarray:
         """(G, G) upper-triangular ``E_a`` with ``|E_a k_a(x)|^2 = Tr(Kinv_a Lambda_aa(x, x))``

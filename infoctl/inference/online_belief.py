@@ -43,12 +43,16 @@ Design choices (documented in ``docs/method.md``, "Online belief"):
 - **Documented repair** (as :mod:`infoctl.inference.belief`): the noise-free part of ``S_bb - l^T l``
   is positive semi-definite in exact arithmetic; if round-off makes the factorisation fail, its
   negative eigenvalues are clipped at 0 before the noise is added back. Round-off is measured
-  against the new block's own covariance ``S_bb`` (below ``1e-6 max(1, max |S_bb|)``, else
-  :class:`BeliefUpdateError`), as the batch update measures it against the whole joint
-  covariance: the epistemic terms ``alpha^2 kx - <F_s, F_t>`` lose ``alpha^2`` times the
-  conditioning of ``K + sigma^2 I`` times the machine epsilon, which for a sample that the old ones
-  nearly determine is not small against its conditional variance. Where the repair acts, the result
-  differs from the batch update's (which repairs the whole joint matrix at once).
+  against the trace of the noise-free covariance of every kept sample, new and old (below
+  ``1e-6 max(1, trace)``, else :class:`BeliefUpdateError`): the batch update measures it against
+  the largest eigenvalue of the whole joint covariance, which the trace bounds from above and, for
+  the strongly correlated samples of a touch, nearly equals. A Schur complement
+  ``S_bb - l^T l`` is a difference of numbers of the size of ``S_bb`` computed through a factor
+  of condition number up to ``max S / sigma^2`` (the arm: about 4e7), so for a sample the old ones
+  nearly determine (the arm resting at its joint limit, the same state in two touches) its
+  round-off is not small against its conditional variance (measured on the arm: -0.003 against
+  a noise variance of 0.0023). Where the repair acts, the result differs from the batch update's,
+  which repairs the whole joint matrix at once.
 """
 
 from __future__ import annotations
@@ -77,6 +81,7 @@ class OnlineBelief:
     Attributes:
         n_samples: samples in the current window (since the last re-anchoring).
         n_observed: samples observed in total.  reanchors: how many times it re-anchored.
+        repairs: how many blocks needed the documented repair (module docstring).
         anchor: the :class:`~infoctl.inference.belief.GaussianBelief` the moments are matched at.
     """
 
@@ -95,8 +100,15 @@ class OnlineBelief:
         self.dx, self.dy, self.dtheta = gp.dx, gp.dy, gp.dtheta
         self.n_observed = 0
         self.reanchors = 0
+        self.repairs = 0
+        self.relinearizations = 0
         mu, Sigma, _ = check_belief(mu, Sigma, self.dtheta)
+        self._set_prior(mu, Sigma)
         self._anchor_at(mu, Sigma)
+
+    def _set_prior(self, mu: np.ndarray, Sigma: np.ndarray) -> None:
+        self.prior = GaussianBelief(mu, Sigma)
+        self._L0 = cholesky(self.prior.cov, lower=True)
 
     # ------------------------------------------------------------------ state
     def _anchor_at(self, mu: np.ndarray, Sigma: np.ndarray) -> None:
@@ -105,15 +117,20 @@ class OnlineBelief:
         self._fac = m.factors(mu, Sigma, epistemic=False)
         self._mu, self._Sigma = mu.copy(), Sigma.copy()
         self.n_samples = 0
+        self._trace = 0.0  # trace of the noise-free covariance of the kept samples (repair scale)
         cap = 64
         dy = self.dy
         self._xs = np.empty((cap, self.dx))
-        self._K = np.empty((cap, dy, m.G))  # kx_a over the G distinct training x rows
+        self._ys = np.empty((cap, dy))
+        self._K = np.empty((cap, dy, m.L))  # g_a(x) = B_a^T k_a(x) on the L distinct thetas
         self._F: list[np.ndarray] | None = None  # epistemic vectors per output, (cap, k_a)
         self._d: list[np.ndarray | None] = [None] * dy
         self._L = np.zeros((cap * dy, cap * dy))
-        self._r = np.empty(cap * dy)
-        self._W = np.empty((cap * dy, self.dtheta))
+        self._r = np.empty(cap * dy)  # z = Lo^{-1} (Y - M)
+        self._W = np.empty((cap * dy, self.dtheta))  # H = Lo^{-1} Ch^T
+        self._Ch = np.empty((cap * dy, self.dtheta))  # Ch^T = C^T Ls^{-T}, whitened cross-covariance
+        self._HtH = np.zeros((self.dtheta, self.dtheta))
+        self._Htz = np.zeros(self.dtheta)
 
     def _grow(self, need: int) -> None:
         cap = self._xs.shape[0]
@@ -121,9 +138,10 @@ class OnlineBelief:
             return
         new = max(need, 2 * cap)
         dy, n = self.dy, self.n_samples
-        xs, K = np.empty((new, self.dx)), np.empty((new, dy, self.model.G))
-        xs[:n], K[:n] = self._xs[:n], self._K[:n]
-        self._xs, self._K = xs, K
+        xs, K = np.empty((new, self.dx)), np.empty((new, dy, self.model.L))
+        ys = np.empty((new, dy))
+        xs[:n], K[:n], ys[:n] = self._xs[:n], self._K[:n], self._ys[:n]
+        self._xs, self._K, self._ys = xs, K, ys
         if self._F is not None:
             F = []
             for f in self._F:
@@ -136,7 +154,9 @@ class OnlineBelief:
         L[: n * dy, : n * dy] = self._L[: n * dy, : n * dy]
         r, W = np.empty(new * dy), np.empty((new * dy, self.dtheta))
         r[: n * dy], W[: n * dy] = self._r[: n * dy], self._W[: n * dy]
-        self._L, self._r, self._W = L, r, W
+        Ch = np.empty((new * dy, self.dtheta))
+        Ch[: n * dy] = self._Ch[: n * dy]
+        self._L, self._r, self._W, self._Ch = L, r, W, Ch
 
     @property
     def mean(self) -> np.ndarray:
@@ -154,9 +174,23 @@ class OnlineBelief:
         return GaussianBelief(self.mean, self.cov)
 
     def reanchor(self) -> None:
-        """Make the current posterior the anchor and drop the samples (summarised by it)."""
-        self._anchor_at(self.mean, self.cov)
+        """Make the current posterior the prior and the anchor, and drop the samples (summarised
+        by it): the bounded-memory step (module docstring)."""
+        mu, S = self.mean, self.cov
+        self._set_prior(mu, S)
+        self._anchor_at(mu, S)
         self.reanchors += 1
+
+    def relinearize(self) -> None:
+        """Match the moments of every kept sample at the current posterior and condition the
+        prior on all of them again (posterior linearisation, module docstring): one
+        factorisation of the kept samples' covariance, O(n^3), no sample dropped."""
+        n = self.n_samples
+        xs, ys = self._xs[:n].copy(), self._ys[:n].copy()
+        self._anchor_at(self.mean, self.cov)
+        if n:
+            self._add(xs, ys)
+        self.relinearizations += 1
 
     # ------------------------------------------------------------------ observations
     def observe(self, x, y) -> None:
@@ -199,32 +233,35 @@ class OnlineBelief:
         self.n_observed += xs.shape[0]
 
     def _features(self, xs: np.ndarray):
-        """Per-sample parts of the moments at the anchor: kx rows K (nb, dy, G), means M (nb dy,),
-        C (dtheta, nb dy) and the epistemic vectors."""
-        m, fac, dy, G = self.model, self._fac, self.dy, self.model.G
-        nb = xs.shape[0]
-        K = np.empty((nb, dy, G))
+        """Per-sample parts of the moments at the anchor: the L-vectors g (nb, dy, L) of
+        :attr:`~infoctl.inference.information.InformationModel.mean_basis`, means M (nb dy,),
+        C (dtheta, nb dy) and the epistemic vectors. Everything is computed on the L distinct
+        thetas (small forms of accurate numbers), not through the expanded (G, G) blocks."""
+        m, fac, dy = self.model, self._fac, self.dy
+        nb, Lt = xs.shape[0], m.L
+        B = m.mean_basis
+        g = np.empty((nb, dy, Lt))
         for a in range(dy):
             d2 = np.sum(((xs[:, None, :] - m.Xu[None, :, :]) / m.ellx[a]) ** 2, -1)
-            K[:, a] = np.exp(-0.5 * d2)
+            g[:, a] = np.exp(-0.5 * d2) @ B[a]
         M = np.empty((nb, dy))
         Ct = np.empty((nb, dy, self.dtheta))
         for a in range(dy):
-            sa = slice(a * G, (a + 1) * G)
-            M[:, a] = K[:, a] @ fac.v[sa]
-            Ct[:, a] = K[:, a] @ fac.V[sa]
-        return K, M.reshape(-1), Ct.reshape(nb * dy, self.dtheta).T, m.epistemic_features(xs, fac)
+            M[:, a] = g[:, a] @ fac.ce[a]
+            Ct[:, a] = (g[:, a] * fac.ce[a]) @ fac.S_pre[a]
+        return g, M.reshape(-1), Ct.reshape(nb * dy, self.dtheta).T, m.epistemic_features(xs, fac)
 
-    def _mean_part(self, Ka: np.ndarray, Kb: np.ndarray) -> np.ndarray:
-        """Belief part ``Kx_s^T Wm Kx_t`` (na dy, nb dy), time-major, for kx rows Ka, Kb."""
-        Wm, dy, G = self._fac.Wm, self.dy, self.model.G
-        nb = Kb.shape[0]
-        WK = np.zeros((dy * G, nb, dy))
-        for b in range(dy):
-            WK[:, :, b] = Wm[:, b * G : (b + 1) * G] @ Kb[:, b].T
-        WK = WK.reshape(dy, G, nb, dy)
-        out = np.einsum("sag,agtb->satb", Ka, WK)
-        return out.reshape(Ka.shape[0] * dy, nb * dy)
+    def _mean_part(self, ga: np.ndarray, gb: np.ndarray) -> np.ndarray:
+        """Belief part ``g_a(x_s)^T D_ab g_b(x_t)`` (na dy, nb dy), time-major."""
+        D, dy = self._fac.D, self.dy
+        na, nb = ga.shape[0], gb.shape[0]
+        out = np.empty((na, dy, nb, dy))
+        for a in range(dy):
+            for b in range(a, dy):
+                out[:, a, :, b] = ga[:, a] @ D[(a, b)] @ gb[:, b].T
+                if b != a:
+                    out[:, b, :, a] = ga[:, b] @ D[(a, b)].T @ gb[:, a].T
+        return out.reshape(na * dy, nb * dy)
 
     def _add(self, xs: np.ndarray, ys: np.ndarray) -> None:
         m, dy, nb, n = self.model, self.dy, xs.shape[0], self.n_samples
@@ -243,22 +280,29 @@ class OnlineBelief:
                 Sob[a::dy, a::dy] += m.epistemic_block(
                     a, self._xs[:n], self._F[a][:n], None, xs, F, form=self.form
                 )
+        # covariance given theta (linear in theta under the joint Gaussian): Omega = S - Ch^T Ch
+        Chb = solve_triangular(self._fac.Ls, C, lower=True, check_finite=False).T  # (nb dy, dtheta)
+        Obb = Sbb - Chb @ Chb.T
+        if n:
+            Oob = Sob - self._Ch[:o] @ Chb.T
             L = self._L[:o, :o]
-            lo = solve_triangular(L, Sob, lower=True, check_finite=False)
-            schur = Sbb - lo.T @ lo
+            lo = solve_triangular(L, Oob, lower=True, check_finite=False)
+            schur = Obb - lo.T @ lo
             r_old, W_old = self._r[:o], self._W[:o]
             rhs_r = ys.reshape(-1) - M - lo.T @ r_old
-            rhs_W = C.T - lo.T @ W_old
+            rhs_W = Chb - lo.T @ W_old
         else:
             lo = np.zeros((0, nb * dy))
-            schur = Sbb
-            rhs_r, rhs_W = ys.reshape(-1) - M, C.T
+            schur = Obb
+            rhs_r, rhs_W = ys.reshape(-1) - M, Chb
         schur = 0.5 * (schur + schur.T)
         schur[np.diag_indices_from(schur)] += noise
         try:
             D = cholesky(schur, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
-            D = cholesky(_project(schur, noise, np.abs(Sbb).max()), lower=True, check_finite=False)
+            self.repairs += 1
+            scale = self._trace + float(np.trace(Sbb))
+            D = cholesky(_project(schur, noise, scale), lower=True, check_finite=False)
         rb = solve_triangular(D, rhs_r, lower=True, check_finite=False)
         Wb = solve_triangular(D, rhs_W, lower=True, check_finite=False)
         # commit
@@ -268,17 +312,34 @@ class OnlineBelief:
             self._F = [np.empty((cap, F.shape[1])) for F, _ in feats]
             self._d = [None if d is None else np.empty(cap) for _, d in feats]
         e = (n + nb) * dy
-        self._xs[n : n + nb], self._K[n : n + nb] = xs, K
+        self._xs[n : n + nb], self._K[n : n + nb], self._ys[n : n + nb] = xs, K, ys
         for a, (F, d) in enumerate(feats):
             self._F[a][n : n + nb] = F
             if d is not None:
                 self._d[a][n : n + nb] = d
         self._L[o:e, :o] = lo.T
         self._L[o:e, o:e] = D
-        self._r[o:e], self._W[o:e] = rb, Wb
+        self._r[o:e], self._W[o:e], self._Ch[o:e] = rb, Wb, Chb
         self.n_samples = n + nb
-        self._mu = self._mu + Wb.T @ rb
-        S = self._Sigma - Wb.T @ Wb
+        self._trace += float(np.trace(Sbb))
+        self._HtH = self._HtH + Wb.T @ Wb
+        self._Htz = self._Htz + Wb.T @ rb
+        self._posterior()
+
+    def _posterior(self) -> None:
+        """Prior N(mu_0, Sigma_0) conditioned on y = A theta + b + e, e ~ N(0, Omega) with
+        A = C^T Sigma_a^{-1}, b = M - A mu_a (the anchor's joint Gaussian); with the anchor's
+        factor La and Mt = La^T Sigma_0^{-1} La + H^T H (= I + H^T H when the prior is the anchor):
+        ``Sigma_n = La Mt^{-1} La^T``, ``mu_n = La Mt^{-1} (La^T Sigma_0^{-1} mu_0 + H^T z + H^T H La^{-1} mu_a)``."""
+        La, L0 = self._fac.Ls, self._L0
+        T0 = solve_triangular(L0, La, lower=True, check_finite=False)  # L0^{-1} La (I if equal)
+        Mt = T0.T @ T0 + 0.5 * (self._HtH + self._HtH.T)
+        Lp = cholesky(0.5 * (Mt + Mt.T), lower=True)
+        w0 = T0.T @ solve_triangular(L0, self.prior.mean, lower=True, check_finite=False)
+        wa = self._HtH @ solve_triangular(La, self.anchor.mean, lower=True, check_finite=False)
+        G = solve_triangular(Lp, La.T, lower=True, check_finite=False)  # Lp^{-1} La^T
+        self._mu = G.T @ solve_triangular(Lp, w0 + self._Htz + wa, lower=True, check_finite=False)
+        S = G.T @ G
         self._Sigma = 0.5 * (S + S.T)
 
 
