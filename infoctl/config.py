@@ -100,7 +100,7 @@ COMMON: dict[str, dict[str, Field]] = {
             "from the prior) or the last touch from the previous belief (touch)",
             choices=("all", "touch"),
             required=False,
-            default="touch",
+            default="all",
         ),
     },
     "solver": {
@@ -180,12 +180,19 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default=10,
         ),
+        "relinearize_every": Field(
+            "int",
+            "info-mpc: re-match the online belief's moments at its posterior every k control steps",
+            low=1,
+            required=False,
+            default=50,
+        ),
         "window": Field(
             "int",
             "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",
             low=1,
             required=False,
-            default=500,
+            default=300,
         ),
     },
     "gp": {

@@ -14,6 +14,11 @@ Between replans the plan's inputs are applied with its feedback gains,
 - **The belief** takes every sample as it arrives (:class:`~infoctl.inference.online_belief.OnlineBelief`
   from the prior, window ``[mpc] window`` samples): ``y_0`` at ``x_0`` (the plant's first
   sample, as a batch touch has it), then ``y_k`` after every step.
+- **Relinearisation**: every ``[mpc] relinearize_every`` steps the online belief re-matches the
+  moments of its kept samples at its current posterior and conditions the prior on all of them
+  again (:meth:`~infoctl.inference.online_belief.OnlineBelief.relinearize`); anchored at the wide
+  prior for good, the joint Gaussian's linearisation error in theta would bound how certain the
+  belief can become.
 - **The planning belief** (the belief factors of the OCP, which cost tens of milliseconds to
   build) is refreshed from the online belief every ``[mpc] belief_refresh`` steps; between
   refreshes the plans use the last one.
@@ -64,6 +69,7 @@ class MPCSettings:
     max_iter: int
     max_time_s: float
     belief_refresh: int
+    relinearize_every: int
     window: int | None
 
 
@@ -87,6 +93,7 @@ def mpc_settings(scenario: Scenario, n_max: int | None = None) -> MPCSettings:
         max_iter=int(m["max_iter"]),
         max_time_s=max_time,
         belief_refresh=int(m["belief_refresh"]),
+        relinearize_every=int(m["relinearize_every"]),
         window=None if m["window"] is None else int(m["window"]),
     )
 
@@ -210,6 +217,12 @@ def run_info_mpc(
     k = 0
     while not stop and k < n_steps:
         t0 = time.perf_counter()
+        if k and k % st.relinearize_every == 0:
+            try:
+                online.relinearize()
+            except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+                stop = f"relinearisation at step {k} failed: {e}"
+                break
         if k % st.belief_refresh == 0 or ocp_base is None:
             b = online.belief
             p = prob.parameters(b, 0, r, sh.dynamics_parameters(b))
@@ -257,6 +270,8 @@ def run_info_mpc(
         try:
             online.observe(x, y)
         except (BeliefUpdateError, ValueError) as e:
+            stop = f"belief update at step {k + 1} failed: {e}"
+        except np.linalg.LinAlgError as e:
             stop = f"belief update at step {k + 1} failed: {e}"
         compute.append(t_ctl + time.perf_counter() - t1)
         xs.append(x)
