@@ -14,6 +14,7 @@ from .inference.information import (
     mutual_information,
     trajectory_moments,
 )
+from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
 from .problem import InfoEnergyProblem
 from .version import __version__
@@ -28,6 +29,7 @@ __all__ = [
     "trajectory_moments",
     "GaussianBelief",
     "update",
+    "OnlineBelief",
     "OCP",
     "Solution",
     "solve_ilqr",

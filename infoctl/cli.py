@@ -36,7 +36,7 @@ EXAMPLES = """examples:
 #: (``SOLVERS``, ``CONTROLLERS``; a test checks that they agree), spelled out here so that the
 #: parser does not import the solvers.
 SOLVER_NAMES = ("ilqr", "ipopt", "fatrop")
-CONTROLLER_NAMES = ("info", "pd-high", "pd-low", "open-loop")
+CONTROLLER_NAMES = ("info", "info-mpc", "pd-high", "pd-low", "open-loop")
 
 
 class UsageError(ValueError):
@@ -228,6 +228,10 @@ def _episode_arrays(ep) -> dict:
             out[f"n{r.n}_plan_u"], out[f"n{r.n}_plan_x"], out[f"n{r.n}_plan_K"] = r.plan_u, r.plan_x, r.plan_K
     out["belief_mean"] = np.array([b.mean for b in ep.beliefs])
     out["belief_cov"] = np.array([b.cov for b in ep.beliefs])
+    if ep.online is not None:  # info-mpc: the belief after every sample and the step times
+        run = ep.online
+        out |= {"trace_t": run.t, "trace_mean": run.means, "trace_cov": run.covs}
+        out["step_compute_s"] = run.step_compute_s
     return out
 
 

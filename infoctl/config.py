@@ -114,6 +114,14 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default="nearest",
         ),
+        "history": Field(
+            "str",
+            "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "
+            "from the prior) or the last touch from the previous belief (touch)",
+            choices=("all", "touch"),
+            required=False,
+            default="all",
+        ),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
@@ -157,6 +165,54 @@ COMMON: dict[str, dict[str, Field]] = {
             "(false: every plan from u_init, the paper's)",
             required=False,
             default=False,
+        ),
+    },
+    "mpc": {
+        "horizon": Field(
+            "int",
+            "info-mpc: receding horizon in control steps (default: planning.horizon)",
+            low=1,
+            required=False,
+            default=None,
+        ),
+        "replan_every": Field(
+            "int", "info-mpc: replan every k control steps", low=1, required=False, default=1
+        ),
+        "max_iter": Field(
+            "int",
+            "info-mpc: solver iterations per replan (1: real-time iteration)",
+            low=1,
+            required=False,
+            default=1,
+        ),
+        "max_time_s": Field(
+            "float",
+            "info-mpc: stop after this many seconds of motion (default: belief.n_max touches)",
+            low=0.0,
+            strict=True,
+            required=False,
+            default=None,
+        ),
+        "belief_refresh": Field(
+            "int",
+            "info-mpc: rebuild the planning belief's factors every k control steps",
+            low=1,
+            required=False,
+            default=10,
+        ),
+        "relinearize_every": Field(
+            "int",
+            "info-mpc: re-match the online belief's moments at its posterior every k control steps",
+            low=1,
+            required=False,
+            default=50,
+        ),
+        "window": Field(
+            "int",
+            "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",
+            low=1,
+            required=False,
+            default=300,
         ),
     },
     "gp": {

@@ -75,23 +75,26 @@ def scenario_hash(sc, n_max: int | None = None) -> str:
 
 
 def make_jobs(sc, objects, controllers, r_values, seeds, solver: str, n_max: int | None) -> list[Job]:
-    """Every (object, controller, r, seed), in that nesting order; r and solver only for ``info``."""
+    """Every (object, controller, r, seed), in that nesting order; r and solver only for the
+    planned controllers (``recognition.PLANNED``)."""
+    from ..recognition import PLANNED
+
     n = int(sc.config["belief"]["n_max"] if n_max is None else n_max)
     h = scenario_hash(sc, n)
     out = []
     for obj in objects:
         for ctl in controllers:
-            for r in [float(v) for v in r_values] if ctl == "info" else [None]:
+            for r in [float(v) for v in r_values] if ctl in PLANNED else [None]:
                 for seed in seeds:
                     out.append(
-                        Job(str(sc.path), h, obj, ctl, solver if ctl == "info" else None, r, int(seed), n)
+                        Job(str(sc.path), h, obj, ctl, solver if ctl in PLANNED else None, r, int(seed), n)
                     )
     return out
 
 
 def controller_label(rec: dict) -> str:
-    """``info r=<r>`` for the info controller, the controller's name otherwise."""
-    return rec["controller"] if rec["controller"] != "info" else f"info r={rec['r']:g}"
+    """``<controller> r=<r>`` for a planned controller, the controller's name otherwise."""
+    return rec["controller"] if rec["r"] is None else f"{rec['controller']} r={rec['r']:g}"
 
 
 def interaction_time_s(rec: dict, horizon: int, dt: float) -> float:
