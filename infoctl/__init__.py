@@ -8,7 +8,7 @@ them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 from .gain_bound import bounded_policy
 from .inference.belief import GaussianBelief, update
 from .inference.database import decide_by_likelihood
-from .inference.gp import GaussianProcess
+from .inference.gp import GaussianProcess, HyperparameterBoundWarning
 from .inference.information import (
     InformationModel,
     cross_covariance,
@@ -16,7 +16,9 @@ from .inference.information import (
     mutual_information,
     trajectory_moments,
 )
+from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
+from .problem import InfoEnergyProblem
 from .version import __version__
 
 __all__ = [
@@ -31,12 +33,20 @@ __all__ = [
     "update",
     "decide_by_likelihood",
     "bounded_policy",
+    "OnlineBelief",
     "OCP",
     "Solution",
     "solve_ilqr",
     "solve_ipopt",
+    "solve_fatrop",
     "load_scenario",
     "run_episode",
+    "EpisodeStore",
+    "InfoEnergyProblem",
+    "HyperparameterBoundWarning",
+    "ScenarioKind",
+    "register_kind",
+    "NarxModel",
 ]
 
 
@@ -51,12 +61,28 @@ def __getattr__(name):
         from .solvers.shooting import solve_ipopt
 
         return solve_ipopt
+    if name == "solve_fatrop":
+        from .solvers.shooting import solve_fatrop
+
+        return solve_fatrop
     if name == "load_scenario":
         from .scenarios.base import load
 
         return load
+    if name in ("ScenarioKind", "register_kind"):
+        from .scenarios.base import ScenarioKind, register
+
+        return ScenarioKind if name == "ScenarioKind" else register
+    if name == "NarxModel":
+        from .narx import NarxModel
+
+        return NarxModel
     if name == "run_episode":
         from .recognition import run_episode
 
         return run_episode
+    if name == "EpisodeStore":
+        from .evaluation.store import EpisodeStore
+
+        return EpisodeStore
     raise AttributeError(name)

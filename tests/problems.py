@@ -45,6 +45,14 @@ def pendulum(T: int = 60, umax: float = 5.0) -> OCP:
     return OCP(x, u, f, 0.01 * u**2, h, x0=[0, 0], horizon=T, u_min=[-umax], u_max=[umax])
 
 
+def unicycle(T: int = 100, boxed: bool = False) -> OCP:
+    """crocoddyl's unicycle (``infoctl.standard_problems.unicycle``: costWeights (10, 1), dt 0.1,
+    x0 = (-1, -1, 1)); ``boxed``: u in [-1, 1], where it has several local minima."""
+    from infoctl.standard_problems import unicycle as make
+
+    return make(boxed, horizon=T)
+
+
 def reach_running_cost(x, u):
     """Wants the position at 2, beyond the bound pi/2, as the arm's cost pushes past its joint range."""
     return 0.5 * (x[0] - 2.0) ** 2 + 0.01 * x[1] ** 2 + 0.01 * u[0] ** 2

@@ -36,6 +36,7 @@ from infoctl.solvers.shooting import solve_ipopt
 SOLVERS = {
     "ilqr": "infoctl.solvers.ilqr:solve_ilqr",
     "ipopt": "infoctl.solvers.shooting:solve_ipopt",
+    "fatrop": "infoctl.solvers.shooting:solve_fatrop",
 }
 
 

@@ -35,13 +35,22 @@ import numpy as np
 
 from ...config import ConfigError
 from ...inference.gp import GaussianProcess
+from ...narx import NarxModel
 from ..base import PlanningProblem, Scenario, ScenarioKind, fitted_gp, planning_problem
-from .figures import finger_figures
 from .plant import OBJECTS, FingerPlant
 from .schema import DIMS, SCHEMA
-from .sysid import NarxModel
+from .sysid import NARX_KEYS, finger_narx
 
-__all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE"]
+__all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE", "figures"]
+
+
+def figures(*args, **kwargs):
+    """:func:`~infoctl.scenarios.finger.figures.finger_figures`, imported on first use (it pulls
+    in matplotlib and the recognition loop, which planning does not need)."""
+    from .figures import finger_figures
+
+    return finger_figures(*args, **kwargs)
+
 
 REGENERATE = ".venv/bin/python scripts/build_finger.py --out {path} --seed 0"
 _GP_CACHE_VERSION = 1
@@ -69,7 +78,7 @@ def _read_artefact(c: dict, path: Path) -> dict:
     except Exception as e:  # zip/npy errors come as many types (BadZipFile, ValueError, OSError...)
         raise _bad_artefact(path, f, f"cannot read it ({type(e).__name__}: {e})") from None
     need = ["X", "Theta", "Y", "names", "thetas"]
-    need += [f"narx_{j}_{k}" for j in ("FFJ3", "FFJ4") for k in ("lin", "V", "cb", "w", "zmean", "zscale")]
+    need += list(NARX_KEYS)
     missing = [k for k in need if k not in d]
     if missing:
         raise _bad_artefact(path, f, f"missing {', '.join(missing)}")
@@ -88,7 +97,7 @@ def _read_artefact(c: dict, path: Path) -> dict:
     if unknown:
         raise _bad_artefact(path, f, f"unknown objects {unknown} (the plant has {', '.join(OBJECTS)})")
     try:
-        narx = NarxModel.from_arrays(d)
+        narx = finger_narx(d)
     except (KeyError, ValueError) as e:
         raise _bad_artefact(path, f, f"bad NARX parameters ({e})") from None
     return {
@@ -182,6 +191,6 @@ KIND = ScenarioKind(
     load=_finger_load,
     problem=_finger_problem,
     plant=_finger_plant,
-    figures=finger_figures,
+    figures=figures,
     state_labels=("q3 (rad)", "qdot3 (rad/s)", "q4 (rad)", "qdot4 (rad/s)"),
 )
