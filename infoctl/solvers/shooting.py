@@ -42,6 +42,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import OCP, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
 
@@ -270,9 +271,10 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
             expand_error = str(e).strip().splitlines()[-1]
     if solver is None and plugin == "fatrop":
         # fatrop takes no assembled Hessian (nlpsol's hess_lag), and CasADi's own Hessian of an
-        # MX graph with big parameters is the build of minutes the assembled one avoids.
-        why = expand_error or f"{ocp.np} parameters > EXPAND_MAX_PARAMS = {EXPAND_MAX_PARAMS}, expand=None"
-        raise RuntimeError(f"fatrop needs an NLP that expands to SX, and this one does not ({why})")
+        # MX graph with big parameters is the build of minutes the assembled one avoids: the
+        # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
+        nlp_cb = {"x": w, "p": P, "f": _cost_callbacks(ocp)(w, P), "g": gaps}
+        solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
         if opts["hessian"] == "exact":
@@ -641,6 +643,8 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
 
     solver, callback = entry["solver"], entry["callback"]
     callback.reset()
+    for cb in ocp.cached("fatrop_callbacks", dict).get("keep", ()):
+        cb.p_value = ocp.p_value
     t0 = time.perf_counter()
     error = ""
     try:
@@ -766,3 +770,96 @@ def solve_fatrop(
         "ipopt_options": dict(o.fatrop_options or {}),
     }
     return _solve(ocp, u_init, x_init, warm_start, opts)
+
+
+class _Numeric(ca.Callback):
+    """``(w, p) -> out`` of the stage-wise NLP evaluated by numpy code, with a jacobian given by
+    another such callback (or none): how fatrop, which takes no ``hess_lag``, gets the cost's
+    gradient and assembled block-diagonal Hessian without CasADi differentiating the cost graph.
+    Derivatives with respect to p are declared structurally zero (``calc_lam_p`` is off: nothing
+    reads them)."""
+
+    def __init__(self, name: str, nw: int, npar: int, sp_out: ca.Sparsity, fn, jac=None) -> None:
+        ca.Callback.__init__(self)
+        self.nw, self.npar, self.sp_out, self.fn, self.jac = nw, npar, sp_out, fn, jac
+        self.p_value = np.zeros(npar)
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.nw if i == 0 else self.npar, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self.sp_out
+
+    def eval(self, arg):
+        w = np.asarray(arg[0], dtype=float).reshape(-1)
+        # p is the solve's ocp.p_value (set by _solve before the solver runs): converting the
+        # ~1e5 belief factors from the DM at every call would cost more than the evaluation.
+        return [self.fn(w, self.p_value)]
+
+    def has_jacobian(self) -> bool:
+        return self.jac is not None
+
+    def get_jacobian(self, name, inames, onames, opts):
+        jac_cb, sp_w = self.jac
+        w, p = ca.MX.sym("w", self.nw), ca.MX.sym("p", self.npar)
+        out = ca.MX.sym("out", self.sp_out)
+        n_out = self.sp_out.nnz()
+        return ca.Function(name, [w, p, out], [jac_cb(w, p), ca.MX(n_out, self.npar)], inames, onames)
+
+
+def _cost_callbacks(ocp: OCP) -> ca.Callback:
+    """J(w, p) as a :class:`_Numeric` chain: J -> gradient -> block-diagonal Hessian, each by the
+    OCP's own numeric Functions (the trajectory cost row and derivative Functions)."""
+    T, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.np
+    nz, nw = nx + nu, nx * (T + 1) + nu * T
+    ix, iu = stage_layout(T, nx, nu)
+    J = NumpyCall(ocp.cost_function())
+    _, lh, th = ocp.derivative_calls()
+    rows, cols, _ = _hess_pattern(T, nx, nu)
+    # the full symmetric pattern (the upper triangle mirrored)
+    r = np.concatenate([rows, cols[rows != cols]])
+    c = np.concatenate([cols, rows[rows != cols]])
+    sp_h = ca.Sparsity.triplet(nw, nw, r.tolist(), c.tolist())
+    hr, hc = (np.asarray(v) for v in sp_h.get_triplet())
+
+    def split(w):
+        return w[ix], w[iu]
+
+    def cost(w, p):
+        xs, us = split(w)
+        return J(xs, us, p)[0]
+
+    def grad(w, p):
+        xs, us = split(w)
+        out = lh(xs[:T], us, p)
+        g = np.zeros(nw)
+        g[ix[:T]] = out[1].reshape(T, nx)
+        g[iu] = out[2].reshape(T, nu)
+        g[ix[T]] = th(xs[T], p)[1].reshape(nx)
+        return g
+
+    def hess(w, p):
+        xs, us = split(w)
+        out = lh(xs[:T], us, p)
+        lxx = out[3].reshape(T, nx, nx).transpose(0, 2, 1)
+        luu = out[4].reshape(T, nu, nu).transpose(0, 2, 1)
+        lux = out[5].reshape(T, nx, nu).transpose(0, 2, 1)
+        H = np.zeros((T + 1, nz, nz))
+        H[:T, :nx, :nx], H[:T, nx:, nx:] = lxx, luu
+        H[:T, nx:, :nx], H[:T, :nx, nx:] = lux, lux.transpose(0, 2, 1)
+        H[T, :nx, :nx] = th(xs[T], p)[2].reshape(nx, nx)
+        # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
+        return ca.DM(sp_h, H[hr // nz, hr % nz, hc % nz])
+
+    h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess)
+    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, (h_cb, sp_h))
+    j_cb = _Numeric("cost", nw, npar, ca.Sparsity.dense(1, 1), cost, (lambda w, p: g_cb(w, p).T, None))
+    ocp.cached("fatrop_callbacks", dict)["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
+    return j_cb

@@ -315,8 +315,10 @@ def test_supplied_hessian_of_the_lagrangian_equals_casadis(batch):
 
     ocp = _gp_info_ocp(batch)
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
-    X, U, P = ca.MX.sym("X", nx, T + 1), ca.MX.sym("U", nu, T), ca.MX.sym("p", ocp.np)
-    w = ca.vertcat(ca.vec(X), ca.vec(U))
+    # w ordered stage by stage, as the transcription orders it
+    Z, xT, P = ca.MX.sym("Z", nx + nu, T), ca.MX.sym("xT", nx), ca.MX.sym("p", ocp.np)
+    X, U = ca.horzcat(Z[:nx, :], xT), Z[nx:, :]
+    w = ca.vertcat(ca.vec(Z), xT)
     F = _dynamics_map(ocp)
     g = ca.vec(X[:, 1:] - F(X[:, :T], U, P))
     J = ocp.l.map("l_sum", "serial", T, [2], [0])(X[:, :T], U, P) + ocp.h(X[:, T], P)

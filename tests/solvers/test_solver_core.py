@@ -198,3 +198,19 @@ def test_ocp_functions_are_cached_across_problems(tmp_path, monkeypatch):
     assert len(list((tmp_path / "functions").glob("*.casadi"))) == n_entries
     np.testing.assert_array_equal(sa.u, sb.u)
     assert _unicycle().content_key() != a.content_key()
+
+
+def test_solvers_section_without_crocoddyl_says_so():
+    from infoctl.solver_bench import format_solvers
+
+    row = {"solver": "ilqr", "time_s": 0.01, "iterations": 6, "cost": 250.0, "status": "converged"}
+    res = {
+        "crocoddyl": False,
+        "reps": 3,
+        "problems": {"unicycle": [{**row, "vs_crocoddyl": None, "rel_cost_vs_ipopt": 0.0}]},
+    }
+    text = "\n".join(
+        format_solvers(res, {"arm": {"plan_s": 2.0, "timings": {"backward": 0.1, "forward": 0.2}}})
+    )
+    assert "crocoddyl not installed" in text
+    assert "backward + forward 15.0 %" in text
