@@ -93,12 +93,21 @@ def test_fatrop_failures_are_statuses():
     u0 = np.zeros((80, 1))
     short = solve_fatrop(ocp, u_init=u0, max_iter=2)
     assert short.status == "max_iterations" and short.iterations <= 3
-    # An NLP that fatrop cannot take (MX with more parameters than are expanded): a status.
+    # An MX problem that is not expanded: the cost goes to fatrop as callbacks with the OCP's
+    # gradient and stage Hessians; the reference is IPOPT with its assembled hess_lag.
     x, u, p = ca.MX.sym("x", 2), ca.MX.sym("u", 1), ca.MX.sym("p", 3)
     f = ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * u[0] * p[0])
-    o = OCP(x, u, f, ca.sumsqr(x) + u**2, ca.sumsqr(x), x0=[1, 0], horizon=10, p=p, p_value=[1, 2, 3])
-    bad = solve_fatrop(o, u_init=np.zeros((10, 1)), expand=False)
-    assert bad.status == "failed" and "fatrop needs an NLP that expands" in bad.message
+    lc = p[1] * ca.sumsqr(x) + u**2 + 0.1 * ca.sin(x[0]) * p[2]
+    o = OCP(x, u, f, lc, ca.sumsqr(x), x0=[1, 0], horizon=10, p=p, p_value=[1, 2, 3], u_min=[-1], u_max=[1])
+    cb = solve_fatrop(o, u_init=np.zeros((10, 1)), expand=False)
+    ref = solve_ipopt(o, u_init=np.zeros((10, 1)), expand=False)
+    assert cb.converged and ref.converged and not cb.info["expanded"]
+    assert abs(cb.cost - ref.cost) <= 1e-7 * abs(ref.cost)
+    # A NaN derivative at the initial guess (sqrt at 0) is a status naming it, not an exception.
+    xs, us = ca.SX.sym("x", 1), ca.SX.sym("u", 1)
+    nan = OCP(xs, us, xs + us, ca.sqrt(xs[0]) + us**2, xs[0] ** 2, x0=[0.0], horizon=5)
+    bad = solve_fatrop(nan, u_init=np.zeros((5, 1)))
+    assert bad.status == "failed" and "not finite" in bad.message
     with pytest.raises(TypeError, match="unknown option"):
         solve_fatrop(ocp, u_init=u0, hessian="exact")
 
