@@ -123,12 +123,15 @@ def run_solvers(quick: bool = False) -> dict:
     except ImportError:
         have_croco = False
     out: dict = {"crocoddyl": have_croco, "reps": reps, "problems": {}}
-    # compiled to C (OCP's compile): the problems are small SX models solved many times
+    # compiled to C (OCP's compile): the problems are small SX models solved many times; the
+    # quick run skips the compiler (seconds per Function on a fresh cache)
+    c = not quick
     problems = {
-        "unicycle": unicycle(False, compile=True),
-        "unicycle_boxed": unicycle(True, compile=True),
-        "pendulum": pendulum(compile=True),
+        "unicycle": unicycle(False, compile=c),
+        "unicycle_boxed": unicycle(True, compile=c),
+        "pendulum": pendulum(compile=c),
     }
+    out["compiled"] = c
     for name, ocp in problems.items():
         u0 = np.zeros((ocp.horizon, ocp.nu))
         rows = []

@@ -163,6 +163,7 @@ def test_bad_command_lines(small, cache, tmp_path):
         (["recognize", small, "--object", "D=1", "--r", "-1"], "--r: must be a finite number >= 0"),
         (["evaluate", small, "--trials", "0"], "--trials: must be >= 1"),
         (["plna", small], "invalid choice: 'plna'"),
+        (["plan", small, "--solver", "nope"], "invalid choice: 'nope'"),
         (["plan", small, "--frobnicate"], "unrecognized arguments: --frobnicate"),
     ]
     for args, msg in cases:
@@ -186,7 +187,8 @@ def test_bench_quick_runs_on_a_small_scenario(small, cache, tmp_path):
     j = json.loads(f.read_text())
     assert j["quick"] is True and j["N"] == 7 * 7 * 3 and j["T"] == 30
     # The fast paths are measured against the naive reference in the same run (ratios, not times).
-    assert {"mi", "trajectory", "plans", "scaling", "peak_mb"} <= set(j)
+    assert {"mi", "trajectory", "plans", "scaling", "peak_mb", "solvers"} <= set(j)
+    assert set(j["solvers"]["problems"]) == {"unicycle", "unicycle_boxed", "pendulum"}
     assert j["plans"]["ilqr"]["fast"]["status"] == "converged"
     # T scaling in both series: the motion grows with T (fixed dt), or the grid refines (fixed T dt).
     series = {(r["series"], r["T"]): r["dt"] for r in j["scaling"] if "series" in r}
