@@ -832,29 +832,38 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
     def split(w):
         return w[ix], w[iu]
 
+    # CasADi's Hessian of the Lagrangian evaluates the gradient and the Hessian callbacks in
+    # several sweeps at one w (the colours of the block pattern): the stage derivatives are
+    # computed once per w and shared.
+    last: dict = {"w": None}
+
+    def stage_derivatives(w, p):
+        if last["w"] is None or last["p"] is not p or not np.array_equal(last["w"], w):
+            xs, us = split(w)
+            last.update(w=w.copy(), p=p, xs=xs, out=lh(xs[:T], us, p), term=th(xs[T], p))
+        return last["xs"], last["out"], last["term"]
+
     def cost(w, p):
         xs, us = split(w)
         return J(xs, us, p)[0]
 
     def grad(w, p):
-        xs, us = split(w)
-        out = lh(xs[:T], us, p)
+        xs, out, term = stage_derivatives(w, p)
         g = np.zeros(nw)
         g[ix[:T]] = out[1].reshape(T, nx)
         g[iu] = out[2].reshape(T, nu)
-        g[ix[T]] = th(xs[T], p)[1].reshape(nx)
+        g[ix[T]] = term[1].reshape(nx)
         return g
 
     def hess(w, p):
-        xs, us = split(w)
-        out = lh(xs[:T], us, p)
+        xs, out, term = stage_derivatives(w, p)
         lxx = out[3].reshape(T, nx, nx).transpose(0, 2, 1)
         luu = out[4].reshape(T, nu, nu).transpose(0, 2, 1)
         lux = out[5].reshape(T, nx, nu).transpose(0, 2, 1)
         H = np.zeros((T + 1, nz, nz))
         H[:T, :nx, :nx], H[:T, nx:, nx:] = lxx, luu
         H[:T, nx:, :nx], H[:T, :nx, nx:] = lux, lux.transpose(0, 2, 1)
-        H[T, :nx, :nx] = th(xs[T], p)[2].reshape(nx, nx)
+        H[T, :nx, :nx] = term[2].reshape(nx, nx)
         # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
         return ca.DM(sp_h, H[hr // nz, hr % nz, hc % nz])
 
