@@ -103,6 +103,12 @@ def test_fatrop_failures_are_statuses():
     ref = solve_ipopt(o, u_init=np.zeros((10, 1)), expand=False)
     assert cb.converged and ref.converged and not cb.info["expanded"]
     assert abs(cb.cost - ref.cost) <= 1e-7 * abs(ref.cost)
+    # new parameters, the same built solver and callbacks: the new p is used
+    o2 = o.with_parameters([2.0, 1.0, -3.0])
+    cb2 = solve_fatrop(o2, u_init=np.zeros((10, 1)), expand=False)
+    ref2 = solve_ipopt(o2, u_init=np.zeros((10, 1)), expand=False)
+    assert cb2.converged and abs(cb2.cost - ref2.cost) <= 1e-7 * abs(ref2.cost)
+    assert abs(ref2.cost - ref.cost) > 1e-3 * abs(ref.cost)
     # A NaN derivative at the initial guess (sqrt at 0) is a status naming it, not an exception.
     xs, us = ca.SX.sym("x", 1), ca.SX.sym("u", 1)
     nan = OCP(xs, us, xs + us, ca.sqrt(xs[0]) + us**2, xs[0] ** 2, x0=[0.0], horizon=5)
