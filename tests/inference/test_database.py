@@ -18,7 +18,7 @@ from infoctl.config import ConfigError
 from infoctl.inference.database import decide_by_likelihood, object_log_likelihoods
 from infoctl.scenarios import base as scenario
 
-ARM = Path(__file__).resolve().parents[1] / "models" / "arm.toml"
+ARM = Path(__file__).resolve().parents[2] / "models" / "arm.toml"
 
 
 def _reference_loglik(gp, xs, ys, th) -> float:
