@@ -263,6 +263,12 @@ def _safe(s: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in s)
 
 
+def _summary_files(a) -> dict:
+    """The summary outputs asked for: --json, --csv, --plot and the confusion matrices beside it."""
+    conf = None if not a.plot else str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
+    return {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": conf}
+
+
 def _print_summary(a, s: dict) -> None:
     from .evaluation.report import format_comparisons, format_rows
 
@@ -282,7 +288,7 @@ def cmd_evaluate(a) -> int:
 
     if a.resume and not a.out:
         raise UsageError("--resume: needs --out DIR, the store to resume")
-    for f in (a.json, a.plot, a.csv):
+    for f in _summary_files(a).values():
         check_writable(f, a.force)
     store = check_store(a.out, a.resume) if a.out else None
     client = None
@@ -324,9 +330,7 @@ def _evaluate(a, store, client) -> int:
     _say(f"evaluate: {len(jobs)} episodes ({held} already in the store) on {where}")
     new, lost = run_episodes(jobs, store, a.workers, client)
     records = store.records() if store is not None else new
-    files = {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": None}
-    if a.plot:
-        files["confusion"] = str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
+    files = _summary_files(a)
     timings = not a.no_timings
     s = write_outputs(header, records, files, timings, lambda o: _timing_free(a, o))
     if store is not None:
@@ -352,7 +356,7 @@ def cmd_report(a) -> int:
     from .evaluation.store import EpisodeStore
     from .results import check_writable
 
-    for f in (a.json, a.plot, a.csv):
+    for f in _summary_files(a).values():
         check_writable(f, a.force)
     store = EpisodeStore.open(a.store)
     records = store.records()
@@ -361,9 +365,7 @@ def cmd_report(a) -> int:
     s = write_outputs(
         store.header, records, {k: store.root / v for k, v in STORE_FILES.items()}, timings, strip
     )
-    files = {"json": a.json, "csv": a.csv, "plot": a.plot, "confusion": None}
-    if a.plot:
-        files["confusion"] = str(Path(a.plot).with_name(Path(a.plot).stem + "_confusion.png"))
+    files = _summary_files(a)
     write_outputs(store.header, records, files, timings, strip)
     _print_summary(a, s)
     _say(

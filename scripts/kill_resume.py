@@ -4,7 +4,8 @@
 
 Runs ``infoctl evaluate ... --out REF`` to the end (the reference), then on a second store: start
 the same evaluation, SIGKILL its process group (the run and its pool workers) at a moment drawn
-uniformly in [0, --max-delay] s, and ``--resume`` it, killed again, --kills times; a last
+uniformly in [0, --max-delay] s (default: the reference's wall time), and ``--resume`` it, killed
+again, --kills times; a last
 ``--resume`` completes it. After every kill each stored record must parse (no half-written
 record). At the end the store must hold exactly the reference's episodes (no duplicate, none
 missing) and its ``summary.json`` (``--no-timings``) must equal the reference's byte for byte.
@@ -41,7 +42,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="results/kill_resume", help="directory of the two stores")
     p.add_argument("--kills", type=int, default=3)
     p.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
-    p.add_argument("--max-delay", type=float, default=60.0, help="latest kill moment after a start (s)")
+    p.add_argument(
+        "--max-delay",
+        type=float,
+        help="latest kill moment after a start (s; default: the reference's wall time)",
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument(
         "--jobs",
@@ -68,7 +73,7 @@ def main(argv=None) -> int:
     trials = []
     ok = True
     for k in range(a.kills):
-        delay = float(rng.uniform(0.0, a.max_delay))
+        delay = float(rng.uniform(0.0, t_ref if a.max_delay is None else a.max_delay))
         before = len(episodes(store))
         proc = subprocess.Popen(
             evaluate([*common, "--out", str(store), "--resume"]),
@@ -127,6 +132,7 @@ def main(argv=None) -> int:
         "seed": a.seed,
         "episodes": n,
         "reference_s": round(t_ref, 1),
+        "final_resume_s": round(t_last, 1),
         "kills": trials,
         "same_episode_set": same_set,
         "no_duplicate": no_dup,
