@@ -32,6 +32,7 @@ __all__ = [
     "MAX_INDUCING",
     "POSITIVE",
     "NONNEGATIVE",
+    "MAX_GAIN",
 ]
 
 
@@ -68,6 +69,16 @@ MAX_INDUCING = 2000
 POSITIVE = {"low": 0.0, "strict": True}
 NONNEGATIVE = {"low": 0.0}
 
+#: ``[controllers] max_gain``, for the kinds whose controllers section offers it: the bound on the
+#: info controller's executed feedback gains (infoctl.gain_bound).
+MAX_GAIN = Field(
+    "float",
+    "bound on the info controller's executed feedback gains max |K_t| (0: none; infoctl.gain_bound)",
+    low=0.0,
+    required=False,
+    default=0.0,
+)
+
 #: The sections every scenario kind has.
 COMMON: dict[str, dict[str, Field]] = {
     "planning": {
@@ -94,9 +105,17 @@ COMMON: dict[str, dict[str, Field]] = {
         "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+        "decide": Field(
+            "str",
+            "the recognised object: nearest to the final mean (nearest, the paper's) or the largest "
+            "likelihood of the touches under each object (likelihood: infoctl.inference.database)",
+            choices=("nearest", "likelihood"),
+            required=False,
+            default="nearest",
+        ),
     },
     "solver": {
-        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
+        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
         "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **POSITIVE),
         "ilqr_mu_al": Field(

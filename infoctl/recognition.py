@@ -5,7 +5,7 @@ For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` a
 execute it on the plant (the simulator with sensor noise, not the planning model) as the
 feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
 update of :mod:`infoctl.inference.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
-The result is the database object nearest to the final mean. Every plan starts from the
+The result is the database object nearest to the final mean (with ``[belief] decide = "likelihood"``: the object whose GP explains the touches best, :mod:`infoctl.inference.database`). Every plan starts from the
 scenario's ``u_init`` (the paper's); with ``[solver] warm_start = true`` the plans after the
 first start from the previous update's plan and its multipliers instead.
 
@@ -23,12 +23,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .gain_bound import bounded_policy
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
+from .inference.database import decide_by_likelihood
 from .ocp import Solution
 from .results import versions
 from .scenarios.base import Scenario
 from .solvers.ilqr import ILQROptions, solve_ilqr
-from .solvers.shooting import IpoptOptions, solve_ipopt
+from .solvers.shooting import FatropOptions, IpoptOptions, solve_fatrop, solve_ipopt
 
 __all__ = [
     "CONTROLLERS",
@@ -44,7 +46,7 @@ __all__ = [
 ]
 
 CONTROLLERS = ("info", "pd-high", "pd-low", "open-loop")
-SOLVERS = ("ilqr", "ipopt")
+SOLVERS = ("ilqr", "ipopt", "fatrop")
 
 
 @dataclass
@@ -136,7 +138,8 @@ def plan(
     if solver == "ilqr":
         return solve_ilqr(ocp, u0, warm_start=warm_start, **opts)
     x0 = None if warm_start is None else warm_start.x
-    return solve_ipopt(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
+    solve = solve_fatrop if solver == "fatrop" else solve_ipopt
+    return solve(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
 
 
 def solver_options(scenario: Scenario, solver: str) -> dict:
@@ -160,6 +163,7 @@ def solver_settings(scenario: Scenario) -> dict:
     return {
         "ilqr": dataclasses.asdict(ILQROptions.from_options(solver_options(scenario, "ilqr"))),
         "ipopt": dataclasses.asdict(IpoptOptions.from_options(solver_options(scenario, "ipopt"))),
+        "fatrop": dataclasses.asdict(FatropOptions.from_options(solver_options(scenario, "fatrop"))),
     }
 
 
@@ -202,8 +206,13 @@ def run_episode(
     n_max: int | None = None,
     solver_options: dict | None = None,
     progress: Callable[[str], None] | None = None,
+    max_gain: float | None = None,
 ) -> Episode:
-    """Run one recognition episode on object ``obj`` (a name of the scenario's database)."""
+    """Run one recognition episode on object ``obj`` (a name of the scenario's database).
+
+    ``max_gain``: bound on the info controller's executed feedback gains (0: none; None: the
+    scenario's ``[controllers] max_gain``, 0 where the kind has no such key), see
+    :mod:`infoctl.gain_bound`; an UpdateRecord's ``max_abs_gain`` is the executed gain."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
     true_idx = scenario.object_index(obj)
@@ -223,6 +232,7 @@ def run_episode(
         beliefs=[belief],
     )
     prob = scenario.problem
+    max_gain = float(scenario.config["controllers"].get("max_gain", 0.0) if max_gain is None else max_gain)
     warm = bool(scenario.config["solver"]["warm_start"])
     sol = None
     for n in range(n_max):
@@ -234,7 +244,8 @@ def run_episode(
             if not (np.all(np.isfinite(sol.u)) and np.all(np.isfinite(sol.K)) and np.all(np.isfinite(sol.x))):
                 ep.stop_reason = f"plan {n} is not finite (solver status {sol.status}: {sol.message})"
                 break
-            policy, gain = sol.policy, float(np.abs(sol.K).max())
+            # [controllers] max_gain > 0 bounds the executed gains (infoctl.gain_bound)
+            policy, gain = bounded_policy(sol.u, sol.x, sol.K, max_gain)
         elif controller == "open-loop":
             u0 = np.asarray(scenario.config["planning"]["u_init"], float)
             policy, gain = (lambda t, x, u0=u0: u0), 0.0
@@ -285,7 +296,12 @@ def run_episode(
             break
     else:
         ep.stop_reason = f"n_max = {n_max} updates"
-    idx = scenario.nearest(ep.beliefs[-1])
+    if bcfg["decide"] == "likelihood":  # the database test of infoctl.inference.database
+        prior = ep.beliefs[0]
+        touches = [(rec.xs, rec.ys) for rec in ep.records]
+        idx, _ = decide_by_likelihood(scenario.gp, touches, scenario.thetas, prior.mean, prior.cov)
+    else:
+        idx = scenario.nearest(ep.beliefs[-1])
     ep.recognized = scenario.names[idx]
     ep.correct = idx == true_idx
     return ep
