@@ -110,7 +110,6 @@ def write_outputs(header: dict, records: list[dict], files: dict, timings: bool 
     """Write the summary and its files; ``files``: json, csv, plot, confusion paths (None: skip);
     ``timings=False`` (``--no-timings``): the JSON through ``strip`` and the table without its
     wall-clock columns. The summary (unfiltered)."""
-    from .. import plots
     from ..results import write_json
     from .report import write_table
 
@@ -119,8 +118,11 @@ def write_outputs(header: dict, records: list[dict], files: dict, timings: bool 
         write_json(s if timings or strip is None else strip(s), files["json"])
     if files.get("csv"):
         write_table(episode_table(header, records, timings=timings), files["csv"])
-    if files.get("plot"):
-        plots.evaluate_plot(s["rows"], files["plot"])
-    if files.get("confusion") and s["confusion"]:
-        plots.confusion_plot(s["confusion"], files["confusion"])
+    if files.get("plot") or files.get("confusion"):
+        from .. import plots  # matplotlib: only when a figure is asked for
+
+        if files.get("plot"):
+            plots.evaluate_plot(s["rows"], files["plot"])
+        if files.get("confusion") and s["confusion"]:
+            plots.confusion_plot(s["confusion"], files["confusion"])
     return s

@@ -18,17 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import ROOT, small_text
 
-ROOT = Path(__file__).resolve().parents[1]
-ARM = ROOT / "models" / "arm.toml"
-SMALL = {
-    "grid = [15, 15]": "grid = [7, 7]",
-    "horizon = 100": "horizon = 30",
-    "dt = 0.01": "dt = 0.03",
-    "n_max = 10": "n_max = 3",
-    "restarts = 2": "restarts = 1",
-    "max_iter = 100": "max_iter = 40",
-}
 # 2 objects x (info r = 0.01, pd-high) x 3 seeds = 12 episodes of about 0.3 s each.
 JOBS = ["--objects", "D=1", "D=5", "--controllers", "info", "pd-high", "--r", "0.01", "--trials", "3"]
 JOBS += ["--n-max", "2", "--no-timings"]
@@ -79,12 +70,8 @@ def tree_digest(d: Path) -> str:
 def setup(tmp_path_factory):
     d = tmp_path_factory.mktemp("evalstore")
     cache = d / "cache"
-    text = ARM.read_text()
-    for a, b in SMALL.items():
-        assert a in text, a
-        text = text.replace(a, b)
     scen = d / "arm_small.toml"
-    scen.write_text(text)
+    scen.write_text(small_text())
     ref = d / "ref"
     r = run(["evaluate", scen, *JOBS, "--out", ref], cache)
     assert r.returncode == 0, r.stderr
