@@ -244,9 +244,11 @@ def cluster(setup, tmp_path):
             c.wait_for_workers(2, timeout=90)
         yield address, workers
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
+        for p in reversed(procs):  # workers first (SIGKILL: nothing of theirs to keep), then the scheduler
+            if p.poll() is None and p is procs[0]:
                 p.terminate()
+            elif p.poll() is None:
+                p.kill()
         for p in procs:
             try:
                 p.wait(timeout=20)
