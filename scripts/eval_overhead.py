@@ -81,12 +81,13 @@ def main(argv=None) -> int:
         with Client(address, timeout=30) as c:
             c.wait_for_workers(2, timeout=120)
         t_dask = timed([*base, "--scheduler", address, "--out", str(out / "dask")])
+        print(f"Dask, 1 scheduler + 2 workers: {t_dask:.1f} s ({t_dask / t_local:.3f} x the local pool)")
     finally:
+        for pr in procs[1:]:  # the workers: nothing of theirs to keep
+            pr.kill()
+        procs[0].terminate()
         for pr in procs:
-            pr.terminate()
-        for pr in procs:
-            pr.wait(timeout=30)
-    print(f"Dask, 1 scheduler + 2 workers: {t_dask:.1f} s ({t_dask / t_local:.3f} x the local pool)")
+            pr.wait(timeout=60)
     same = (out / "local" / "summary.json").read_bytes() == (out / "dask" / "summary.json").read_bytes()
     print(f"summaries byte-identical: {same}")
 
