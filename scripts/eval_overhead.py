@@ -5,7 +5,8 @@
 1. ``infoctl evaluate ... --workers 2 --out LOCAL``: wall time on the local process pool.
 2. A local cluster (``dask scheduler`` and 2 ``dask worker`` processes on 127.0.0.1, started and
    stopped here): ``infoctl evaluate ... --scheduler ADDRESS --out DASK``: wall time.
-3. The two summaries (``--no-timings``) must be byte-identical.
+3. The local pool again (the ratio is against the mean of both local runs: the load drifts).
+   The three summaries (``--no-timings``) must be byte-identical.
 4. The store's cost: every record of LOCAL written again through ``EpisodeStore.write`` (fsync
    and rename included) into a fresh store, timed, against the episodes' own time (the sum of
    their ``episode_time_s``).
@@ -48,8 +49,8 @@ def main(argv=None) -> int:
         shutil.rmtree(out)
     out.mkdir(parents=True)
     base = [sys.executable, "-m", "infoctl.cli", "evaluate", a.scenario, *a.jobs.split(), "--no-timings"]
-    t_local = timed([*base, "--workers", "2", "--out", str(out / "local")])
-    print(f"local pool, 2 workers: {t_local:.1f} s")
+    t_local = [timed([*base, "--workers", "2", "--out", str(out / "local")])]
+    print(f"local pool, 2 workers: {t_local[0]:.1f} s")
 
     dask = str(Path(sys.executable).parent / "dask")
     sched_file = out / "scheduler.json"
@@ -81,14 +82,21 @@ def main(argv=None) -> int:
         with Client(address, timeout=30) as c:
             c.wait_for_workers(2, timeout=120)
         t_dask = timed([*base, "--scheduler", address, "--out", str(out / "dask")])
-        print(f"Dask, 1 scheduler + 2 workers: {t_dask:.1f} s ({t_dask / t_local:.3f} x the local pool)")
+        print(f"Dask, 1 scheduler + 2 workers: {t_dask:.1f} s")
     finally:
         for pr in procs[1:]:  # the workers: nothing of theirs to keep
             pr.kill()
         procs[0].terminate()
         for pr in procs:
             pr.wait(timeout=60)
-    same = (out / "local" / "summary.json").read_bytes() == (out / "dask" / "summary.json").read_bytes()
+    # The local pool again after the cluster: the machine's load drifts, so the ratio is against
+    # the mean of the runs before and after.
+    t_local.append(timed([*base, "--workers", "2", "--out", str(out / "local2")]))
+    print(f"local pool again: {t_local[1]:.1f} s")
+    t_mean = sum(t_local) / 2
+    print(f"Dask / local pool (mean of both): {t_dask / t_mean:.3f}")
+    ref = (out / "local" / "summary.json").read_bytes()
+    same = all((out / k / "summary.json").read_bytes() == ref for k in ("dask", "local2"))
     print(f"summaries byte-identical: {same}")
 
     src = EpisodeStore.open(out / "local")
@@ -110,9 +118,9 @@ def main(argv=None) -> int:
         "scenario": a.scenario,
         "jobs": a.jobs,
         "episodes": len(recs),
-        "local_pool_2_workers_s": round(t_local, 2),
+        "local_pool_2_workers_s": [round(t, 2) for t in t_local],
         "dask_2_workers_s": round(t_dask, 2),
-        "dask_over_local": round(t_dask / t_local, 4),
+        "dask_over_local": round(t_dask / t_mean, 4),
         "episode_time_sum_s": {k: round(v, 2) for k, v in episode_s.items()},
         "store_write_s": t_write,
         "store_write_fraction_of_episode_time": t_write / episode_s["local"],
