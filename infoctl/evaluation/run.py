@@ -67,13 +67,15 @@ def run_episodes(jobs: list[Job], store: EpisodeStore | None, workers: int = 1, 
     from .runners import run_dask, run_pool, run_serial
 
     have = store.keys() if store is not None else set()
-    todo, seen = [], set(have)
+    todo, seen = [], set()
     for j in jobs:
         if j.key not in seen:
             seen.add(j.key)
-            todo.append(j)
+            if j.key not in have:
+                todo.append(j)
     prog = progress if progress is not None else Progress(len(seen), len(seen) - len(todo))
     new = []
+    slots = [0]  # on a cluster: its worker threads (the cluster does not say when a task starts)
 
     def on_start(j):
         prog.started(j.describe())
@@ -88,15 +90,16 @@ def run_episodes(jobs: list[Job], store: EpisodeStore | None, workers: int = 1, 
             if failed
             else f"recognised {rec['recognized']} ({'correct' if rec['correct'] else 'wrong'})"
         )
+        if slots[0]:
+            prog.running = min(slots[0], len(todo) - len(new)) + 1  # finished() takes this one off
         prog.finished(j.describe(), outcome, failed)
 
     lost = []
     if not todo:
         pass
     elif client is not None:
-        prog.running = min(
-            len(todo), sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
-        )
+        slots[0] = sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+        prog.running = min(len(todo), slots[0])
         lost = run_dask(todo, client, on_done)
     elif workers <= 1:
         lost = run_serial(todo, on_done, on_start)
