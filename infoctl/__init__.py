@@ -6,7 +6,7 @@ them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
 from .inference.belief import GaussianBelief, update
-from .inference.gp import GaussianProcess
+from .inference.gp import GaussianProcess, HyperparameterBoundWarning
 from .inference.information import (
     InformationModel,
     cross_covariance,
@@ -14,7 +14,9 @@ from .inference.information import (
     mutual_information,
     trajectory_moments,
 )
+from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
+from .problem import InfoEnergyProblem
 from .version import __version__
 
 __all__ = [
@@ -27,6 +29,7 @@ __all__ = [
     "trajectory_moments",
     "GaussianBelief",
     "update",
+    "OnlineBelief",
     "OCP",
     "Solution",
     "solve_ilqr",
@@ -35,6 +38,11 @@ __all__ = [
     "load_scenario",
     "run_episode",
     "EpisodeStore",
+    "InfoEnergyProblem",
+    "HyperparameterBoundWarning",
+    "ScenarioKind",
+    "register_kind",
+    "NarxModel",
 ]
 
 
@@ -57,6 +65,14 @@ def __getattr__(name):
         from .scenarios.base import load
 
         return load
+    if name in ("ScenarioKind", "register_kind"):
+        from .scenarios.base import ScenarioKind, register
+
+        return ScenarioKind if name == "ScenarioKind" else register
+    if name == "NarxModel":
+        from .narx import NarxModel
+
+        return NarxModel
     if name == "run_episode":
         from .recognition import run_episode
 

@@ -42,8 +42,9 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    """One key: ``kind`` in {float, int, str, bool, vector, matrix, strings}; ``length`` for
-    vectors (an int, or the name of another key whose length it must match); ``low``/``high``
+    """One key: ``kind`` in {float, int, str, bool, vector, matrix, rows, strings}; ``length`` for
+    vectors (an int, or the name of another key whose length it must match; for ``rows``, a list
+    of vectors, the length of each row); ``low``/``high``
     bounds (``strict`` makes them exclusive); ``finite`` forbids inf (NaN is never allowed)."""
 
     kind: str
@@ -113,6 +114,14 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default="nearest",
         ),
+        "history": Field(
+            "str",
+            "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "
+            "from the prior) or the last touch from the previous belief (touch)",
+            choices=("all", "touch"),
+            required=False,
+            default="all",
+        ),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
@@ -156,6 +165,54 @@ COMMON: dict[str, dict[str, Field]] = {
             "(false: every plan from u_init, the paper's)",
             required=False,
             default=False,
+        ),
+    },
+    "mpc": {
+        "horizon": Field(
+            "int",
+            "info-mpc: receding horizon in control steps (default: planning.horizon)",
+            low=1,
+            required=False,
+            default=None,
+        ),
+        "replan_every": Field(
+            "int", "info-mpc: replan every k control steps", low=1, required=False, default=1
+        ),
+        "max_iter": Field(
+            "int",
+            "info-mpc: solver iterations per replan (1: real-time iteration)",
+            low=1,
+            required=False,
+            default=1,
+        ),
+        "max_time_s": Field(
+            "float",
+            "info-mpc: stop after this many seconds of motion (default: belief.n_max touches)",
+            low=0.0,
+            strict=True,
+            required=False,
+            default=None,
+        ),
+        "belief_refresh": Field(
+            "int",
+            "info-mpc: rebuild the planning belief's factors every k control steps",
+            low=1,
+            required=False,
+            default=10,
+        ),
+        "relinearize_every": Field(
+            "int",
+            "info-mpc: re-match the online belief's moments at its posterior every k control steps",
+            low=1,
+            required=False,
+            default=50,
+        ),
+        "window": Field(
+            "int",
+            "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",
+            low=1,
+            required=False,
+            default=300,
         ),
     },
     "gp": {
@@ -219,6 +276,22 @@ def _check(where: str, v, f: Field, length: int | None):
         if not v:
             raise ConfigError(f"{where}: is empty")
         return np.array([_check_number(f"{where}[{i}]", e, f, False) for i, e in enumerate(v)])
+    if f.kind == "rows":
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"{where}: expected a non-empty list of rows, got {v!r}")
+        rows = [[e] if isinstance(e, int | float) and length == 1 else e for e in v]
+        for i, r in enumerate(rows):
+            if not isinstance(r, list) or (length is not None and len(r) != length):
+                n = "" if length is None else f"{length} "
+                raise ConfigError(f"{where}[{i}]: expected a list of {n}numbers, got {r!r}")
+        if len({len(r) for r in rows}) > 1:
+            raise ConfigError(f"{where}: rows of different lengths")
+        return np.array(
+            [
+                [_check_number(f"{where}[{i}][{j}]", e, f, False) for j, e in enumerate(r)]
+                for i, r in enumerate(rows)
+            ]
+        )
     if f.kind == "matrix":
         if not isinstance(v, list) or not all(isinstance(r, list) for r in v):
             raise ConfigError(f"{where}: expected a list of rows, got {v!r}")
@@ -266,8 +339,10 @@ def validate(
     for section, fields in schema.items():
         sec = raw.get(section)
         if sec is None:
-            raise ConfigError(f"{source}: {section}: missing section")
-        if not isinstance(sec, dict):
+            if any(f.required for f in fields.values()):
+                raise ConfigError(f"{source}: {section}: missing section")
+            sec = {}  # a section of optional keys only may be left out
+        elif not isinstance(sec, dict):
             raise ConfigError(f"{source}: {section}: expected a table, got {sec!r}")
         for k in sec:
             if k not in fields:
@@ -276,7 +351,7 @@ def validate(
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
-            sec = raw[section]
+            sec = raw.get(section, {})
             for k, f in fields.items():
                 where = f"{source}: {section}.{k}"
                 if k in out[section]:
