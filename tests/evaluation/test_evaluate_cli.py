@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import ROOT, small_text
+from support import ROOT, main, small_text
 
 # 2 objects x (info r = 0.01, pd-high) x 3 seeds = 12 episodes of about 0.3 s each.
 JOBS = ["--objects", "D=1", "D=5", "--controllers", "info", "pd-high", "--r", "0.01", "--trials", "3"]
@@ -133,7 +133,7 @@ def test_kill_9_then_resume_gives_the_same_summary(setup, tmp_path):
     assert not list(store.rglob(".*.tmp"))
 
 
-def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path):
+def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path, capsys):
     scen, cache, ref = setup
     import shutil
 
@@ -141,8 +141,8 @@ def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path):
     shutil.copytree(ref, store)
     for f in ("summary.json", "episodes.csv", "summary.png", "confusion.png"):
         (store / f).unlink()
-    r = run(["report", store, "--no-timings", "--json", tmp_path / "s.json"], cache)
-    assert r.returncode == 0, r.stderr
+    code, out, err = main(["report", store, "--no-timings", "--json", tmp_path / "s.json"], capsys)
+    assert code == 0, err
     assert (store / "summary.json").read_bytes() == (ref / "summary.json").read_bytes()
     assert (tmp_path / "s.json").read_bytes() == (ref / "summary.json").read_bytes()
     assert (store / "episodes.csv").read_bytes() == (ref / "episodes.csv").read_bytes()
@@ -155,8 +155,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path):
+def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path, capsys, monkeypatch):
     scen, cache, ref = setup
+    monkeypatch.setenv("INFOCTL_CACHE", str(cache))  # in-process: no interpreter start per case
     import shutil
 
     store = tmp_path / "store"
@@ -189,10 +190,9 @@ def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path):
         (["report", notstore], "not a store"),
     ]
     for args, msg in cases:
-        r = run(args, cache)
-        assert r.returncode == 2, (args, r.stderr)
-        assert r.stderr.strip().splitlines()[-1].startswith("error: ") and msg in r.stderr, r.stderr
-        assert "Traceback" not in r.stderr
+        code, out, err = main(args, capsys)
+        assert code == 2, (args, err)
+        assert err.strip().splitlines()[-1].startswith("error: ") and msg in err, err
     assert (tree_digest(store), tree_digest(notstore)) == before
 
 
