@@ -18,17 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import ROOT, main, small_text
 
-ROOT = Path(__file__).resolve().parents[1]
-ARM = ROOT / "models" / "arm.toml"
-SMALL = {
-    "grid = [15, 15]": "grid = [7, 7]",
-    "horizon = 100": "horizon = 30",
-    "dt = 0.01": "dt = 0.03",
-    "n_max = 10": "n_max = 3",
-    "restarts = 2": "restarts = 1",
-    "max_iter = 100": "max_iter = 40",
-}
 # 2 objects x (info r = 0.01, pd-high) x 3 seeds = 12 episodes of about 0.3 s each.
 JOBS = ["--objects", "D=1", "D=5", "--controllers", "info", "pd-high", "--r", "0.01", "--trials", "3"]
 JOBS += ["--n-max", "2", "--no-timings"]
@@ -79,12 +70,8 @@ def tree_digest(d: Path) -> str:
 def setup(tmp_path_factory):
     d = tmp_path_factory.mktemp("evalstore")
     cache = d / "cache"
-    text = ARM.read_text()
-    for a, b in SMALL.items():
-        assert a in text, a
-        text = text.replace(a, b)
     scen = d / "arm_small.toml"
-    scen.write_text(text)
+    scen.write_text(small_text())
     ref = d / "ref"
     r = run(["evaluate", scen, *JOBS, "--out", ref], cache)
     assert r.returncode == 0, r.stderr
@@ -146,7 +133,7 @@ def test_kill_9_then_resume_gives_the_same_summary(setup, tmp_path):
     assert not list(store.rglob(".*.tmp"))
 
 
-def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path):
+def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path, capsys):
     scen, cache, ref = setup
     import shutil
 
@@ -154,8 +141,8 @@ def test_report_rebuilds_the_summary_from_the_store(setup, tmp_path):
     shutil.copytree(ref, store)
     for f in ("summary.json", "episodes.csv", "summary.png", "confusion.png"):
         (store / f).unlink()
-    r = run(["report", store, "--no-timings", "--json", tmp_path / "s.json"], cache)
-    assert r.returncode == 0, r.stderr
+    code, out, err = main(["report", store, "--no-timings", "--json", tmp_path / "s.json"], capsys)
+    assert code == 0, err
     assert (store / "summary.json").read_bytes() == (ref / "summary.json").read_bytes()
     assert (tmp_path / "s.json").read_bytes() == (ref / "summary.json").read_bytes()
     assert (store / "episodes.csv").read_bytes() == (ref / "episodes.csv").read_bytes()
@@ -168,8 +155,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path):
+def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path, capsys, monkeypatch):
     scen, cache, ref = setup
+    monkeypatch.setenv("INFOCTL_CACHE", str(cache))  # in-process: no interpreter start per case
     import shutil
 
     store = tmp_path / "store"
@@ -202,10 +190,9 @@ def test_bad_input_exits_2_and_leaves_the_store_untouched(setup, tmp_path):
         (["report", notstore], "not a store"),
     ]
     for args, msg in cases:
-        r = run(args, cache)
-        assert r.returncode == 2, (args, r.stderr)
-        assert r.stderr.strip().splitlines()[-1].startswith("error: ") and msg in r.stderr, r.stderr
-        assert "Traceback" not in r.stderr
+        code, out, err = main(args, capsys)
+        assert code == 2, (args, err)
+        assert err.strip().splitlines()[-1].startswith("error: ") and msg in err, err
     assert (tree_digest(store), tree_digest(notstore)) == before
 
 
@@ -257,9 +244,11 @@ def cluster(setup, tmp_path):
             c.wait_for_workers(2, timeout=90)
         yield address, workers
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
+        for p in reversed(procs):  # workers first (SIGKILL: nothing of theirs to keep), then the scheduler
+            if p.poll() is None and p is procs[0]:
                 p.terminate()
+            elif p.poll() is None:
+                p.kill()
         for p in procs:
             try:
                 p.wait(timeout=20)
