@@ -6,7 +6,7 @@ them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
 from .inference.belief import GaussianBelief, update
-from .inference.gp import GaussianProcess
+from .inference.gp import GaussianProcess, HyperparameterBoundWarning
 from .inference.information import (
     InformationModel,
     cross_covariance,
@@ -16,6 +16,7 @@ from .inference.information import (
 )
 from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
+from .problem import InfoEnergyProblem
 from .version import __version__
 
 __all__ = [
@@ -33,8 +34,15 @@ __all__ = [
     "Solution",
     "solve_ilqr",
     "solve_ipopt",
+    "solve_fatrop",
     "load_scenario",
     "run_episode",
+    "EpisodeStore",
+    "InfoEnergyProblem",
+    "HyperparameterBoundWarning",
+    "ScenarioKind",
+    "register_kind",
+    "NarxModel",
 ]
 
 
@@ -49,12 +57,28 @@ def __getattr__(name):
         from .solvers.shooting import solve_ipopt
 
         return solve_ipopt
+    if name == "solve_fatrop":
+        from .solvers.shooting import solve_fatrop
+
+        return solve_fatrop
     if name == "load_scenario":
         from .scenarios.base import load
 
         return load
+    if name in ("ScenarioKind", "register_kind"):
+        from .scenarios.base import ScenarioKind, register
+
+        return ScenarioKind if name == "ScenarioKind" else register
+    if name == "NarxModel":
+        from .narx import NarxModel
+
+        return NarxModel
     if name == "run_episode":
         from .recognition import run_episode
 
         return run_episode
+    if name == "EpisodeStore":
+        from .evaluation.store import EpisodeStore
+
+        return EpisodeStore
     raise AttributeError(name)

@@ -32,6 +32,7 @@ __all__ = [
     "MAX_INDUCING",
     "POSITIVE",
     "NONNEGATIVE",
+    "MAX_GAIN",
 ]
 
 
@@ -41,8 +42,9 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    """One key: ``kind`` in {float, int, str, bool, vector, matrix, strings}; ``length`` for
-    vectors (an int, or the name of another key whose length it must match); ``low``/``high``
+    """One key: ``kind`` in {float, int, str, bool, vector, matrix, rows, strings}; ``length`` for
+    vectors (an int, or the name of another key whose length it must match; for ``rows``, a list
+    of vectors, the length of each row); ``low``/``high``
     bounds (``strict`` makes them exclusive); ``finite`` forbids inf (NaN is never allowed)."""
 
     kind: str
@@ -67,6 +69,16 @@ MAX_INDUCING = 2000
 
 POSITIVE = {"low": 0.0, "strict": True}
 NONNEGATIVE = {"low": 0.0}
+
+#: ``[controllers] max_gain``, for the kinds whose controllers section offers it: the bound on the
+#: info controller's executed feedback gains (infoctl.gain_bound).
+MAX_GAIN = Field(
+    "float",
+    "bound on the info controller's executed feedback gains max |K_t| (0: none; infoctl.gain_bound)",
+    low=0.0,
+    required=False,
+    default=0.0,
+)
 
 #: The sections every scenario kind has.
 COMMON: dict[str, dict[str, Field]] = {
@@ -94,6 +106,14 @@ COMMON: dict[str, dict[str, Field]] = {
         "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+        "decide": Field(
+            "str",
+            "the recognised object: nearest to the final mean (nearest, the paper's) or the largest "
+            "likelihood of the touches under each object (likelihood: infoctl.inference.database)",
+            choices=("nearest", "likelihood"),
+            required=False,
+            default="nearest",
+        ),
         "history": Field(
             "str",
             "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "
@@ -104,7 +124,7 @@ COMMON: dict[str, dict[str, Field]] = {
         ),
     },
     "solver": {
-        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
+        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
         "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **POSITIVE),
         "ilqr_mu_al": Field(
@@ -256,6 +276,22 @@ def _check(where: str, v, f: Field, length: int | None):
         if not v:
             raise ConfigError(f"{where}: is empty")
         return np.array([_check_number(f"{where}[{i}]", e, f, False) for i, e in enumerate(v)])
+    if f.kind == "rows":
+        if not isinstance(v, list) or not v:
+            raise ConfigError(f"{where}: expected a non-empty list of rows, got {v!r}")
+        rows = [[e] if isinstance(e, int | float) and length == 1 else e for e in v]
+        for i, r in enumerate(rows):
+            if not isinstance(r, list) or (length is not None and len(r) != length):
+                n = "" if length is None else f"{length} "
+                raise ConfigError(f"{where}[{i}]: expected a list of {n}numbers, got {r!r}")
+        if len({len(r) for r in rows}) > 1:
+            raise ConfigError(f"{where}: rows of different lengths")
+        return np.array(
+            [
+                [_check_number(f"{where}[{i}][{j}]", e, f, False) for j, e in enumerate(r)]
+                for i, r in enumerate(rows)
+            ]
+        )
     if f.kind == "matrix":
         if not isinstance(v, list) or not all(isinstance(r, list) for r in v):
             raise ConfigError(f"{where}: expected a list of rows, got {v!r}")
@@ -300,14 +336,13 @@ def validate(
         "name": raw.get("name", kind),
         "description": raw.get("description", ""),
     }
-    raw_sections = {k: v for k, v in raw.items() if k in schema}
     for section, fields in schema.items():
         sec = raw.get(section)
-        if sec is None and not any(f.required for f in fields.values()):
-            sec = raw_sections.setdefault(section, {})  # an optional section: every key defaulted
         if sec is None:
-            raise ConfigError(f"{source}: {section}: missing section")
-        if not isinstance(sec, dict):
+            if any(f.required for f in fields.values()):
+                raise ConfigError(f"{source}: {section}: missing section")
+            sec = {}  # a section of optional keys only may be left out
+        elif not isinstance(sec, dict):
             raise ConfigError(f"{source}: {section}: expected a table, got {sec!r}")
         for k in sec:
             if k not in fields:
@@ -316,7 +351,7 @@ def validate(
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
-            sec = raw_sections[section]
+            sec = raw.get(section, {})
             for k, f in fields.items():
                 where = f"{source}: {section}.{k}"
                 if k in out[section]:

@@ -64,7 +64,9 @@ def mpc_scenario(tmp_path_factory, cache):
     # no relinearisation and a window longer than the episode: the belief is then the batch
     # update on every sample (checked below)
     d = tmp_path_factory.mktemp("scen")
-    p = scenario_file(d, "arm_mpc.toml", "\n[mpc]\nhorizon = 10\nmax_time_s = 0.4\nrelinearize_every = 1000\n")
+    p = scenario_file(
+        d, "arm_mpc.toml", "\n[mpc]\nhorizon = 10\nmax_time_s = 0.4\nrelinearize_every = 1000\n"
+    )
     return base.load(p)
 
 
@@ -174,7 +176,9 @@ def test_shift_plan_advances_every_array():
 
 def test_history_all_conditions_the_prior_on_every_touch(tmp_path, cache):
     sc = base.load(
-        scenario_file(tmp_path, "all.toml", **{'nearest = "euclidean"': 'nearest = "euclidean"\nhistory = "all"'})
+        scenario_file(
+            tmp_path, "all.toml", **{'nearest = "euclidean"': 'nearest = "euclidean"\nhistory = "all"'}
+        )
     )
     assert sc.config["belief"]["history"] == "all"
     ep = run_episode(sc, "D=1", "info", seed=1, n_max=2)
@@ -216,7 +220,9 @@ def test_bad_mpc_options_name_the_key(tmp_path, section, message):
 
 
 def test_bad_history_and_cross_checks_name_the_key(tmp_path, cache):
-    p = scenario_file(tmp_path, "h.toml", **{'nearest = "euclidean"': 'nearest = "euclidean"\nhistory = "some"'})
+    p = scenario_file(
+        tmp_path, "h.toml", **{'nearest = "euclidean"': 'nearest = "euclidean"\nhistory = "some"'}
+    )
     with pytest.raises(ConfigError, match="belief.history: expected one of all, touch"):
         base.load_scenario_file(p)
     sc = base.load(scenario_file(tmp_path, "r.toml", "\n[mpc]\nhorizon = 5\nreplan_every = 6\n"))
@@ -230,7 +236,17 @@ def test_cli_reports_bad_mpc_option_with_exit_2(tmp_path, cache):
 
     p = scenario_file(tmp_path, "bad.toml", "\n[mpc]\nreplan_every = 0\n")
     out = subprocess.run(
-        [sys.executable, "-m", "infoctl.cli", "recognize", str(p), "--object", "D=1", "--controller", "info-mpc"],
+        [
+            sys.executable,
+            "-m",
+            "infoctl.cli",
+            "recognize",
+            str(p),
+            "--object",
+            "D=1",
+            "--controller",
+            "info-mpc",
+        ],
         capture_output=True,
         text=True,
         env={"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)},
