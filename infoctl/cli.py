@@ -253,7 +253,7 @@ def cmd_recognize(a) -> int:
     out = episode_json(ep, sc) | _provenance(sc, a.seed)
     _say(
         f"{ep.controller} on {ep.object}: recognised {ep.recognized} ({'correct' if ep.correct else 'wrong'}) "
-        f"after {ep.updates} updates ({ep.stop_reason}); energy {ep.energy:.4g}; max |K| {ep.max_abs_gain:.3g}; "
+        f"after {ep.updates} updates, {ep.interaction_time_s:.2f} s of motion ({ep.stop_reason}); energy {ep.energy:.4g}; max |K| {ep.max_abs_gain:.3g}; "
         f"planning {ep.planning_time_s:.1f} s"
     )
     if npz is not None:  # the arrays first, the JSON last: no JSON without its .npz
