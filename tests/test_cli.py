@@ -216,7 +216,7 @@ def test_no_timings_gives_bit_identical_json(small, cache, tmp_path):
         assert r.returncode == 0, r.stderr
     a, b = (f.read_bytes() for f in files)
     assert a == b
-    assert b"time_s" not in a and b"timings" not in a
+    assert b"planning_time_s" not in a and b"timings" not in a  # interaction_time_s is simulated time
 
 
 # ---------------------------------------------------------------------------- exit codes (in-process)
