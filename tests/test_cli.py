@@ -153,7 +153,7 @@ BAD = [
     ('form = "exact"', 'form = "fancy"', "belief.form: expected one of exact, paper"),
     ("n_max = 3", 'n_max = "three"', "belief.n_max: expected an integer"),
     ("[arm]", "[arm", "not valid TOML"),
-    ('kind = "arm"', 'kind = "robot"', "kind: expected one of arm, finger, got 'robot'"),
+    ('kind = "arm"', 'kind = "robot"', "kind: expected one of arm, custom, finger, got 'robot'"),
     ("grid = [7, 7]", "grid = [7.5, 7]", "training.grid: expected integers, got [7.5, 7.0]"),
     ("horizon = 30", "horizon = 99999999999999999999", "planning.horizon: out of range"),
     ("u_init = [3.0]", "u_init = 3.0", "planning.u_init: expected a list of numbers, got 3.0"),

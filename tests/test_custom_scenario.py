@@ -52,7 +52,8 @@ def cli(args, capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("obj", OBJECTS)
 def test_gripper_recognises_its_objects_with_the_cli_alone(obj, tmp_path, capsys):
     out = tmp_path / "ep.json"
-    code, err = cli(["recognize", GRIPPER, "--object", obj, "--seed", "0", "--json", out, "--quiet"], capsys)
+    args = ["recognize", GRIPPER, "--object", obj, "--seed", "0", "--n-max", "3", "--json", out, "--quiet"]
+    code, err = cli(args, capsys)
     assert code == 0, err
     ep = json.loads(out.read_text())
     assert ep["recognized"] == obj and ep["correct"], ep["belief"][-1]
@@ -87,9 +88,11 @@ def test_gripper_plan_compare_evaluate_figures(tmp_path, capsys):
             "--trials",
             "1",
             "--objects",
-            "stiff",
+            "medium",
             "--r",
             "0.01",
+            "--n-max",
+            "2",
             "--json",
             tmp_path / "e.json",
         ],

@@ -60,3 +60,24 @@ def test_the_sparse_gp_fit_warns_too():
     X, T, Y = bump(3)
     msgs = messages(lambda: SparseGaussianProcess.fit(X, T, Y, n_inducing=10, restarts=2, seed=0))
     assert any("length-scale of input x[0]" in m and "lower bound" in m for m in msgs), msgs
+
+
+def test_the_cli_prints_the_warning_as_one_line(tmp_path, capsys, monkeypatch):
+    from pathlib import Path
+
+    from infoctl.cli import main
+
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
+    X, T, Y = bump(3)
+    gdir = Path(__file__).resolve().parents[1] / "models" / "gripper"
+    d = tmp_path / "s"
+    d.mkdir()
+    (d / "gripper.py").write_text((gdir / "gripper.py").read_text() + "\ndel training_data\n")
+    text = (gdir / "gripper.toml").read_text()
+    f = d / "bump.toml"
+    f.write_text(text.replace("[object]", '[training]\nfile = "bump.npz"\n\n[object]'))
+    np.savez(d / "bump.npz", X=X, Theta=np.c_[T, np.full(len(T), 0.25)], Y=Y)
+    assert main(["train", str(f)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: GP fit: output y[0]: the length-scale of input x[0] ended at its lower bound" in err, err
+    assert "HyperparameterBoundWarning" not in err  # one line, not Python's two-line format

@@ -155,7 +155,7 @@ def test_shipped_scenarios_validate(raw):
 
 
 LOADER = [
-    ({"kind": ["arm"]}, "f.toml: kind: expected one of arm, finger, got ['arm']"),
+    ({"kind": ["arm"]}, "f.toml: kind: expected one of arm, custom, finger, got ['arm']"),
     ({"name": 3}, "f.toml: name: expected a string, got 3"),
     (("planning", "horizon", 2**64), "f.toml: planning.horizon: out of range"),
     (("planning", "dt", 10**400), "f.toml: planning.dt: out of range"),
