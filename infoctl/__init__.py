@@ -14,6 +14,7 @@ from .inference.information import (
     mutual_information,
     trajectory_moments,
 )
+from .inference.online_belief import OnlineBelief
 from .ocp import OCP, Solution
 from .problem import InfoEnergyProblem
 from .version import __version__
@@ -28,12 +29,15 @@ __all__ = [
     "trajectory_moments",
     "GaussianBelief",
     "update",
+    "OnlineBelief",
     "OCP",
     "Solution",
     "solve_ilqr",
     "solve_ipopt",
+    "solve_fatrop",
     "load_scenario",
     "run_episode",
+    "EpisodeStore",
     "InfoEnergyProblem",
     "HyperparameterBoundWarning",
     "ScenarioKind",
@@ -53,6 +57,10 @@ def __getattr__(name):
         from .solvers.shooting import solve_ipopt
 
         return solve_ipopt
+    if name == "solve_fatrop":
+        from .solvers.shooting import solve_fatrop
+
+        return solve_fatrop
     if name == "load_scenario":
         from .scenarios.base import load
 
@@ -69,4 +77,8 @@ def __getattr__(name):
         from .recognition import run_episode
 
         return run_episode
+    if name == "EpisodeStore":
+        from .evaluation.store import EpisodeStore
+
+        return EpisodeStore
     raise AttributeError(name)

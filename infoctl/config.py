@@ -32,6 +32,7 @@ __all__ = [
     "MAX_INDUCING",
     "POSITIVE",
     "NONNEGATIVE",
+    "MAX_GAIN",
 ]
 
 
@@ -69,6 +70,16 @@ MAX_INDUCING = 2000
 POSITIVE = {"low": 0.0, "strict": True}
 NONNEGATIVE = {"low": 0.0}
 
+#: ``[controllers] max_gain``, for the kinds whose controllers section offers it: the bound on the
+#: info controller's executed feedback gains (infoctl.gain_bound).
+MAX_GAIN = Field(
+    "float",
+    "bound on the info controller's executed feedback gains max |K_t| (0: none; infoctl.gain_bound)",
+    low=0.0,
+    required=False,
+    default=0.0,
+)
+
 #: The sections every scenario kind has.
 COMMON: dict[str, dict[str, Field]] = {
     "planning": {
@@ -95,9 +106,25 @@ COMMON: dict[str, dict[str, Field]] = {
         "eps": Field("float", "stop when ||Sigma||_F^2 < eps", **POSITIVE),
         "n_max": Field("int", "maximum number of belief updates", low=1),
         "nearest": Field("str", "distance for the recognised object", choices=("euclidean", "mahalanobis")),
+        "decide": Field(
+            "str",
+            "the recognised object: nearest to the final mean (nearest, the paper's) or the largest "
+            "likelihood of the touches under each object (likelihood: infoctl.inference.database)",
+            choices=("nearest", "likelihood"),
+            required=False,
+            default="nearest",
+        ),
+        "history": Field(
+            "str",
+            "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "
+            "from the prior) or the last touch from the previous belief (touch)",
+            choices=("all", "touch"),
+            required=False,
+            default="all",
+        ),
     },
     "solver": {
-        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt")),
+        "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
         "max_iter": Field("int", "iteration limit of either solver", low=1),
         "ilqr_tol_fun": Field("float", "iLQR stop when an accepted step lowers the cost by less", **POSITIVE),
         "ilqr_mu_al": Field(
@@ -138,6 +165,54 @@ COMMON: dict[str, dict[str, Field]] = {
             "(false: every plan from u_init, the paper's)",
             required=False,
             default=False,
+        ),
+    },
+    "mpc": {
+        "horizon": Field(
+            "int",
+            "info-mpc: receding horizon in control steps (default: planning.horizon)",
+            low=1,
+            required=False,
+            default=None,
+        ),
+        "replan_every": Field(
+            "int", "info-mpc: replan every k control steps", low=1, required=False, default=1
+        ),
+        "max_iter": Field(
+            "int",
+            "info-mpc: solver iterations per replan (1: real-time iteration)",
+            low=1,
+            required=False,
+            default=1,
+        ),
+        "max_time_s": Field(
+            "float",
+            "info-mpc: stop after this many seconds of motion (default: belief.n_max touches)",
+            low=0.0,
+            strict=True,
+            required=False,
+            default=None,
+        ),
+        "belief_refresh": Field(
+            "int",
+            "info-mpc: rebuild the planning belief's factors every k control steps",
+            low=1,
+            required=False,
+            default=10,
+        ),
+        "relinearize_every": Field(
+            "int",
+            "info-mpc: re-match the online belief's moments at its posterior every k control steps",
+            low=1,
+            required=False,
+            default=50,
+        ),
+        "window": Field(
+            "int",
+            "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",
+            low=1,
+            required=False,
+            default=300,
         ),
     },
     "gp": {
