@@ -100,8 +100,15 @@ def test_gripper_plan_compare_evaluate_figures(tmp_path, capsys):
     )
     assert code == 0, err
     rows = json.loads((tmp_path / "e.json").read_text())["rows"]
-    assert {r["controller"] for r in rows} == {"info r=0.01", "pd-high", "pd-low", "open-loop"}
-    assert next(r for r in rows if r["controller"] == "info r=0.01")["recognition_rate"] == 1.0
+    assert {r["controller"] for r in rows} == {
+        "info r=0.01",
+        "info-mpc r=0.01",
+        "pd-high",
+        "pd-low",
+        "open-loop",
+    }
+    for c in ("info r=0.01", "info-mpc r=0.01"):
+        assert next(r for r in rows if r["controller"] == c)["recognition_rate"] == 1.0, c
     code, err = cli(["figures", GRIPPER, "--out", tmp_path / "fig", "--n-max", "1"], capsys)
     assert code == 0, err
     for f in ("plan.png", "plan.pdf", "episode.png", "episode.pdf", "figures.json"):
@@ -228,7 +235,7 @@ def test_without_controllers_only_info_and_open_loop(tmp_path, capsys, monkeypat
     )
     assert code == 0
     rows = json.loads((tmp_path / "e.json").read_text())["rows"]
-    assert {r["controller"] for r in rows} == {"info r=0.01", "open-loop"}
+    assert {r["controller"] for r in rows} == {"info r=0.01", "info-mpc r=0.01", "open-loop"}
     f2 = user_scenario(tmp_path / "t", toml_edit=lambda t: t.replace("pd_low = [1.0, 0.2]\n", ""))
     code, err = cli(["plan", f2], capsys)
     assert code == 2 and "controllers: missing key pd_low" in err, err
@@ -265,3 +272,18 @@ def test_schema_errors_name_the_key(tmp_path, capsys):
         f = user_scenario(tmp_path / f"s{i}", toml_edit=edit)
         code, err = cli(["plan", f], capsys)
         assert code == 2 and message in err, (message, err)
+
+
+def test_the_stepwise_plant_gives_the_samples_of_execute():
+    sc = load(GRIPPER)
+    plant = sc.plant("medium")
+    policy = lambda t, x: np.array([2.0 * np.sin(0.3 * t) - 0.5 * x[1]])  # noqa: E731
+    xs, us, ys = plant.execute(policy, sc.config["planning"]["x0"], 30, np.random.default_rng(4))
+    rng = np.random.default_rng(4)
+    x, y = plant.start(sc.config["planning"]["x0"], rng)
+    np.testing.assert_array_equal(y, ys[0])
+    for t in range(30):
+        x, u, y = plant.advance(policy(t, x), rng)
+        np.testing.assert_array_equal(x, xs[t + 1])
+        np.testing.assert_array_equal(u, us[t])
+        np.testing.assert_array_equal(y, ys[t + 1])
