@@ -104,3 +104,21 @@ def test_errors_name_the_argument():
         _problem(gp, info_weight=0.0)
     with pytest.raises(ValueError, match="u_max: expected 1 values"):
         _problem(gp, u_max=[1.0, 2.0])
+
+
+def test_fitc_with_every_training_point_inducing_is_the_full_gp():
+    # FITC's Q = K_nm K_mm^-1 K_mn equals K when the inducing inputs are the training inputs:
+    # the problem on that sparse GP must give the full GP's reference MI (jitter 1e-10).
+    from infoctl.inference.sparse_gp import SparseGaussianProcess
+
+    gp = random_gp(71)
+    mu, Sigma = random_belief(72)
+    sgp = SparseGaussianProcess.from_hyperparameters(
+        gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std, gp.N, 0, 1e-10
+    )
+    prob = _problem(sgp)
+    xs = np.random.default_rng(73).uniform(-1.5, 1.5, (6, 2))
+    ref = np.array([mutual_information_naive(gp, x, mu, Sigma) for x in xs])
+    np.testing.assert_allclose(prob.mutual_information(xs, mu, Sigma), ref, rtol=1e-6)
+    sol = infoctl.solve_ilqr(prob.ocp(mu, Sigma), np.zeros((12, 1)))
+    assert sol.status == "converged"
