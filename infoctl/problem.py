@@ -193,7 +193,9 @@ class InfoEnergyProblem:
         """The OCP parameter vector ``[p_info; rho(n); r; p_dyn]`` for the belief N(mu, Sigma)."""
         r = self.r if r is None else _number("r", r)
         p_info = self.model.pack(self.model.factors(mu, Sigma))
-        pd = np.zeros(0) if p_dyn is None and not self.n_dyn else _vector("p_dyn", p_dyn, self.n_dyn)
+        if p_dyn is None and self.n_dyn:
+            raise ValueError(f"p_dyn: the dynamics take {self.n_dyn} parameters; pass p_dyn")
+        pd = np.zeros(0) if p_dyn is None else _vector("p_dyn", p_dyn, self.n_dyn)
         return np.concatenate([p_info, [self.rho(n), r], pd])
 
     def ocp(self, mu, Sigma, n: int = 0, r: float | None = None, p_dyn=None, x0=None) -> OCP:
