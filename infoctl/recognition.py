@@ -249,7 +249,8 @@ def run_episode(
     if controller == "info-mpc":  # online control, infoctl.online
         return _online_episode(scenario, ep, plant, rng, true_idx, n_max, solver_options or {}, progress)
     prob = scenario.problem
-    max_gain = float(scenario.config["controllers"].get("max_gain", 0.0) if max_gain is None else max_gain)
+    ctl_cfg = scenario.config.get("controllers") or {}
+    max_gain = float(ctl_cfg.get("max_gain", 0.0) if max_gain is None else max_gain)
     warm = bool(scenario.config["solver"]["warm_start"])
     # history "all": one joint update from the prior on every touch so far (OnlineBelief)
     joint = (
