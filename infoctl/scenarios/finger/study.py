@@ -13,8 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest
 
+from ...evaluation.statistics import mcnemar_exact, wilson_interval
 from ...inference.database import decide_by_likelihood
 
 __all__ = ["margins", "episode_arrays", "load_episodes", "wilson", "summarise", "CHI2_95_2D", "subset_rates"]
@@ -64,14 +64,11 @@ def load_episodes(d: Path) -> list[dict]:
     return out
 
 
-def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score 95 % interval of a proportion k / n."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (float(max(0.0, c - h)), float(min(1.0, c + h)))
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """Wilson score 95 % interval of k / n (:func:`infoctl.evaluation.statistics.wilson_interval`;
+    [0, 1] for n = 0)."""
+    ci = wilson_interval(k, n)
+    return (0.0, 1.0) if ci is None else (float(ci[0]), float(ci[1]))
 
 
 def _in_region(e: dict) -> bool:
@@ -201,9 +198,8 @@ def summarise(d: Path, sc=None) -> dict:
                     common = sorted(set(a) & set(b))
                     if not common:
                         continue
-                    n10 = sum(a[s] and not b[s] for s in common)
-                    n01 = sum(b[s] and not a[s] for s in common)
-                    p = float(binomtest(n10, n10 + n01, 0.5).pvalue) if n10 + n01 else 1.0
+                    mc = mcnemar_exact([a[s] for s in common], [b[s] for s in common])
+                    n10, n01, p = mc["only_first"], mc["only_second"], mc["p_value"]
                     tests.append(
                         {"rule": rule, "object": obj, "a": il, "b": lab, "pairs": len(common)}
                         | {"a_only": n10, "b_only": n01, "p": p}
