@@ -205,7 +205,7 @@ COMMON: dict[str, dict[str, Field]] = {
             "info-mpc: re-match the online belief's moments at its posterior every k control steps",
             low=1,
             required=False,
-            default=50,
+            default=10,
         ),
         "window": Field(
             "int",
