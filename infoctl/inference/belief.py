@@ -32,7 +32,24 @@ from scipy.linalg import cholesky, solve_triangular
 from .gp import GaussianProcess
 from .information import check_belief, trajectory_moments
 
-__all__ = ["GaussianBelief", "update", "BeliefUpdateError"]
+__all__ = ["GaussianBelief", "update", "BeliefUpdateError", "check_samples"]
+
+
+def check_samples(xs, ys, dx: int, dy: int, n: str = "n") -> tuple[np.ndarray, np.ndarray]:
+    """Observed samples as float arrays: states ``xs`` (n, dx) and observations ``ys`` (n, dy),
+    n >= 1, both finite; ValueError naming the argument and the expected shape (its row count
+    called ``n`` in the message) otherwise."""
+    xs = np.asarray(xs, dtype=float)
+    ys = np.asarray(ys, dtype=float)
+    if xs.ndim != 2 or xs.shape[1] != dx or xs.shape[0] < 1:
+        raise ValueError(f"xs: expected shape ({n}, {dx}), got {xs.shape}")
+    if ys.shape != (xs.shape[0], dy):
+        raise ValueError(f"ys: expected shape ({xs.shape[0]}, {dy}) to match xs {xs.shape}, got {ys.shape}")
+    if not np.all(np.isfinite(xs)):
+        raise ValueError("xs: contains NaN or Inf")
+    if not np.all(np.isfinite(ys)):
+        raise ValueError("ys: contains NaN or Inf")
+    return xs, ys
 
 
 class BeliefUpdateError(ValueError):
@@ -92,16 +109,7 @@ def update(gp: GaussianProcess, xs, ys, mu, Sigma, form: str = "exact") -> tuple
         mu_new (dtheta,), Sigma_new (dtheta, dtheta) symmetric positive definite.
     """
     mu, Sigma, _ = check_belief(mu, Sigma, gp.dtheta)
-    xs = np.asarray(xs, dtype=float)
-    ys = np.asarray(ys, dtype=float)
-    if xs.ndim != 2 or xs.shape[1] != gp.dx:
-        raise ValueError(f"xs: expected shape (T+1, {gp.dx}), got {xs.shape}")
-    if ys.shape != (xs.shape[0], gp.dy):
-        raise ValueError(
-            f"ys: expected shape ({xs.shape[0]}, {gp.dy}) to match xs {xs.shape}, got {ys.shape}"
-        )
-    if not np.all(np.isfinite(ys)):
-        raise ValueError("ys: contains NaN or Inf")
+    xs, ys = check_samples(xs, ys, gp.dx, gp.dy, "T+1")
     M, Cn, S = trajectory_moments(gp, xs, mu, Sigma, form=form)
     n = S.shape[0]
     J = np.zeros((n + gp.dtheta, n + gp.dtheta))

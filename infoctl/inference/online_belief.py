@@ -60,7 +60,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from .belief import BeliefUpdateError, GaussianBelief
+from .belief import BeliefUpdateError, GaussianBelief, check_samples
 from .gp import GaussianProcess
 from .information import FORMS, check_belief, information_model
 
@@ -210,18 +210,7 @@ class OnlineBelief:
         :class:`~infoctl.inference.belief.BeliefUpdateError` when the joint covariance is
         indefinite beyond round-off; the belief is then unchanged.
         """
-        xs = np.asarray(xs, dtype=float)
-        ys = np.asarray(ys, dtype=float)
-        if xs.ndim != 2 or xs.shape[1] != self.dx or xs.shape[0] < 1:
-            raise ValueError(f"xs: expected shape (n, {self.dx}), got {xs.shape}")
-        if ys.shape != (xs.shape[0], self.dy):
-            raise ValueError(
-                f"ys: expected shape ({xs.shape[0]}, {self.dy}) to match xs {xs.shape}, got {ys.shape}"
-            )
-        if not np.all(np.isfinite(xs)):
-            raise ValueError("xs: contains NaN or Inf")
-        if not np.all(np.isfinite(ys)):
-            raise ValueError("ys: contains NaN or Inf")
+        xs, ys = check_samples(xs, ys, self.dx, self.dy)
         if self.max_samples is not None:
             if xs.shape[0] > self.max_samples:  # a block longer than the window: in pieces
                 for k in range(0, xs.shape[0], self.max_samples):
