@@ -18,7 +18,7 @@ import pytest
 from infoctl.cli import main
 from infoctl.scenarios.base import load
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 GDIR = ROOT / "models" / "gripper"
 GRIPPER = GDIR / "gripper.toml"
 OBJECTS = ["soft", "soft-damped", "medium", "stiff"]

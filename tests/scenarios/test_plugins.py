@@ -13,7 +13,7 @@ import pytest
 from infoctl.config import ConfigError
 from infoctl.scenarios import base
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GRIPPER = ROOT / "models" / "gripper" / "gripper.toml"
 
 PLUGIN = """

@@ -69,7 +69,7 @@ def test_the_cli_prints_the_warning_as_one_line(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
     X, T, Y = bump(3)
-    gdir = Path(__file__).resolve().parents[1] / "models" / "gripper"
+    gdir = Path(__file__).resolve().parents[2] / "models" / "gripper"
     d = tmp_path / "s"
     d.mkdir()
     (d / "gripper.py").write_text((gdir / "gripper.py").read_text() + "\ndel training_data\n")
