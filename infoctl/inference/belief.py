@@ -46,7 +46,7 @@ def check_samples(xs, ys, dx: int, dy: int, n: str = "n") -> tuple[np.ndarray, n
     if ys.shape != (xs.shape[0], dy):
         raise ValueError(f"ys: expected shape ({xs.shape[0]}, {dy}) to match xs {xs.shape}, got {ys.shape}")
     if not np.all(np.isfinite(xs)):
-        raise ValueError("xs: contains NaN or Inf")
+        raise ValueError("xs: must be finite")
     if not np.all(np.isfinite(ys)):
         raise ValueError("ys: contains NaN or Inf")
     return xs, ys
