@@ -30,7 +30,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "persistent", "compiled", "content_hash", "compiler", "COMPILE_FLAGS"]
+__all__ = ["cache_root", "cache_dir", "persistent", "compiled", "content_hash", "compiler", "COMPILE_FLAGS"]
 
 #: Flags of :func:`compiled` (``-O2``: the generated code is straight-line arithmetic).
 COMPILE_FLAGS = ("-O2", "-fPIC", "-shared")
@@ -38,9 +38,15 @@ _MAGIC = b"infoctl-function-cache 1\n"
 _notified: set[str] = set()
 
 
+def cache_root() -> Path:
+    """infoctl's cache directory, for fitted GPs and built Functions: ``$INFOCTL_CACHE``, default
+    ``~/.cache/infoctl``."""
+    return Path(os.environ.get("INFOCTL_CACHE", Path.home() / ".cache" / "infoctl"))
+
+
 def cache_dir() -> Path:
-    """``$INFOCTL_CACHE/functions`` (default ``~/.cache/infoctl/functions``)."""
-    return Path(os.environ.get("INFOCTL_CACHE", Path.home() / ".cache" / "infoctl")) / "functions"
+    """``cache_root() / "functions"``: the built and compiled Functions."""
+    return cache_root() / "functions"
 
 
 def content_hash(*parts) -> str:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 
 from ..config import COMMON, ConfigError, Field, content_hash, read_toml
 from ..config import validate as validate_sections
+from ..function_cache import cache_root
 from ..inference.belief import GaussianBelief
 from ..inference.gp import GaussianProcess
 from ..inference.sparse_gp import SparseGaussianProcess
@@ -55,8 +55,9 @@ __all__ = [
 
 
 def cache_dir() -> Path:
-    """Where fitted GPs are cached: ``$INFOCTL_CACHE`` or ``~/.cache/infoctl``."""
-    return Path(os.environ.get("INFOCTL_CACHE", Path.home() / ".cache" / "infoctl"))
+    """Where fitted GPs are cached: :func:`infoctl.function_cache.cache_root` (``$INFOCTL_CACHE``
+    or ``~/.cache/infoctl``)."""
+    return cache_root()
 
 
 def load_cached(cls, path: Path, refit: bool):
