@@ -32,6 +32,7 @@ from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import MAPACCUM_MAX_P, OCP, Derivatives, Solution
 from infoctl.solvers.augmented_lagrangian import AugmentedLagrangian, state_violation
 from infoctl.solvers.lqr import backward_pass, check_regularization
+from infoctl.solvers.options import options_from
 
 __all__ = ["solve_ilqr", "ILQROptions", "ALIASES"]
 
@@ -99,14 +100,7 @@ class ILQROptions:
     def from_options(cls, given: dict) -> ILQROptions:
         """The options of a ``**options`` dict (Tassa's names accepted); TypeError naming an
         unknown key."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        kw = {}
-        for key, value in given.items():
-            name = ALIASES.get(key, key)
-            if name not in fields:
-                raise TypeError(f"solve_ilqr: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
-            kw[name] = value
-        return cls(**kw)
+        return options_from(cls, given, "solve_ilqr", ALIASES)
 
 
 def _forward_function(ocp: OCP) -> ca.Function:

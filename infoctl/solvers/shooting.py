@@ -34,7 +34,6 @@ rows of inputs that sit on a bound are zero), so both solvers' policies mean the
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -45,6 +44,7 @@ import numpy as np
 from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import OCP, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
+from infoctl.solvers.options import options_from
 
 __all__ = [
     "solve_ipopt",
@@ -120,11 +120,7 @@ class IpoptOptions:
     @classmethod
     def from_options(cls, given: dict) -> IpoptOptions:
         """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        for key in given:
-            if key not in fields:
-                raise TypeError(f"solve_ipopt: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
-        return cls(**given)
+        return options_from(cls, given, "solve_ipopt")
 
 
 def map_status(return_status: str) -> str:
@@ -735,11 +731,7 @@ class FatropOptions:
     @classmethod
     def from_options(cls, given: dict) -> FatropOptions:
         """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        fields = {f.name for f in dataclasses.fields(cls)}
-        for key in given:
-            if key not in fields:
-                raise TypeError(f"solve_fatrop: unknown option {key!r} (valid: {', '.join(sorted(fields))})")
-        return cls(**given)
+        return options_from(cls, given, "solve_fatrop")
 
 
 def solve_fatrop(

@@ -84,19 +84,24 @@ def test_paired_t_matches_scipy():
     assert paired_t_test([1.0], [2.0])["p_value"] is None
 
 
-@pytest.mark.parametrize("n", [2, 5, 10])
-def test_sign_flip_matches_scipy_permutation_test(n):
-    rng = np.random.default_rng(3 + n)
-    x = rng.normal(1, 1, n)
-    y = x + rng.normal(0.3, 1.0, n)
-    r = sign_flip_test(x, y)
-    ref = stats.permutation_test(
+def _scipy_sign_flip(x, y):
+    """scipy's exact paired permutation test of the mean difference (the independent reference)."""
+    return stats.permutation_test(
         (x, y),
         lambda a, b, axis: np.mean(a - b, axis=axis),
         permutation_type="samples",
         n_resamples=np.inf,
         alternative="two-sided",
     )
+
+
+@pytest.mark.parametrize("n", [2, 5, 10])
+def test_sign_flip_matches_scipy_permutation_test(n):
+    rng = np.random.default_rng(3 + n)
+    x = rng.normal(1, 1, n)
+    y = x + rng.normal(0.3, 1.0, n)
+    r = sign_flip_test(x, y)
+    ref = _scipy_sign_flip(x, y)
     assert r["exact"] and r["p_value"] == pytest.approx(ref.pvalue, rel=1e-12)
 
 
@@ -105,13 +110,7 @@ def test_sign_flip_beyond_the_exact_limit_draws_close_to_the_enumeration():
     x = rng.normal(1, 1, 17)
     y = x + rng.normal(0.25, 1.0, 17)
     r = sign_flip_test(x, y)
-    ref = stats.permutation_test(
-        (x, y),
-        lambda a, b, axis: np.mean(a - b, axis=axis),
-        permutation_type="samples",
-        n_resamples=np.inf,
-        alternative="two-sided",
-    )
+    ref = _scipy_sign_flip(x, y)
     # 2^16 draws: binomial std of p below 0.002.
     assert not r["exact"] and r["p_value"] == pytest.approx(ref.pvalue, abs=0.008)
     assert sign_flip_test(np.arange(30.0) + 1.0, np.zeros(30))["p_value"] == pytest.approx(1 / 65537)
