@@ -297,8 +297,9 @@ class OCP:
                 raise ValueError(f"{nm}_min[{i}] = {lo[i]} > {nm}_max[{i}] = {hi[i]}")
         self.p_value = _as_bound(p_value, self.np, "p_value", 0.0) if self.np else np.zeros(0)
         # Converting a large numpy parameter vector to a CasADi DM costs milliseconds (the belief
-        # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion.
-        self.p_dm = ca.DM(self.p_value)
+        # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion, made
+        # on first use (p_dm): the numpy paths (iLQR, info-mpc's replans) never need it.
+        self._p_dm: list = [None]  # shared by the with_x0 copies
         self.name = name
         self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
         self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
@@ -417,8 +418,15 @@ class OCP:
         new.p_value = _as_bound(p_value, self.np, "p_value", 0.0)
         if not np.all(np.isfinite(new.p_value)):
             raise ValueError("p_value: must be finite")
-        new.p_dm = ca.DM(new.p_value)
+        new._p_dm = [None]
         return new
+
+    @property
+    def p_dm(self) -> ca.DM:
+        """``p_value`` as a CasADi DM, converted once (on first use) per parameter value."""
+        if self._p_dm[0] is None:
+            self._p_dm[0] = ca.DM(self.p_value)
+        return self._p_dm[0]
 
     def with_x0(self, x0) -> OCP:
         """A copy with another initial state, sharing Functions and caches."""

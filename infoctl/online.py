@@ -36,8 +36,18 @@ Between replans the plan's inputs are applied with its feedback gains,
   episode goes on. Past the end of the previous plan its last input is held without feedback;
   before any plan succeeded, the scenario's ``u_init`` is applied.
 
-``step_compute_s`` is the wall time of each control step's computation: the planning-belief
-refresh (when due), the replan (when due) and the belief update, not the plant's simulation.
+- **Before motion** (the robot at rest at x0, as a controller plans before it starts a touch):
+  the planning belief of the prior and the first plan, solved with the solver's own options
+  (converged, not ``[mpc] max_iter``); it is applied from step 0. Its wall time is
+  ``first_plan_s``, not a control step (it includes building the Functions when the process has
+  not built them yet).
+- **After motion**: the final belief is the online belief relinearised to its fixed point
+  (``relinearize(FIXED_POINT_ITERATIONS, FIXED_POINT_TOL)``), timed as ``final_relinearize_s``.
+
+``step_compute_s`` is the wall time of each control step's computation: the relinearisation
+and the planning-belief refresh (when due), the replan (when due) and the belief update, not the
+plant's simulation; ``step_cpu_s`` is the same step's CPU time of the control thread (what it
+takes on a core of its own: wall time minus the waiting on a machine shared with other jobs).
 """
 
 from __future__ import annotations
@@ -51,7 +61,7 @@ import numpy as np
 
 from .config import ConfigError
 from .inference.belief import BeliefUpdateError, GaussianBelief
-from .inference.online_belief import OnlineBelief
+from .inference.online_belief import FIXED_POINT_ITERATIONS, FIXED_POINT_TOL, OnlineBelief
 from .ocp import Solution
 from .scenarios.base import PlanningProblem, Scenario
 from .solvers.ilqr import solve_ilqr
@@ -124,7 +134,8 @@ class OnlineRun:
 
     Shapes (n control steps): xs (n+1, nx), us (n, nu), ys (n+1, dy); t (n+1,) simulated time of
     each sample; means (n+1, dtheta), covs (n+1, dtheta, dtheta) the online belief after each
-    sample; step_compute_s (n,); replans: one dict per replan (step, status, iterations, cost,
+    sample; step_compute_s (n,) wall time and step_cpu_s (n,) CPU time of this thread per
+    control step (the CPU time does not count waiting for a core a loaded machine shares); replans: one dict per replan (step, status, iterations, cost,
     time_s, used).
     """
 
@@ -135,8 +146,15 @@ class OnlineRun:
     means: np.ndarray
     covs: np.ndarray
     step_compute_s: np.ndarray
+    step_cpu_s: np.ndarray
     replans: list[dict] = field(default_factory=list)
     first_plan: Solution | None = None
+    first_plan_s: float = 0.0
+    first_plan_status: str = ""
+    final_mean: np.ndarray | None = None
+    final_cov: np.ndarray | None = None
+    final_relinearizations: int = 0
+    final_relinearize_s: float = 0.0
     stop_reason: str = ""
     reanchors: int = 0
     settings: MPCSettings | None = None
@@ -148,6 +166,10 @@ class OnlineRun:
 
     @property
     def final(self) -> GaussianBelief:
+        """The final belief: the online belief after the last sample, relinearised to its fixed
+        point (``final_mean``, ``final_cov``) when that succeeded."""
+        if self.final_mean is not None:
+            return GaussianBelief(self.final_mean, self.final_cov)
         return GaussianBelief(self.means[-1], self.covs[-1])
 
 
@@ -161,6 +183,15 @@ def horizon_scenario(scenario: Scenario, H: int) -> Scenario:
         cfg["planning"] = dict(cfg["planning"], horizon=H)
         cache[H] = dataclasses.replace(scenario, config=cfg, _problem=None)
     return cache[H]
+
+
+def _planning_ocp(
+    prob: PlanningProblem, sh: Scenario, belief: GaussianBelief, r: float, t: float, touch_s: float, npi: int
+):
+    """The receding-horizon OCP template with the planning belief ``belief`` and rho(t)."""
+    p = prob.parameters(belief, 0, r, sh.dynamics_parameters(belief))
+    p[npi] = rho_of_time(prob, t, touch_s)
+    return prob.ocp.with_parameters(p)
 
 
 def _finite(sol: Solution) -> bool:
@@ -201,7 +232,7 @@ def run_info_mpc(
     u_hold = np.asarray(scenario.config["planning"]["u_init"], float)
     x, y = plant.start(x0, rng)
     xs, us, ys, ts = [x], [], [y], [0.0]
-    means, covs, compute = [], [], []
+    means, covs, compute, cpu = [], [], [], []
     replans: list[dict] = []
     stop = ""
     try:
@@ -210,25 +241,39 @@ def run_info_mpc(
         stop = f"belief update at t = 0 failed: {e}"
     means.append(online.mean)
     covs.append(online.cov)
-    ocp_base = None
     plan: Solution | None = None  # the plan being applied
     j = 0  # steps into it
     first_plan = None
+    # Before motion (the arm at rest at x0): the planning belief of the prior and the first plan,
+    # solved with the solver's own options (not max_iter), as a controller plans before it
+    # starts a touch. Timed apart (first_plan_s), not a control step.
+    tf = time.perf_counter()
+    ocp_base = _planning_ocp(prob, sh, online.belief, r, 0.0, touch_s, npi)
+    first_status, first_message = "", ""
+    if not stop:
+        try:
+            if solver == "ilqr":
+                sol = solve_ilqr(ocp_base.with_x0(x), sh.u_init(), **options)
+            else:
+                sol = solve_ipopt(ocp_base.with_x0(x), u_init=sh.u_init(), **options)
+            first_status, first_message = sol.status, sol.message
+            if sol.status != "failed" and _finite(sol):
+                plan = first_plan = sol
+        except (ValueError, np.linalg.LinAlgError, RuntimeError) as e:
+            first_status, first_message = "error", str(e)
+    first_plan_s = time.perf_counter() - tf
     k = 0
     while not stop and k < n_steps:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         if k and k % st.relinearize_every == 0:
             try:
                 online.relinearize()
             except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
                 stop = f"relinearisation at step {k} failed: {e}"
                 break
-        if k % st.belief_refresh == 0 or ocp_base is None:
-            b = online.belief
-            p = prob.parameters(b, 0, r, sh.dynamics_parameters(b))
-            p[npi] = rho_of_time(prob, k * dt, touch_s)
-            ocp_base = prob.ocp.with_parameters(p)
-        if k % st.replan_every == 0:
+        if k and k % st.belief_refresh == 0:
+            ocp_base = _planning_ocp(prob, sh, online.belief, r, k * dt, touch_s, npi)
+        if k % st.replan_every == 0 and not (k == 0 and plan is not None):
             ocp = ocp_base.with_x0(x)
             warm = None if plan is None else shift_plan(plan, j)
             u0 = sh.u_init() if warm is None else warm.u
@@ -257,16 +302,15 @@ def run_info_mpc(
             )
             if used:
                 plan, j = sol, 0
-                first_plan = first_plan or sol
         if plan is None:
             u = u_hold
         elif j < plan.u.shape[0]:
             u = plan.policy(j, x)
         else:
             u = plan.u[-1]
-        t_ctl = time.perf_counter() - t0
+        t_ctl, c_ctl = time.perf_counter() - t0, time.thread_time() - c0
         x, u_applied, y = plant.advance(u, rng)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         try:
             online.observe(x, y)
         except (BeliefUpdateError, ValueError) as e:
@@ -274,6 +318,7 @@ def run_info_mpc(
         except np.linalg.LinAlgError as e:
             stop = f"belief update at step {k + 1} failed: {e}"
         compute.append(t_ctl + time.perf_counter() - t1)
+        cpu.append(c_ctl + time.thread_time() - c1)
         xs.append(x)
         us.append(u_applied)
         ys.append(y)
@@ -286,12 +331,23 @@ def run_info_mpc(
         if progress and k % max(1, int(round(0.1 / dt))) == 0:
             progress(
                 f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
-                f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status']})"
+                f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
             )
         if not stop and f2 < bcfg["eps"]:
             stop = f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
     if not stop:
         stop = f"max_time_s = {st.max_time_s:g} s of motion"
+    # After motion: the final belief at the fixed point of the relinearisation (the stop may
+    # come right after one relinearisation from a far wider anchor); not a control step.
+    tf = time.perf_counter()
+    final_mean, final_cov = online.mean, online.cov
+    final_iterations = 0
+    try:
+        final_iterations = online.relinearize(FIXED_POINT_ITERATIONS, FIXED_POINT_TOL)
+        final_mean, final_cov = online.mean, online.cov
+    except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+        stop = f"{stop}; final relinearisation failed ({e}): the last online belief kept"
+    final_s = time.perf_counter() - tf
     nu = prob.ocp.nu
     return OnlineRun(
         xs=np.array(xs),
@@ -301,8 +357,15 @@ def run_info_mpc(
         means=np.array(means),
         covs=np.array(covs),
         step_compute_s=np.array(compute),
+        step_cpu_s=np.array(cpu),
         replans=replans,
         first_plan=first_plan,
+        first_plan_s=first_plan_s,
+        final_mean=final_mean,
+        final_cov=final_cov,
+        final_relinearizations=final_iterations,
+        final_relinearize_s=final_s,
+        first_plan_status=first_status if not first_message else f"{first_status}: {first_message}",
         stop_reason=stop,
         reanchors=online.reanchors,
         settings=st,

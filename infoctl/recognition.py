@@ -281,14 +281,16 @@ def run_episode(
         try:
             if joint is not None:
                 # the earlier touches' moments re-matched at the current belief, then this touch:
-                # the prior conditioned on every touch so far (posterior linearisation)
+                # the prior conditioned on every touch so far (posterior linearisation). One
+                # step, not its fixed point: iterated to the fixed point after every touch the
+                # belief stopped after one touch and held the true D less often (docs/method.md)
                 joint.relinearize()
                 joint.observe_trajectory(xs, ys)
                 new_belief = joint.belief
             else:
                 mu_new, S_new = update(scenario.gp, xs, ys, belief.mean, belief.cov, form=bcfg["form"])
                 new_belief = GaussianBelief(mu_new, S_new)
-        except (BeliefUpdateError, ValueError) as e:
+        except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
             ep.stop_reason = f"belief update {n} failed: {e}"
             break
         ep.records.append(
@@ -352,8 +354,12 @@ def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, pr
     )
     prior = ep.beliefs[0]
     p = scenario.problem.parameters(prior, 0, 0.0, scenario.dynamics_parameters(prior))
-    model = scenario.problem.model
-    mi = np.array([float(model.mi_fn(x[: model.dx], p[: model.n_params])) for x in run.xs])
+    # in pieces of T + 1 states, the length whose Function the batch loop has built already
+    K, n = scenario.horizon + 1, run.xs.shape[0]
+    xp = np.vstack([run.xs, np.repeat(run.xs[-1:], (-n) % K, axis=0)])
+    mi = np.concatenate(
+        [scenario.problem.mutual_information(xp[i : i + K], p) for i in range(0, len(xp), K)]
+    )[:n]
     first = run.first_plan
     statuses = [rp["status"] for rp in run.replans]
     ep.records.append(
@@ -373,7 +379,7 @@ def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, pr
             max_abs_gain=max((rp["max_abs_gain"] for rp in run.replans if rp["used"]), default=0.0),
             status=max(set(statuses), key=statuses.count) if statuses else "n/a",
             iterations=int(sum(rp["iterations"] for rp in run.replans)),
-            planning_time_s=float(sum(rp["time_s"] for rp in run.replans)),
+            planning_time_s=run.first_plan_s + float(sum(rp["time_s"] for rp in run.replans)),
             cost=None if first is None else float(first.cost),
         )
     )
@@ -381,7 +387,10 @@ def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, pr
     ep.online = run
     ep.interaction_time_s = run.interaction_time_s
     ep.stop_reason = run.stop_reason
-    idx = scenario.nearest(run.final)
+    if scenario.config["belief"]["decide"] == "likelihood":  # as the batch loop decides
+        idx, _ = decide_by_likelihood(scenario.gp, [(run.xs, run.ys)], scenario.thetas, prior.mean, prior.cov)
+    else:
+        idx = scenario.nearest(run.final)
     ep.recognized = scenario.names[idx]
     ep.correct = idx == true_idx
     return ep
@@ -401,6 +410,17 @@ def online_json(run: OnlineRun, sc: Scenario) -> dict:
             "max": float(np.max(sct)) if sct.size else None,
             "mean": float(np.mean(sct)) if sct.size else None,
         },
+        # CPU time of the control thread per step (wall time minus waiting for a shared core)
+        "step_cpu_s": {
+            "median": float(np.median(run.step_cpu_s)) if run.step_cpu_s.size else None,
+            "max": float(np.max(run.step_cpu_s)) if run.step_cpu_s.size else None,
+        },
+        # the plan made before motion (not a control step; infoctl.online)
+        "first_plan_s": run.first_plan_s,
+        "first_plan_status": run.first_plan_status,
+        # the final belief relinearised to its fixed point after motion (infoctl.online)
+        "final_relinearizations": run.final_relinearizations,
+        "final_relinearize_s": run.final_relinearize_s,
         "replans": {
             "count": len(run.replans),
             "statuses": statuses,

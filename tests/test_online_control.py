@@ -8,6 +8,7 @@ update for the ``history = "all"`` belief; the previous plan's policy for a fail
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import pytest
 import infoctl
 from infoctl import online
 from infoctl.config import ConfigError
+from infoctl.inference.online_belief import FIXED_POINT_TOL
 from infoctl.recognition import episode_json, run_episode
 from infoctl.scenarios import base
 
@@ -32,7 +34,9 @@ SMALL = {
 
 
 def small_text(extra: str = "", **replace: str) -> str:
-    text = ARM.read_text()
+    # the shipped [mpc] section out: the tests give their own
+    text, n = re.subn(r"\n\[mpc\]\n(?:#.*\n|\w+ = .*\n)*", "\n", ARM.read_text())
+    assert n == 1
     for a, b in {**SMALL, **replace}.items():
         assert a in text, a
         text = text.replace(a, b)
@@ -101,6 +105,27 @@ def test_finger_stepwise_plant_gives_the_samples_of_execute():
     np.testing.assert_array_equal(np.array([o[1] for o in out]), ys)
 
 
+def slr_update(gp, xs, ys, prior, anchor):
+    """The prior conditioned on the samples through the statistical linear regression
+    y = A theta + b + e of their joint Gaussian at ``anchor`` (trajectory_moments): the reference
+    of a relinearised belief."""
+    M, C, S = infoctl.trajectory_moments(gp, xs, anchor.mean, anchor.cov)
+    A = np.linalg.solve(anchor.cov, C).T
+    Om = S - A @ C
+    Kg = np.linalg.solve(A @ prior.cov @ A.T + Om, A @ prior.cov).T
+    m = prior.mean + Kg @ (ys.reshape(-1) - M - A @ (prior.mean - anchor.mean))
+    return m, prior.cov - Kg @ A @ prior.cov
+
+
+def assert_fixed_point(gp, xs, ys, prior, belief):
+    """``belief`` is the fixed point of the relinearisation: one more SLR step at it gives it back
+    (to the stopping tolerance FIXED_POINT_TOL of the iteration, in posterior stds)."""
+    m, S = slr_update(gp, xs, ys, prior, belief)
+    std = np.sqrt(np.diag(S))
+    np.testing.assert_allclose(belief.mean, m, rtol=0, atol=10 * FIXED_POINT_TOL * std.max())
+    np.testing.assert_allclose(belief.cov, S, rtol=1e-2)
+
+
 def test_info_mpc_episode_belief_is_the_batch_update_on_every_sample(mpc_scenario):
     sc = mpc_scenario
     ep = run_episode(sc, "D=3", "info-mpc", seed=0)
@@ -110,9 +135,13 @@ def test_info_mpc_episode_belief_is_the_batch_update_on_every_sample(mpc_scenari
     assert ep.interaction_time_s == pytest.approx(n * sc.dt)
     assert ep.energy == pytest.approx(float(np.sum(run.us**2)) * sc.dt)
     prior = sc.prior()
+    # the online belief (never relinearised here) after the last sample: the batch update
     m, S = infoctl.update(sc.gp, run.xs, run.ys, prior.mean, prior.cov)
-    np.testing.assert_allclose(ep.beliefs[-1].mean, m, rtol=0, atol=1e-6 * np.sqrt(S[0, 0]))
-    np.testing.assert_allclose(ep.beliefs[-1].cov, S, rtol=1e-6)
+    np.testing.assert_allclose(run.means[-1], m, rtol=0, atol=1e-6 * np.sqrt(S[0, 0]))
+    np.testing.assert_allclose(run.covs[-1], S, rtol=1e-6)
+    # the final belief: relinearised to its fixed point after motion
+    assert run.final_relinearizations >= 2
+    assert_fixed_point(sc.gp, run.xs, run.ys, prior, ep.beliefs[-1])
     # the trace: after y_0, then after every step; it starts at the update on y_0 alone
     m0, S0 = infoctl.update(sc.gp, run.xs[:1], run.ys[:1], prior.mean, prior.cov)
     np.testing.assert_allclose(run.means[0], m0, rtol=1e-9)
@@ -120,7 +149,12 @@ def test_info_mpc_episode_belief_is_the_batch_update_on_every_sample(mpc_scenari
     j = json.loads(json.dumps(episode_json(ep, sc)))
     assert j["interaction_time_s"] == pytest.approx(n * sc.dt)
     assert set(j["step_compute_s"]) >= {"median", "max"} and len(j["belief_trace"]["t"]) == n + 1
-    assert j["replans"]["count"] == n and j["mpc"]["horizon"] == 10
+    # the first plan is made before motion (converged, not a control step), then one replan
+    # per later step
+    assert j["replans"]["count"] == n - 1 and j["mpc"]["horizon"] == 10
+    assert [rp["step"] for rp in run.replans] == list(range(1, n))
+    assert run.first_plan is not None and run.first_plan_s > 0 and j["first_plan_s"] == run.first_plan_s
+    assert run.first_plan.iterations > 1 and run.step_compute_s.shape == run.step_cpu_s.shape == (n,)
     assert ep.solver == "ilqr" and ep.r == pytest.approx(float(sc.config["planning"]["r"]))
 
 
@@ -144,15 +178,17 @@ def test_failed_replan_keeps_the_previous_plan(mpc_scenario, monkeypatch):
     ep = run_episode(sc, "D=3", "info-mpc", seed=0)
     run = ep.online
     assert run.us.shape[0] >= 5, run.stop_reason
+    # call 1 is the first plan (before motion), call k + 1 the replan at step k
     st = [rp["status"] for rp in run.replans]
-    assert st[2] == "error" and "(not used)" in st[3] and not run.replans[2]["used"]
+    assert [rp["step"] for rp in run.replans[:3]] == [1, 2, 3]
+    assert st[1] == "error" and "(not used)" in st[2] and not run.replans[1]["used"]
     assert ep.records[0].status == "max_iterations"
     # steps 2 and 3 apply plan 2 (made at step 1) one and two steps on, with its gains
     _, p2 = plans[1]
     for k, jj in ((2, 1), (3, 2)):
         u = np.clip(p2.u[jj] + p2.K[jj] @ (run.xs[k] - p2.x[jj]), -10.0, 10.0)
         np.testing.assert_allclose(run.us[k], u, rtol=1e-12)
-    assert run.replans[4]["used"]  # the episode goes on and replans again
+    assert run.replans[3]["used"]  # the episode goes on and replans again
 
 
 def test_shift_plan_advances_every_array():
@@ -190,12 +226,7 @@ def test_history_all_conditions_the_prior_on_every_touch(tmp_path, cache):
     np.testing.assert_allclose(b1.mean, m1, rtol=0, atol=1e-6 * np.sqrt(S1[0, 0]))
     # touch 2: both touches' moments at belief 1 (statistical linear regression), prior updated
     xs, ys = np.vstack([r0.xs, r1.xs]), np.vstack([r0.ys, r1.ys])
-    M, C, S = infoctl.trajectory_moments(sc.gp, xs, b1.mean, b1.cov)
-    A = np.linalg.solve(b1.cov, C).T
-    Om = S - A @ C
-    Kg = np.linalg.solve(A @ prior.cov @ A.T + Om, A @ prior.cov).T
-    m2 = prior.mean + Kg @ (ys.reshape(-1) - M - A @ (prior.mean - b1.mean))
-    S2 = prior.cov - Kg @ A @ prior.cov
+    m2, S2 = slr_update(sc.gp, xs, ys, prior, b1)
     np.testing.assert_allclose(ep.beliefs[2].mean, m2, rtol=0, atol=1e-6 * np.sqrt(S2[0, 0]))
     np.testing.assert_allclose(ep.beliefs[2].cov, S2, rtol=1e-6)
 

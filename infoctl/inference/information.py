@@ -58,7 +58,7 @@ s = t) behind ``form="paper"``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -178,6 +178,8 @@ class BeliefFactors:
     ce: np.ndarray | None = None
     S_pre: np.ndarray | None = None
     D: dict | None = None
+    #: the eigen-factors C_a of Q_aa (:meth:`InformationModel._Q_factor`) by output, filled on first use
+    Qf: dict = field(default_factory=dict)
 
 
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
@@ -257,6 +259,7 @@ class InformationModel:
         self.mi_fn = ca.Function("mi", [x, p], [I], ["x", "p"], ["I"])
         self._traj_fns: dict = {}
         self._factor_cache: dict = {}
+        self._bases: dict = {}  # (kind, a) -> belief-independent epistemic bases, built lazily
 
     # ------------------------------------------------------------------ belief factors
     def factors(self, mu, Sigma, epistemic: bool = True) -> BeliefFactors:
@@ -355,9 +358,76 @@ class InformationModel:
 
         With ``Q_aa = C C^T`` (:meth:`_Q_factor`), ``Lambda_aa(x, x) = sum_l b_l b_l^T`` with
         ``b_l = diag(E C_l) P k_a(x)``, so the trace is ``sum_l |F diag(E C_l) P k_a|^2`` with
-        ``F^T F = Kinv_a`` (``trace_factor``); the QR factor of the stacked
-        ``[F diag(E C_l) P]_l`` (L r, G) compresses it to one (G, G) matrix.
+        ``F^T F = Kinv_a`` (``trace_factor``), and ``E_a`` is the triangular QR factor of the
+        stacked ``[F diag(E C_l) P]_l`` (L r, G). ``F diag(E C_l) P = sum_j C_jl Z_j`` with the
+        belief-independent ``Z_j = F diag(e_j) P`` (e_j: column j of E; :meth:`planning_basis`,
+        once per GP), so a belief costs a linear combination and one QR, not a triangular solve
+        with the (N, N) factor. Factoring the fixed ``[Z_j]_j`` once as well (``Qz Rz``, then
+        ``E_a = qr([sum_j C_jl Qz_j]_l) Rz``) would save the QR, but it lost 5e-8 of the arm's
+        latent variance next to the data (the quadrature test): its round-off is relative to the
+        whole of ``Z``, where the combination's is relative to the weighted sum.
+        Models whose basis exceeds :attr:`basis_budget` use :meth:`_epistemic_factors_qr`.
         """
+        Zb = self.planning_basis(a)
+        if Zb is None:
+            return self._epistemic_factors_qr(a, mu, Sigma, Ls)
+        C = self._Q_factor(a, mu, Sigma, Ls)  # (L, L), Q_aa = C C^T
+        stacked = np.tensordot(C, Zb, axes=(0, 0)).reshape(-1, self.G)  # [sum_j C_jl Z_j]_l
+        Rf = qr(stacked, mode="r", check_finite=False)[0]
+        G = self.G
+        out = np.zeros((G, G))
+        out[: min(Rf.shape[0], G)] = Rf[:G]
+        return out
+
+    #: memory budget (bytes) of one output's fixed epistemic bases (:meth:`planning_basis`,
+    #: :meth:`feature_basis`); larger models keep the per-belief solves
+    basis_budget = 64 * 2**20
+
+    def planning_basis(self, a: int):
+        """``Z`` (L, r, G) of output a, ``Z_j = trace_factor(a, diag(e_j) P)``, or None when it
+        exceeds :attr:`basis_budget`. Built once per GP."""
+        key = ("planning", a)
+        if key not in self._bases:
+            Lt, G = self.L, self.G
+            r = self.trace_factor(a, self._P[:, :1]).shape[0]
+            if Lt * r * G * 8 > self.basis_budget:
+                self._bases[key] = None
+            else:
+                self._bases[key] = np.stack(
+                    [self.trace_factor(a, self._E[:, j : j + 1] * self._P) for j in range(Lt)]
+                )
+        return self._bases[key]
+
+    def feature_basis(self, a: int):
+        """``(W (L r, G), V (L r, G) or None, r)`` of output a for :meth:`epistemic_features`, or
+        None beyond :attr:`basis_budget`: full GP ``W_j = L_a^{-1} diag(e_j) P``; FITC
+        ``V_j = Lm_a^{-1} diag(e_j) P`` and ``W_j = La_a^{-1} V_j``, stacked over j. A sample's
+        whitened vectors are then ``sum_j C_jl W_j k_a(x_s)``: products with fixed matrices
+        instead of triangular solves per sample."""
+        key = ("features", a)
+        if key not in self._bases:
+            gp, Lt, G = self.gp, self.L, self.G
+            sparse = hasattr(gp, "Lm")
+            r = gp.Lm[a].shape[0] if sparse else gp.L[a].shape[0]
+            if Lt * r * G * 8 * (2 if sparse else 1) > self.basis_budget:
+                self._bases[key] = None
+            else:
+                rhs = np.hstack([self._E[:, j : j + 1] * self._P for j in range(Lt)])  # (r, L G)
+                if sparse:
+                    V = solve_triangular(gp.Lm[a], rhs, lower=True, check_finite=False)
+                    W = solve_triangular(gp.La[a], V, lower=True, check_finite=False)
+                else:
+                    V, W = None, solve_triangular(gp.L[a], rhs, lower=True, check_finite=False)
+
+                def stack(A):  # (r, L G) -> (L r, G), block j = rows j r .. (j + 1) r
+                    return None if A is None else A.reshape(r, Lt, G).transpose(1, 0, 2).reshape(Lt * r, G)
+
+                self._bases[key] = (stack(W), stack(V), r)
+        return self._bases[key]
+
+    def _epistemic_factors_qr(self, a: int, mu, Sigma, Ls) -> np.ndarray:
+        """:meth:`_epistemic_factors` from the QR factor of the stacked ``[F diag(E C_l) P]_l``
+        (L r, G) per belief: the reference form, for models whose fixed blocks exceed the budget."""
         D = self._E @ self._Q_factor(a, mu, Sigma, Ls)  # (N, L): E C
         N, G, L = D.shape[0], self.G, self.L
         rhs = (D[:, :, None] * self._P[:, None, :]).reshape(N, L * G)  # columns l G + g
@@ -582,8 +652,24 @@ class InformationModel:
         sparse = hasattr(gp, "Lm")
         out = []
         for a in range(self.dy):
-            C = self._Q_factor(a, fac.mu, fac.Sigma, fac.Ls)
+            C = fac.Qf.get(a)
+            if C is None:
+                C = fac.Qf[a] = self._Q_factor(a, fac.mu, fac.Sigma, fac.Ls)
             d2 = np.sum(((xs[:, None, :] - self.Xu[None, :, :]) / self.ellx[a]) ** 2, -1)  # (nt, G)
+            basis = self.feature_basis(a)
+            if basis is not None:
+                # F_s[:, l] = sum_j C_jl W_j k_a(x_s) (feature_basis), the layout (r, L) of below
+                W, V, r = basis
+                kg = np.exp(-0.5 * d2).T  # (G, nt)
+
+                def whiten(A, C=C, kg=kg, r=r):
+                    T = (A @ kg).reshape(self.L, r, nt)  # (L, r, nt)
+                    return np.tensordot(C, T, axes=(0, 0)).transpose(2, 1, 0)  # (nt, r, L)
+
+                F = whiten(W).reshape(nt, -1)
+                d = None if V is None else gp.signal_std[a] ** 2 - np.sum(whiten(V) ** 2, axis=(1, 2))
+                out.append((F, d))
+                continue
             kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)
             B = kx[:, :, None] * C[self.ti][None, :, :]  # (nt, N, L)
             Nn = B.shape[1]

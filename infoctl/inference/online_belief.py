@@ -64,7 +64,14 @@ from .belief import BeliefUpdateError, GaussianBelief, check_samples
 from .gp import GaussianProcess
 from .information import FORMS, check_belief, information_model
 
-__all__ = ["OnlineBelief"]
+__all__ = ["FIXED_POINT_ITERATIONS", "FIXED_POINT_TOL", "OnlineBelief"]
+
+#: the fixed point of the relinearisation (:meth:`OnlineBelief.relinearize`) as the batch loop's
+#: ``history = "all"`` and info-mpc's final belief take it: at most this many relinearisations,
+#: until the mean moves by less than FIXED_POINT_TOL posterior standard deviations (on the arm
+#: it is reached in 2-3)
+FIXED_POINT_ITERATIONS = 10
+FIXED_POINT_TOL = 1e-3
 
 
 class OnlineBelief:
@@ -181,16 +188,31 @@ class OnlineBelief:
         self._anchor_at(mu, S)
         self.reanchors += 1
 
-    def relinearize(self) -> None:
+    def relinearize(self, iterations: int = 1, tol: float = 0.0) -> int:
         """Match the moments of every kept sample at the current posterior and condition the
         prior on all of them again (posterior linearisation, module docstring): one
-        factorisation of the kept samples' covariance, O(n^3), no sample dropped."""
-        n = self.n_samples
-        xs, ys = self._xs[:n].copy(), self._ys[:n].copy()
-        self._anchor_at(self.mean, self.cov)
-        if n:
-            self._add(xs, ys)
-        self.relinearizations += 1
+        factorisation of the kept samples' covariance, O(n^3), no sample dropped.
+
+        ``iterations`` > 1 repeats it towards its fixed point (the posterior whose own moments
+        give it back: iterated posterior linearisation), stopping early once the mean moves by
+        less than ``tol`` posterior standard deviations in every coordinate; returns the number
+        of relinearisations done. One step from a wide anchor can leave the belief far narrower
+        than, and off, its fixed point (docs/method.md, "Online control and history")."""
+        if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
+            raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+        done = 0
+        for _ in range(int(iterations)):
+            before = self.mean
+            n = self.n_samples
+            xs, ys = self._xs[:n].copy(), self._ys[:n].copy()
+            self._anchor_at(self.mean, self.cov)
+            if n:
+                self._add(xs, ys)
+            self.relinearizations += 1
+            done += 1
+            if np.all(np.abs(self.mean - before) <= tol * np.sqrt(np.diag(self.cov))):
+                break
+        return done
 
     # ------------------------------------------------------------------ observations
     def observe(self, x, y) -> None:
