@@ -14,7 +14,8 @@ Between replans the plan's inputs are applied with its feedback gains,
 - **The belief** takes every sample as it arrives (:class:`~infoctl.inference.online_belief.OnlineBelief`
   from the prior, window ``[mpc] window`` samples): ``y_0`` at ``x_0`` (the plant's first
   sample, as a batch touch has it), then ``y_k`` after every step.
-- **Relinearisation**: every ``[mpc] relinearize_every`` steps the online belief re-matches the
+- **Relinearisation**: every ``[mpc] relinearize_every`` steps (at k = m/2, 3m/2, ...: half a period
+  out of phase with the planning-belief refresh, so that no step pays for both) the online belief re-matches the
   moments of its kept samples at its current posterior and conditions the prior on all of them
   again (:meth:`~infoctl.inference.online_belief.OnlineBelief.relinearize`); anchored at the wide
   prior for good, the joint Gaussian's linearisation error in theta would bound how certain the
@@ -265,7 +266,9 @@ def run_info_mpc(
     k = 0
     while not stop and k < n_steps:
         t0, c0 = time.perf_counter(), time.thread_time()
-        if k and k % st.relinearize_every == 0:
+        # half a period out of phase with the planning-belief refresh (both every 10 steps by
+        # default), so that no control step pays for both
+        if k and k % st.relinearize_every == st.relinearize_every // 2:
             try:
                 online.relinearize()
             except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:

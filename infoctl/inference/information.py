@@ -658,16 +658,28 @@ class InformationModel:
             d2 = np.sum(((xs[:, None, :] - self.Xu[None, :, :]) / self.ellx[a]) ** 2, -1)  # (nt, G)
             basis = self.feature_basis(a)
             if basis is not None:
-                # F_s[:, l] = sum_j C_jl W_j k_a(x_s) (feature_basis), the layout (r, L) of below
+                # F_s[:, l] = (sum_j C_jl W_j) k_a(x_s) (feature_basis): the combined (r, G)
+                # matrices, rows l r .. (l + 1) r, built once per belief and output (fac.Qf)
                 W, V, r = basis
+                comb = fac.Qf.get(("features", a))
+                if comb is None:
+                    Lt = self.L
+
+                    def combine(A, C=C, r=r, Lt=Lt):  # (L r, G) -> rows l r + i: sum_j C_jl A_j[i]
+                        return (
+                            None
+                            if A is None
+                            else np.tensordot(C, A.reshape(Lt, r, -1), axes=(0, 0)).reshape(Lt * r, -1)
+                        )
+
+                    comb = fac.Qf[("features", a)] = (combine(W), combine(V))
                 kg = np.exp(-0.5 * d2).T  # (G, nt)
 
-                def whiten(A, C=C, kg=kg, r=r):
-                    T = (A @ kg).reshape(self.L, r, nt)  # (L, r, nt)
-                    return np.tensordot(C, T, axes=(0, 0)).transpose(2, 1, 0)  # (nt, r, L)
+                def whiten(A, kg=kg, r=r):  # (nt, r, L), the layout of the solves below
+                    return (A @ kg).reshape(self.L, r, nt).transpose(2, 1, 0)
 
-                F = whiten(W).reshape(nt, -1)
-                d = None if V is None else gp.signal_std[a] ** 2 - np.sum(whiten(V) ** 2, axis=(1, 2))
+                F = whiten(comb[0]).reshape(nt, -1)
+                d = None if V is None else gp.signal_std[a] ** 2 - np.sum(whiten(comb[1]) ** 2, axis=(1, 2))
                 out.append((F, d))
                 continue
             kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)

@@ -345,7 +345,7 @@ class OnlineBelief:
         La, L0 = self._fac.Ls, self._L0
         T0 = solve_triangular(L0, La, lower=True, check_finite=False)  # L0^{-1} La (I if equal)
         Mt = T0.T @ T0 + 0.5 * (self._HtH + self._HtH.T)
-        Lp = cholesky(0.5 * (Mt + Mt.T), lower=True)
+        Lp = cholesky(0.5 * (Mt + Mt.T), lower=True, check_finite=False)
         w0 = T0.T @ solve_triangular(L0, self.prior.mean, lower=True, check_finite=False)
         wa = self._HtH @ solve_triangular(La, self.anchor.mean, lower=True, check_finite=False)
         G = solve_triangular(Lp, La.T, lower=True, check_finite=False)  # Lp^{-1} La^T
