@@ -22,7 +22,10 @@ Between replans the plan's inputs are applied with its feedback gains,
   belief can become.
 - **The planning belief** (the belief factors of the OCP, which cost tens of milliseconds to
   build) is refreshed from the online belief every ``[mpc] belief_refresh`` steps; between
-  refreshes the plans use the last one.
+  refreshes the plans use the last one. A refresh is spread over dy control steps, one output's
+  epistemic factor per step (:meth:`~infoctl.inference.information.InformationModel.factor_parts`;
+  at once when ``belief_refresh`` < dy): the belief of step k is planned with from step
+  k + dy - 1 on, with rho(k dt), and no step pays for the whole refresh.
 - **rho of elapsed time**: ``rho(t) = rho0 exp(-rho_decay (t / (T dt))^2)`` at the refresh time
   t = k dt. At t = n T dt (the start of batch touch n) it equals the batch loop's
   ``rho(n) = rho0 exp(-rho_decay n^2)``, so the online controller trades information against
@@ -263,6 +266,7 @@ def run_info_mpc(
         except (ValueError, np.linalg.LinAlgError, RuntimeError) as e:
             first_status, first_message = "error", str(e)
     first_plan_s = time.perf_counter() - tf
+    refresh = None  # (factor pieces, belief, t) of a planning-belief refresh in progress
     k = 0
     while not stop and k < n_steps:
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -275,7 +279,15 @@ def run_info_mpc(
                 stop = f"relinearisation at step {k} failed: {e}"
                 break
         if k and k % st.belief_refresh == 0:
-            ocp_base = _planning_ocp(prob, sh, online.belief, r, k * dt, touch_s, npi)
+            refresh = (prob.model.factor_parts(online.belief.mean, online.belief.cov), online.belief, k * dt)
+            if st.belief_refresh < prob.model.dy:  # refreshed more often than it has pieces: at once
+                for _ in refresh[0]:
+                    pass
+        if refresh is not None:  # one output's factors per step; the OCP when all are done
+            done = next(refresh[0], None) if st.belief_refresh >= prob.model.dy else True
+            if done is not None:
+                ocp_base = _planning_ocp(prob, sh, refresh[1], r, refresh[2], touch_s, npi)
+                refresh = None
         if k % st.replan_every == 0 and not (k == 0 and plan is not None):
             ocp = ocp_base.with_x0(x)
             warm = None if plan is None else shift_plan(plan, j)

@@ -284,3 +284,32 @@ def test_cli_reports_bad_mpc_option_with_exit_2(tmp_path, cache):
     )
     assert out.returncode == 2 and out.stderr.startswith("error: ") and "mpc.replan_every" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_planning_belief_refresh_is_spread_over_dy_steps(tmp_path, cache, monkeypatch):
+    # reference: the online belief after sample k (the trace) and rho at t = k dt; the refresh
+    # started at step k is planned with from step k + dy - 1 on
+    sc = base.load(
+        scenario_file(
+            tmp_path,
+            "refresh.toml",
+            "\n[mpc]\nhorizon = 10\nmax_time_s = 0.4\nrelinearize_every = 1000\nbelief_refresh = 3\n",
+            **{"eps = 1e-4": "eps = 1e-12"},
+        )
+    )
+    calls, real = [], online._planning_ocp
+    monkeypatch.setattr(
+        online,
+        "_planning_ocp",
+        lambda prob, sh, b, r, t, *a: calls.append((b, t)) or real(prob, sh, b, r, t, *a),
+    )
+    ep = run_episode(sc, "D=3", "info-mpc", seed=0)
+    run, dy = ep.online, sc.gp.dy
+    n = run.us.shape[0]
+    assert n == 10
+    started = [s for s in range(3, n, 3) if s + dy - 1 <= n - 1]  # installed within the episode
+    assert [round(t / sc.dt) for _, t in calls] == [0, *started]
+    for b, t in calls[1:]:
+        k = round(t / sc.dt)
+        np.testing.assert_array_equal(b.mean, run.means[k])
+        np.testing.assert_array_equal(b.cov, run.covs[k])

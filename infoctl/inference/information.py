@@ -57,7 +57,8 @@ s = t) behind ``form="paper"``.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -277,10 +278,30 @@ class InformationModel:
         if hit is not None and (hit.Ep is not None or not epistemic):
             return hit
         fac = self._factors(mu, Sigma, Ls, epistemic)
+        self._remember(key, fac)
+        return fac
+
+    def _remember(self, key, fac: BeliefFactors) -> None:
         self._factor_cache[key] = fac
         while len(self._factor_cache) > 2:
             self._factor_cache.pop(next(iter(self._factor_cache)))
-        return fac
+
+    def factor_parts(self, mu, Sigma) -> Iterator[BeliefFactors | None]:
+        """:meth:`factors` (with the epistemic factors) in dy pieces: a generator that yields None
+        after each output's epistemic factor but the last, then the :class:`BeliefFactors`,
+        which :meth:`factors` of the same belief then returns from its cache. An online
+        controller advances it one piece per control step, so that no step pays for the whole
+        refresh (:mod:`infoctl.online`)."""
+        mu, Sigma, Ls = check_belief(mu, Sigma, self.dtheta)
+        fac = self._factors(mu, Sigma, Ls, epistemic=False)
+        Ep = []
+        for a in range(self.dy):
+            Ep.append(self._epistemic_factors(a, mu, Sigma, Ls))
+            if a < self.dy - 1:
+                yield None
+        fac = dataclasses.replace(fac, Ep=np.stack(Ep))
+        self._remember((mu.tobytes(), Sigma.tobytes()), fac)
+        yield fac
 
     def _factors(self, mu, Sigma, Ls, epistemic: bool) -> BeliefFactors:
         gp = self.gp

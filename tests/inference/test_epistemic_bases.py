@@ -95,3 +95,14 @@ def test_over_budget_models_keep_the_per_belief_qr():
     np.testing.assert_array_equal(
         model._epistemic_factors(0, mu, Sigma, Ls), model._epistemic_factors_qr(0, mu, Sigma, Ls)
     )
+
+
+def test_factor_parts_spread_the_factors_over_dy_pieces():
+    gp = models()["full"]
+    model, ref = InformationModel(gp), InformationModel(gp)
+    mu, Sigma = random_belief(7)
+    pieces = list(model.factor_parts(mu, Sigma))
+    assert len(pieces) == gp.dy and all(p is None for p in pieces[:-1])
+    fac, want = pieces[-1], ref.factors(mu, Sigma)
+    np.testing.assert_array_equal(model.pack(fac), ref.pack(want))
+    assert model.factors(mu, Sigma) is fac  # the refresh's result is what the OCP then packs
