@@ -57,7 +57,8 @@ def _provenance(sc, seed=None, extra=None) -> dict:
 
 def _timing_free(a, obj):
     """With ``--no-timings``: the result without its wall-clock fields (``timings``, ``*time_s``,
-    ``*time_s_mean``, info-mpc's ``step_compute_s``; not ``interaction_time_s*``, simulated time), the only ones that differ
+    ``*time_s_mean``, info-mpc's ``step_compute_s``, ``step_cpu_s``, ``first_plan_s``,
+    ``final_relinearize_s``; not ``interaction_time_s*``, simulated time), the only ones that differ
     between two runs of the same scenario and seed."""
     if not getattr(a, "no_timings", False):
         return obj
@@ -65,7 +66,11 @@ def _timing_free(a, obj):
         return {
             k: _timing_free(a, v)
             for k, v in obj.items()
-            if not (k in ("timings", "step_compute_s") or k.endswith("time_s") or k.endswith("time_s_mean"))
+            if not (
+                k in ("timings", "step_compute_s", "step_cpu_s", "first_plan_s", "final_relinearize_s")
+                or k.endswith("time_s")
+                or k.endswith("time_s_mean")
+            )
             or k.startswith("interaction_time_s")  # simulated seconds, not wall clock
         }
     if isinstance(obj, list):
@@ -232,6 +237,7 @@ def _episode_arrays(ep) -> dict:
         run = ep.online
         out |= {"trace_t": run.t, "trace_mean": run.means, "trace_cov": run.covs}
         out["step_compute_s"] = run.step_compute_s
+        out["step_cpu_s"] = run.step_cpu_s
     return out
 
 
