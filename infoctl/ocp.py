@@ -332,7 +332,8 @@ class OCP:
         """Back to the per-stage path: drop the trajectory cost and every Function built on it."""
         for k in (
             "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
-            "batch_functions", "shooting", "ilqr_forward", "ilqr_forward_fn", "cost_function",
+            "batch_functions", "shooting", "ilqr_iteration", "ilqr_forward_call", "ilqr_trial_call",
+            "ilqr_data_call", "cost_function",
             "content_key",
         ):  # fmt: skip
             self._cache.pop(k, None)

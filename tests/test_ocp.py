@@ -223,7 +223,8 @@ def test_sx_pendulum_trajectory_path():
 def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
     """ocp.rollout (one mapaccum, or unrolled with many dynamics parameters) and the iLQR forward
     pass get only the entries of p the dynamics read; they equal stepping ocp.f with the whole p."""
-    from infoctl.solvers.ilqr import _forward_function
+    from infoctl.numpy_call import NumpyCall
+    from infoctl.solvers.ilqr_iteration import rollout_function
 
     x, u = sym.sym("x", 2), sym.sym("u", 1)
     n_cost = 40
@@ -245,10 +246,9 @@ def test_rollout_reads_only_the_dynamics_parameters(sym, n_dyn):
     np.testing.assert_allclose(ocp.rollout(us), np.array(ref), rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(ocp.rollout(us, x0=[0.0, 1.0])[0], [0.0, 1.0])
     # The closed-loop forward pass with alpha = 0 and K = 0 is the open-loop rollout.
-    fw = _forward_function(ocp)
-    X, U, _ = fw(
-        ocp.x0, us, np.zeros((25, 2)), np.ones((25, 1)), np.zeros((25, 2)), 0.0, ocp.dynamics_p(), -9, 9,
-        ocp.p_value,
+    fw = NumpyCall(rollout_function(ocp))
+    X, U = fw(
+        ocp.x0, us, np.zeros((25, 2)), np.ones((25, 1)), np.zeros((25, 2)), 0.0, ocp.dynamics_p(), -9, 9
     )  # fmt: skip
     np.testing.assert_allclose(X.reshape(25, 2), np.array(ref)[1:], rtol=1e-13, atol=1e-14)
     # New parameters: the shared Functions see the new values.

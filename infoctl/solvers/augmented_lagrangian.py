@@ -43,11 +43,17 @@ class AugmentedLagrangian:
         s = np.maximum(cu, 0.0) ** 2 - self.lam_up**2 + np.maximum(cl, 0.0) ** 2 - self.lam_lo**2
         return float(np.sum(s) / (2.0 * self.mu))
 
+    def terms(self, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(grad, curv)`` (T, nx) each, rows for x_1..x_T: the gradient of the AL term and the
+        diagonal of its (generalised) Hessian."""
+        cu, cl = self._shifted(xs)
+        grad = np.maximum(cu, 0.0) - np.maximum(cl, 0.0)
+        curv = self.mu * ((cu > 0).astype(float) + (cl > 0).astype(float))
+        return grad, curv
+
     def augment(self, d: Derivatives, xs: np.ndarray) -> Derivatives:
         """``d`` with the AL gradient and (generalised) Hessian added to lx, lxx (t >= 1), hx, hxx."""
-        cu, cl = self._shifted(xs)
-        grad = np.maximum(cu, 0.0) - np.maximum(cl, 0.0)  # (T, nx), rows for x_1..x_T
-        curv = self.mu * ((cu > 0).astype(float) + (cl > 0).astype(float))
+        grad, curv = self.terms(xs)
         T, nx = grad.shape
         lx = d.lx.copy()
         lxx = d.lxx.copy()

@@ -14,9 +14,10 @@ Notation (as in :mod:`infoctl.ocp`; shapes given everywhere):
 
 iLQR uses first-order dynamics (``fx``, ``fu``; no second derivatives of ``f``) and the exact cost
 gradients and Hessians of :meth:`OCP.derivatives`, evaluated once per iteration by CasADi ``map``;
-the backward pass is :func:`infoctl.solvers.lqr.backward_pass`, the state bounds go through
+the backward pass is :func:`infoctl.solvers.lqr.backward_function`, the state bounds go through
 :class:`infoctl.solvers.augmented_lagrangian.AugmentedLagrangian`, and the closed-loop rollout is
-one CasADi ``mapaccum`` (:func:`_forward_function`).
+one CasADi ``mapaccum`` (:func:`infoctl.solvers.ilqr_iteration.rollout_function`). An iteration
+is two calls of compiled Functions in the common case (:mod:`infoctl.solvers.ilqr_iteration`).
 """
 
 from __future__ import annotations
@@ -25,16 +26,15 @@ import dataclasses
 import math
 import time
 
-import casadi as ca
 import numpy as np
 
-from infoctl.numpy_call import NumpyCall
-from infoctl.ocp import MAPACCUM_MAX_P, OCP, Derivatives, Solution
+from infoctl.ocp import OCP, Derivatives, Solution
 from infoctl.solvers.augmented_lagrangian import AugmentedLagrangian, state_violation
+from infoctl.solvers.ilqr_iteration import IterationCalls
 from infoctl.solvers.lqr import backward_pass, check_regularization
 from infoctl.solvers.options import options_from
 
-__all__ = ["solve_ilqr", "ILQROptions", "ALIASES"]
+__all__ = ["solve_ilqr", "ILQROptions", "ALIASES", "CALLS", "FusedCalls", "ReferenceCalls"]
 
 # ---------------------------------------------------------------------------------------- options
 #: Tassa's MATLAB option names, accepted as aliases.
@@ -103,61 +103,90 @@ class ILQROptions:
         return options_from(cls, given, "solve_ilqr", ALIASES)
 
 
-def _forward_function(ocp: OCP) -> ca.Function:
-    """One CasADi Function for the whole closed-loop forward pass, built once per problem.
-
-    ``fw(x0 (nx,), U (nu, T), X (nx, T), k (nu, T), Kv (nu*nx, T), alpha, p_f, u_min, u_max)
-    -> (X_new[1..T] (nx, T), U_new (nu, T))`` with ``Kv[:, t]`` the column-major ``K[t]`` and
-    ``p_f = ocp.dynamics_p()``, the entries of p the dynamics read (for the info-energy OCP one
-    or a few dynamics parameters out of ~1e5 belief factors, which are then never copied).
-
-    The step is the OCP's :meth:`~infoctl.ocp.OCP.dynamics_step` under the policy, expanded to
-    SX and mapped over t by ``mapaccum`` (building costs the same for any T); with many dynamics
-    parameters it is unrolled instead, so that they are shared rather than repeated per step.
-    """
-
-    def make() -> ca.Function:
-        nx, nu, T = ocp.nx, ocp.nu, ocp.horizon
-        nf = len(ocp.dynamics_p_entries())
-        x, ur, xr = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("xref", nx)
-        k, Kv, alpha = ca.MX.sym("k", nu), ca.MX.sym("K", nu * nx), ca.MX.sym("alpha")
-        lo, hi, pf = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu), ca.MX.sym("p_f", nf)
-        un = ca.fmin(ca.fmax(ur + alpha * k + ca.reshape(Kv, nu, nx) @ (x - xr), lo), hi)
-        step = ca.Function(
-            "ilqr_step", [x, ur, xr, k, Kv, alpha, pf, lo, hi], [ocp.dynamics_step()(x, un, pf), un]
-        )
-        try:
-            step = step.expand()
-        except RuntimeError:
-            pass
-        X0, U, X = ca.MX.sym("x0", nx), ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
-        k_, K_ = ca.MX.sym("k", nu, T), ca.MX.sym("K", nu * nx, T)
-        A, Pf = ca.MX.sym("alpha"), ca.MX.sym("p_f", nf)
-        Lo, Hi = ca.MX.sym("u_min", nu), ca.MX.sym("u_max", nu)
-        if nf <= MAPACCUM_MAX_P:
-            acc = step.mapaccum("ilqr_rollout", T)
-            ones = ca.DM.ones(1, T)
-            xs, us = acc(
-                X0, U, X, k_, K_, A * ones, ca.repmat(Pf, 1, T), ca.repmat(Lo, 1, T), ca.repmat(Hi, 1, T)
-            )
-        else:
-            # One C-level loop over t per rollout instead of T Python calls into CasADi.
-            xc, xl, ul = X0, [], []
-            for t in range(T):
-                xc, u_t = step(xc, U[:, t], X[:, t], k_[:, t], K_[:, t], A, Pf, Lo, Hi)
-                xl.append(xc)
-                ul.append(u_t)
-            xs, us = ca.horzcat(*xl), ca.horzcat(*ul)
-        P = ca.MX.sym("p", ocp.np)
-        J = ocp.cost_function()(ca.horzcat(X0, xs), us, P)
-        return ca.Function("ilqr_forward", [X0, U, X, k_, K_, A, Pf, Lo, Hi, P], [xs, us, J])
-
-    return ocp.cached("ilqr_forward", lambda: NumpyCall(ocp.cached_function("ilqr_forward_fn", make)))
-
-
 def _finite_derivatives(d: Derivatives) -> bool:
     arrays = (d.fx, d.fu, d.lx, d.lu, d.lxx, d.luu, d.lux, d.hx, d.hxx)
     return all(np.all(np.isfinite(a)) for a in arrays) and math.isfinite(d.h)
+
+
+class ReferenceCalls:
+    """:class:`~infoctl.solvers.ilqr_iteration.IterationCalls`'s interface computed the plain way,
+    the reference its iterates are tested against: the rollout stepped in Python with ``ocp.f``,
+    the cost by :meth:`OCP.cost`, the derivatives by :meth:`OCP.derivatives`, the AL terms by
+    :meth:`AugmentedLagrangian.augment` and the backward pass by the Python recursion
+    (``backward_pass(compiled=False)``). Slow; for tests."""
+
+    def __init__(self, ocp: OCP) -> None:
+        self.ocp = ocp
+
+    def forward(self, xs, us, alpha, k, Kv):
+        o = self.ocp
+        xn, un = np.empty_like(xs), np.empty_like(us)
+        xn[0] = o.x0
+        try:
+            with np.errstate(all="ignore"):
+                for t in range(o.horizon):
+                    u = us[t] + alpha * k[t] + Kv[t].T @ (xn[t] - xs[t])
+                    un[t] = np.clip(u, o.u_min, o.u_max)
+                    xn[t + 1] = np.asarray(o.f(xn[t], un[t], o.p_dm)).reshape(-1)
+                J = o.cost(xn, un)
+        except RuntimeError:
+            return None
+        if not (np.all(np.isfinite(xn)) and np.all(np.isfinite(un)) and math.isfinite(J)):
+            return None
+        return xn, un, J
+
+    def trial(self, xs, us, alpha, k, Kv):
+        out = self.forward(xs, us, alpha, k, Kv)
+        return None if out is None else (*out, None)
+
+    def data(self, xs, us):
+        try:
+            with np.errstate(all="ignore"):
+                d = self.ocp.derivatives(xs, us)
+        except RuntimeError:
+            return None
+        return d if _finite_derivatives(d) else None
+
+    def backward(self, d, xs, us, reg, k_warm, al, regularization):
+        if al is not None:
+            d = al.augment(d, xs)
+        o = self.ocp
+        with np.errstate(all="ignore"):
+            res = backward_pass(
+                d, us, o.u_min, o.u_max, reg, k_warm, compiled=False, regularization=regularization
+            )
+        if res is None:
+            return None
+        k, K, dV = res
+        gnorm = float(np.mean(np.max(np.abs(k) / (np.abs(us) + 1.0), axis=1)))
+        return k, K.transpose(0, 2, 1), dV, gnorm
+
+
+class FusedCalls:
+    """The iLQR's calls by :class:`~infoctl.solvers.ilqr_iteration.IterationCalls`, with the AL
+    terms and the state regularisation as the additive terms of its backward pass."""
+
+    def __init__(self, ocp: OCP) -> None:
+        self.calls = IterationCalls(ocp)
+        self.forward, self.trial, self.data = self.calls.forward, self.calls.trial, self.calls.data
+        self.T, self.nx = ocp.horizon, ocp.nx
+
+    def backward(self, d, xs, us, reg, k_warm, al, regularization):
+        gx = Hd = None
+        if al is not None:
+            grad, curv = al.terms(xs)
+            gx, Hd = np.zeros((self.T + 1, self.nx)), np.zeros((self.T + 1, self.nx))
+            gx[1:], Hd[1:] = grad, curv
+        if regularization == "state" and reg > 0:
+            # the proximal term lam/2 |x_t - x_t^old|^2 on x_1..x_T (x_0 is given)
+            Hd = np.zeros((self.T + 1, self.nx)) if Hd is None else Hd
+            Hd[1:] += reg
+            reg = 0.0
+        return self.calls.backward(d, us, reg, k_warm, gx, Hd)
+
+
+#: The evaluations :func:`solve_ilqr` runs on (the tests swap in :class:`ReferenceCalls`).
+CALLS = FusedCalls
 
 
 class _ILQR:
@@ -166,17 +195,17 @@ class _ILQR:
     def __init__(self, ocp: OCP, opt: dict, us: np.ndarray) -> None:
         self.ocp, self.opt = ocp, opt
         self.T, self.nx, self.nu = ocp.horizon, ocp.nx, ocp.nu
-        self.timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
+        self.timings = {"derivatives": 0.0, "trial": 0.0, "backward": 0.0, "forward": 0.0}
         self.counts = {
             "derivatives": 0,
+            "trial": 0,
             "backward": 0,
             "backward_failures": 0,
             "forward": 0,
             "nonfinite": 0,
             "rejected": 0,
         }
-        self.fw = _forward_function(ocp)
-        self.p_f = ocp.dynamics_p()
+        self.calls = CALLS(ocp)
         self.lam = float(opt["lambda_init"])
         self.dlam = float(opt["dlambda_init"])
         self.regularization = str(opt["regularization"])
@@ -187,38 +216,32 @@ class _ILQR:
         self.xs = np.empty((self.T + 1, self.nx))
         self.J = math.nan  # true cost of the iterate
         self.J_al = 0.0  # augmented-Lagrangian term of the iterate
-        self.d: Derivatives | None = None  # raw derivatives at the iterate (None: not evaluated)
+        self.d = None  # raw derivatives at the iterate (None: not evaluated)
         self.prev: tuple | None = None  # last iterate, for when derivatives at a new one are not finite
         self.k = np.zeros((self.T, self.nu))
-        self.K = np.zeros((self.T, self.nu, self.nx))
+        self.Kv = np.zeros((self.T, self.nx, self.nu))  # K[t].T, the Functions' layout
         self.K_current = False  # K was computed at the current iterate
         self.history: list[float] = []
         self.message = ""
 
+    @property
+    def K(self) -> np.ndarray:
+        """(T, nu, nx) gains."""
+        return np.ascontiguousarray(self.Kv.transpose(0, 2, 1))
+
     # -------------------------------------------------------------- numerics, never raising
-    def rollout(
-        self, alpha: float, k: np.ndarray, K: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """(xs, us, J) of the closed-loop rollout of step alpha (one Function call: the rollout
-        and its true cost J); None when it is not finite."""
+    def rollout(self, alpha: float, k: np.ndarray, Kv: np.ndarray, with_data: bool = False):
+        """(xs, us, J) of the closed-loop rollout of step alpha, and with ``with_data`` the
+        derivatives at it (one call: :meth:`IterationCalls.trial`); None when not finite."""
         t0 = time.perf_counter()
-        try:
-            # numpy (T, n) C-order is CasADi's (n, T); K[t] column-major is K[t].T row-major
-            X, U, J = self.fw(
-                self.ocp.x0, self.us, self.xs[:-1], k, K.transpose(0, 2, 1), alpha, self.p_f,
-                self.ocp.u_min, self.ocp.u_max, self.ocp.p_value,
-            )  # fmt: skip
-            xs = np.vstack([self.ocp.x0, X.reshape(self.T, self.nx)])
-            # fmin/fmax return the non-NaN argument, so a NaN input could hide behind a bound.
-            us = np.clip(U.reshape(self.T, self.nu), self.ocp.u_min, self.ocp.u_max)
-            J = float(J[0])
-        except RuntimeError:
-            return None
-        finally:
-            self.timings["forward"] += time.perf_counter() - t0
-        if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(us)) and math.isfinite(J)):
-            return None
-        return xs, us, J
+        phase = "trial" if with_data else "forward"
+        self.counts[phase] += 1
+        if with_data:
+            out = self.calls.trial(self.xs, self.us, alpha, k, Kv)
+        else:
+            out = self.calls.forward(self.xs, self.us, alpha, k, Kv)
+        self.timings[phase] += time.perf_counter() - t0
+        return out
 
     def true_cost(self, xs: np.ndarray, us: np.ndarray) -> float:
         t0 = time.perf_counter()
@@ -229,26 +252,18 @@ class _ILQR:
         self.timings["forward"] += time.perf_counter() - t0
         return c if math.isfinite(c) else math.nan
 
-    def derivatives(self, xs: np.ndarray, us: np.ndarray) -> Derivatives | None:
+    def derivatives(self, xs: np.ndarray, us: np.ndarray):
         t0 = time.perf_counter()
         self.counts["derivatives"] += 1
-        try:
-            d = self.ocp.derivatives(xs, us)
-        except RuntimeError:
-            d = None
+        d = self.calls.data(xs, us)
         self.timings["derivatives"] += time.perf_counter() - t0
-        return d if d is not None and _finite_derivatives(d) else None
+        return d
 
-    def augmented(self, d: Derivatives) -> Derivatives:
-        return d if self.al is None else self.al.augment(d, self.xs)
-
-    def backward(self, d: Derivatives, reg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def backward(self, d, reg: float, al: AugmentedLagrangian | None = None):
+        """(k, Kv, dV) of the backward pass at the iterate with the AL terms of ``al``."""
         t0 = time.perf_counter()
         self.counts["backward"] += 1
-        res = backward_pass(
-            d, self.us, self.ocp.u_min, self.ocp.u_max, reg, self.k,
-            regularization=self.regularization,
-        )  # fmt: skip
+        res = self.calls.backward(d, self.xs, self.us, reg, self.k, al, self.regularization)
         self.timings["backward"] += time.perf_counter() - t0
         if res is None:
             self.counts["backward_failures"] += 1
@@ -271,9 +286,8 @@ class _ILQR:
     # -------------------------------------------------------------- the algorithm
     def start(self) -> bool:
         """Roll out and cost the initial guess; False (with a message) when it is not finite."""
-        zeros_K = np.zeros((self.T, self.nu, self.nx))
         self.xs[:] = 0.0
-        out = self.rollout(0.0, np.zeros((self.T, self.nu)), zeros_K)
+        out = self.rollout(0.0, np.zeros((self.T, self.nu)), np.zeros((self.T, self.nx, self.nu)), True)
         if out is None:
             # Still return the states of the initial guess (with their NaN) as the best iterate.
             try:
@@ -284,7 +298,7 @@ class _ILQR:
             what = "cost of u_init's rollout" if np.all(np.isfinite(self.xs)) else "rollout of u_init"
             self.message = f"the {what} is not finite (NaN or Inf)"
             return False
-        self.xs, self.us, self.J = out
+        self.xs, self.us, self.J, self.d = out
         self.history.append(self.J)
         return True
 
@@ -295,6 +309,7 @@ class _ILQR:
         opt = self.opt
         tol_grad = float(opt["tol_grad"] if tol_grad is None else tol_grad)
         tol_fun = float(opt["tol_fun"] if tol_fun is None else tol_fun)
+        alphas = opt["alphas"]
         while self.iterations < opt["max_iter"]:
             self.iterations += 1
             if self.d is None:
@@ -314,9 +329,8 @@ class _ILQR:
                         return "diverged"
                     continue
                 self.d = d
-            da = self.augmented(self.d)
             while True:
-                res = self.backward(da, self.lam)
+                res = self.backward(self.d, self.lam, self.al)
                 if res is not None:
                     break
                 if not self.increase():
@@ -328,18 +342,16 @@ class _ILQR:
                         continue
                     self.message = "lambda > lambda_max in the backward pass (Quu not positive definite)"
                     return "diverged"
-            k, K, dV = res
-            self.k, self.K, self.K_current = k, K, True
-            gnorm = self.gnorm(k)
+            k, Kv, dV, gnorm = res
+            self.k, self.Kv, self.K_current = k, Kv, True
             if gnorm < tol_grad and self.lam >= opt["lambda_grad"]:
                 # A large lambda also makes k small, so Tassa's test needs lambda < lambda_grad; at a
                 # stationary point that would leave only failing line searches until "diverged",
                 # so the step is checked once more without regularisation.
-                res0 = self.backward(da, 0.0)
-                if res0 is not None and self.gnorm(res0[0]) < tol_grad:
-                    k, K, dV = res0
-                    self.k, self.K = k, K
-                    gnorm = self.gnorm(k)
+                res0 = self.backward(self.d, 0.0, self.al)
+                if res0 is not None and res0[3] < tol_grad:
+                    k, Kv, dV, gnorm = res0
+                    self.k, self.Kv = k, Kv
                     self.lam = 0.0
             if gnorm < tol_grad and self.lam < opt["lambda_grad"]:
                 self.decrease()
@@ -347,13 +359,14 @@ class _ILQR:
                 return "converged"
             J_old = self.J + self.J_al
             accepted = None
-            for alpha in opt["alphas"]:
-                self.counts["forward"] += 1
-                out = self.rollout(alpha, k, K)
-                J_new = math.nan if out is None else out[2]
-                if not math.isfinite(J_new):
+            for i, alpha in enumerate(alphas):
+                # the first step with the derivatives at its end (usually accepted: they are the
+                # next iteration's), the backtracking steps with their cost only
+                out = self.rollout(alpha, k, Kv, with_data=i == 0)
+                if out is None:
                     self.counts["nonfinite"] += 1
                     continue
+                J_new = out[2]
                 J_al_new = self.al.cost(out[0]) if self.al is not None else 0.0
                 dcost = J_old - (J_new + J_al_new)
                 expected = -alpha * (dV[0] + alpha * dV[1])
@@ -366,23 +379,20 @@ class _ILQR:
                     self.message = "lambda > lambda_max: no step of the line search reduced the cost"
                     return "diverged"
                 continue
-            (xs, us, _), J_new, J_al_new, dcost = accepted
+            out, J_new, J_al_new, dcost = accepted
             # The regularisation before the decrease goes with the previous iterate, so that undoing
             # a step also undoes the decrease (otherwise lambda cycles instead of growing).
             self.prev = (self.xs, self.us, self.d, self.J, self.lam, self.dlam)
             self.decrease()
-            self.xs, self.us, self.J, self.J_al = xs, us, J_new, J_al_new
-            self.d, self.K_current = None, False
+            self.xs, self.us, self.J, self.J_al = out[0], out[1], J_new, J_al_new
+            self.d = out[3] if len(out) > 3 else None
+            self.K_current = False
             self.history.append(J_new)
             if dcost < tol_fun:
                 self.message = f"cost change {dcost:.3g} < tol_fun"
                 return "converged"
         self.message = f"max_iter = {opt['max_iter']} iterations reached"
         return "max_iterations"
-
-    def gnorm(self, k: np.ndarray) -> float:
-        """Tassa's relative step size: mean over t of max_i abs(k[t, i]) / (abs(u[t, i]) + 1)."""
-        return float(np.mean(np.max(np.abs(k) / (np.abs(self.us) + 1.0), axis=1)))
 
     def final_gains(self) -> None:
         """Gains at the returned iterate when the last backward pass was at the previous one."""
@@ -396,13 +406,13 @@ class _ILQR:
         # "plain": the LQR policy of the OCP's own cost about the plan, without the AL penalty's
         # curvature (which only enforces the state box during the solve and would otherwise make
         # the gains stiff next to a bound); the same definition as IPOPT's gains.
-        da = d if plain else self.augmented(d)
+        al = None if plain else self.al
         # Unregularised first: that is the local LQR policy of the plan (what IPOPT's gains use).
         base = max(self.lam, self.opt["lambda_min"])
         for reg in (0.0, *(base * 10.0**j for j in range(12))):
-            res = self.backward(da, reg)
+            res = self.backward(d, reg, al)
             if res is not None:
-                self.K, self.K_current = res[1], True
+                self.Kv, self.K_current = res[1], True
                 return
 
 

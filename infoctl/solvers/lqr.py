@@ -30,6 +30,8 @@ from infoctl.ocp import Derivatives
 __all__ = [
     "backward_pass",
     "backward_function",
+    "backward_call",
+    "stage_sizes",
     "backward_step",
     "boxqp",
     "BoxQPResult",
@@ -430,23 +432,89 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     return step
 
 
+def stage_sizes(nx: int, nu: int) -> list[int]:
+    """Sizes of fx, fu, lx, lu, lxx, luu, lux (column-major each) in a column of the stage data
+    ``D`` of :func:`backward_function`."""
+    return [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx]
+
+
+def _pass_function(nx: int, nu: int, T: int, bounded: bool) -> ca.Function:
+    sizes = stage_sizes(nx, nu)
+    nd = sum(sizes)
+    o_lx = sizes[0] + sizes[1]
+    o_lxx = o_lx + sizes[2] + sizes[3]
+
+    def select(n, rows):  # (n, nx) 0/1: column i to row rows[i]
+        return ca.DM(ca.Sparsity.triplet(n, nx, rows, list(range(nx))), 1.0)
+
+    Eg = select(nd, [o_lx + i for i in range(nx)])
+    Eh = select(nd, [o_lxx + i * (nx + 1) for i in range(nx)])
+    Ehh = select(nx * nx, [i * (nx + 1) for i in range(nx)])
+    MX = ca.MX
+    D, hx, hxx = MX.sym("D", nd, T), MX.sym("hx", nx), MX.sym("hxx", nx * nx)
+    U, Kw = MX.sym("U", nu, T), MX.sym("k_warm", nu, T)
+    gx, Hd, s = MX.sym("gx", nx, T + 1), MX.sym("Hd", nx, T + 1), MX.sym("s", 2 + 2 * nu)
+    Da = D + ca.mtimes(Eg, gx[:, :T]) + ca.mtimes(Eh, Hd[:, :T])
+    rev = list(range(T - 1, -1, -1))
+    Dr = ca.vertcat(Da, U, Kw)[:, rev]  # the recursion runs over reversed time
+    V0 = ca.vertcat(hx + gx[:, T], hxx + ca.mtimes(Ehh, Hd[:, T]), MX.zeros(3 + nu))
+    Vs, ks, Ks = backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T)(V0, Dr, ca.repmat(s, 1, T))
+    k, Kv = ks[:, rev], Ks[:, rev]
+    last = Vs[:, T - 1]
+    o = nx + nx * nx
+    # Tassa's relative step size, mean over t of max_i |k_i| / (|u_i| + 1)
+    rel = ca.fabs(k) / (ca.fabs(U) + 1)
+    mx = rel[0, :]
+    for i in range(1, nu):
+        mx = ca.fmax(mx, rel[i, :])
+    check = ca.sum2(ca.sum1(k)) + ca.sum2(ca.sum1(Kv)) + last[o] + last[o + 1]
+    return ca.Function(
+        "ilqr_backward_pass",
+        [D, hx, hxx, U, Kw, gx, Hd, s],
+        [k, Kv, last[o : o + 2], last[o + 2], ca.sum2(mx) / T, check],
+    )
+
+
 def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
-    """The pass over T stages: CasADi's ``mapaccum`` of :func:`backward_step`, compiled to C
-    once per (nx, nu, T, bounded) and cached across processes
-    (:func:`infoctl.function_cache.compiled`, keyed by this module's source)."""
+    """The backward pass over T stages as one Function, compiled to C once per
+    (nx, nu, T, bounded) and cached across processes (:func:`infoctl.function_cache.compiled`,
+    keyed by this module's source):
+
+    ``bw(D (nd, T), hx (nx), hxx (nx^2), U (nu, T), k_warm (nu, T), gx (nx, T+1), Hd (nx, T+1),
+    s (2 + 2 nu)) -> (k (nu, T), Kv (nu nx, T), dV (2), fails, gnorm, check)``.
+
+    ``D[:, t]``: stage t's fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`, column-major);
+    ``hx``, ``hxx`` (column-major) the terminal cost's; ``gx[:, t]`` is added to the gradient of
+    x_t (lx of stage t for t < T, hx for t = T) and ``Hd[:, t]`` to the diagonal of its Hessian
+    (the augmented-Lagrangian terms of the state bounds and the proximal state regularisation);
+    ``s = [reg, use k_warm, u_min, u_max]``. The recursion is :func:`backward_step` by CasADi's
+    ``mapaccum`` over reversed time. Outputs: ``Kv[:, t]`` the column-major ``K[t]``, ``fails``
+    the number of failed stages, ``gnorm`` Tassa's ``mean_t max_i |k_i| / (|u_i| + 1)``, and
+    ``check`` a sum of every output (finite exactly when they all are, up to overflow).
+    """
     key = (nx, nu, T, bool(bounded))
     fn = _BACKWARD_FNS.get(key)
     if fn is not None:
         return fn
     fn = compiled(
-        lambda: backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T),
-        content_hash("ilqr_backward", _SOURCE, nx, nu, T, bool(bounded)),
+        lambda: _pass_function(nx, nu, T, bool(bounded)),
+        content_hash("ilqr_backward_pass", _SOURCE, nx, nu, T, bool(bounded)),
     )
     _BACKWARD_FNS[key] = fn
     return fn
 
 
 _BACKWARD_CALLS: dict[tuple, NumpyCall] = {}
+
+
+def backward_call(nx: int, nu: int, T: int, bounded: bool = True) -> NumpyCall:
+    """:func:`backward_function` called on numpy arrays (:class:`~infoctl.numpy_call.NumpyCall`;
+    numpy (T, nd) is CasADi's (nd, T))."""
+    key = (nx, nu, T, bool(bounded))
+    call = _BACKWARD_CALLS.get(key)
+    if call is None:
+        call = _BACKWARD_CALLS[key] = NumpyCall(backward_function(*key))
+    return call
 
 
 def _backward_fast(
@@ -462,34 +530,21 @@ def _backward_fast(
     T, nu = us.shape
     nx = d.hx.shape[0]
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
-    key = (nx, nu, T, bounded)
-    call = _BACKWARD_CALLS.get(key)
-    if call is None:
-        call = _BACKWARD_CALLS[key] = NumpyCall(backward_function(nx, nu, T, bounded))
+    call = backward_call(nx, nu, T, bounded)
 
-    def rows(a):  # (T, r, c) -> (T, r c): column-major blocks, last stage first
-        return a[::-1].transpose(0, 2, 1).reshape(T, -1)
+    def rows(a):  # (T, r, c) -> (T, r c): column-major blocks
+        return a.transpose(0, 2, 1).reshape(T, -1)
 
-    # numpy (T, nd) C-order is the CasADi (nd, T) input, column t = stage T-1-t
-    D = np.concatenate(
-        [
-            rows(d.fx), rows(d.fu), d.lx[::-1], d.lu[::-1], rows(d.lxx), rows(d.luu), rows(d.lux),
-            us[::-1], np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1],
-        ],
-        axis=1,
-    )  # fmt: skip
-    C = np.broadcast_to(np.concatenate([[reg, k_warm is not None], u_min, u_max]), (T, 2 + 2 * nu))
-    V0 = np.concatenate([d.hx, np.asarray(d.hxx, dtype=float).ravel("F"), np.zeros(3 + nu)])
-    Vs, ks, Ks = call(V0, D, C)
-    Vlast = Vs.reshape(T, -1)[-1]
-    if Vlast[nx + nx * nx + 2] != 0.0:
+    # numpy (T, nd) C-order is the CasADi (nd, T) input
+    D = np.concatenate([rows(d.fx), rows(d.fu), d.lx, d.lu, rows(d.lxx), rows(d.luu), rows(d.lux)], axis=1)
+    kw = np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)
+    s = np.concatenate([[reg, k_warm is not None], u_min, u_max])
+    zero = np.zeros((T + 1, nx))
+    hxx = np.asarray(d.hxx, dtype=float).ravel("F")
+    k, Kv, dV, fails, _, check = call(D, d.hx, hxx, us, kw, zero, zero, s)
+    if fails[0] != 0.0 or not np.isfinite(check[0]):
         return None
-    k = ks.reshape(T, nu)[::-1].copy()
-    K = Ks.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
-    dV = Vlast[nx + nx * nx : nx + nx * nx + 2].copy()
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
-        return None
-    return k, K, dV
+    return k.reshape(T, nu), Kv.reshape(T, nx, nu).transpose(0, 2, 1).copy(), dV.reshape(2)
 
 
 def check_regularization(value) -> None:
