@@ -14,7 +14,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["NumpyCall"]
+__all__ = ["NumpyCall", "SMALL_INPUT"]
+
+#: Inputs of at most this many numbers are copied into a buffer of their own, larger ones bound.
+SMALL_INPUT = 4096
 
 
 class NumpyCall:
@@ -44,27 +47,39 @@ class NumpyCall:
                 self._scatter.append(np.asarray(cols, dtype=np.intp) * r + np.asarray(rows, dtype=np.intp))
             self._buf.set_res(i, memoryview(self._res[i]))
         self._args: list[np.ndarray] = [np.zeros(0)] * self.n_in
+        # Small inputs are copied into buffers bound once (a copy of a few hundred numbers costs
+        # less than rebinding through SWIG); large ones (the belief factors) are bound, not copied.
+        self._own = [n <= SMALL_INPUT for n in self._sizes_in]
+        for i, own in enumerate(self._own):
+            if own:
+                self._args[i] = np.zeros(self._sizes_in[i])
+                self._buf.set_arg(i, memoryview(self._args[i]))
+        self._copy_out = [sc is None for sc in self._scatter]
+        self._size_out = [int(np.prod(shape)) for shape in self._shape_out]
 
     def __call__(self, *args) -> tuple[np.ndarray, ...]:
         if len(args) != self.n_in:
             raise TypeError(f"{self.fn.name()}: expected {self.n_in} arguments, got {len(args)}")
         for i, a in enumerate(args):
-            arr = np.ascontiguousarray(a, dtype=float).reshape(-1)
+            arr = np.asarray(a, dtype=float).reshape(-1)
             if arr.size != self._sizes_in[i]:
                 raise ValueError(
                     f"{self.fn.name()}: input {self.fn.name_in(i)}: expected {self._sizes_in[i]} numbers, "
                     f"got {arr.size}"
                 )
-            self._args[i] = arr  # kept alive while the buffer points at it
-            self._buf.set_arg(i, memoryview(arr))
+            if self._own[i]:
+                self._args[i][:] = arr
+            else:
+                arr = np.ascontiguousarray(arr)
+                self._args[i] = arr  # kept alive while the buffer points at it
+                self._buf.set_arg(i, memoryview(arr))
         self._eval()
         out = []
         for i in range(self.n_out):
-            sc, shape = self._scatter[i], self._shape_out[i]
-            if sc is None:
-                out.append(self._res[i].reshape(shape).copy())
+            if self._copy_out[i]:
+                out.append(self._res[i].reshape(self._shape_out[i]).copy())
             else:
-                full = np.zeros(int(np.prod(shape)))
-                full[sc] = self._res[i]
-                out.append(full.reshape(shape))
+                full = np.zeros(self._size_out[i])
+                full[self._scatter[i]] = self._res[i]
+                out.append(full.reshape(self._shape_out[i]))
         return tuple(out)

@@ -210,17 +210,19 @@ def _chol_solve_expr(L, B, n: int):
 
 
 def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_dec, armijo) -> ca.Function:
-    """One projected-Newton iteration of :func:`boxqp` as an SX Function.
+    """One projected-Newton iteration of :func:`boxqp` as a CasADi Function.
 
     ``it(S, H, g, lower, upper) -> S`` on the state ``S = [x (n); value; old_value; status; done;
     free (n); later]`` (``later``: not the first iteration), with every stopping test of
-    :func:`boxqp` in its order. ``H`` is read from its lower triangle.
+    :func:`boxqp` in its order. ``H`` is read from its lower triangle. The Armijo backtracking
+    is ``line_search`` nested branches (``if_else`` Functions, a C branch each): a trial step
+    is evaluated only when every longer one failed (usually the full step passes).
     """
     SX = ca.SX
     S, Hr = SX.sym("S", 2 * n + 5), SX.sym("H", n, n)
     g, lower, upper = SX.sym("g", n), SX.sym("lower", n), SX.sym("upper", n)
     H = ca.blockcat([[Hr[max(i, j), min(i, j)] for j in range(n)] for i in range(n)])
-    x, value, old_value, free, later = S[:n], S[n], S[n + 1], S[n + 4 : 2 * n + 4], S[2 * n + 4]
+    x, value, old_value, later = S[:n], S[n], S[n + 1], S[2 * n + 4]
 
     def val(z):
         return ca.dot(z, g) + 0.5 * ca.dot(z, ca.mtimes(H, z))
@@ -240,15 +242,6 @@ def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_d
     grad_clamped = g + ca.mtimes(H, x * clamped)
     search = (-_chol_solve_expr(Lf, grad_clamped * free_new, n) - x) * free_new
     sdotg = ca.dot(search, grad)
-    # Armijo backtracking: the first step 0.6^j (j < line_search) that passes
-    step_ok, x_acc, v_acc = SX(0.0), x, value
-    for j in reversed(range(line_search)):
-        st = step_dec**j
-        xc = clamp(x + st * search)
-        vc = val(xc)
-        ok = (vc - value) / (st * sdotg) >= armijo
-        x_acc, v_acc = ca.if_else(ok, xc, x_acc), ca.if_else(ok, vc, v_acc)
-        step_ok = ca.logic_or(step_ok, ok)
     code, stopped = SX(0.0), SX(0.0)
     for cond, c in (
         (small_gain, 4),
@@ -256,20 +249,68 @@ def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_d
         (bad > 0, -1),
         (ca.norm_2(grad * free_new) < min_grad, 5),
         (ca.logic_not(sdotg < 0), 0),
-        (ca.logic_not(step_ok), 2),
     ):
         code = ca.if_else(ca.logic_and(ca.logic_not(stopped), cond), c, code)
         stopped = ca.logic_or(stopped, cond)
-    out = ca.vertcat(
-        ca.if_else(stopped, x, x_acc),
-        ca.if_else(stopped, value, v_acc),
-        value,
-        ca.if_else(stopped, code, S[n + 2]),
-        stopped,
-        ca.if_else(small_gain, free, free_new),  # the relative-gain stop keeps the last free set
-        1,
+    nP = 3 * n + 5
+    pre = ca.Function(
+        "boxqp_pre",
+        [S, Hr, g, lower, upper],
+        [ca.vertcat(x, value, search, sdotg, stopped, code, free_new, small_gain)],
     )
-    return ca.Function("boxqp_iteration", [S, Hr, g, lower, upper], [out])
+    # Armijo backtracking, state L = [x_acc (n); v_acc; found]: the first step 0.6^j that passes
+    L, P, st = SX.sym("L", n + 2), SX.sym("P", nP), SX.sym("step")
+    xP, vP, sP, dP = P[:n], P[n], P[n + 1 : 2 * n + 1], P[2 * n + 1]
+    xc = clamp(xP + st * sP)
+    vc = val(xc)
+    ok = (vc - vP) / (st * dP) >= armijo
+    trial = ca.Function(
+        "boxqp_armijo",
+        [L, P, Hr, g, lower, upper, st],
+        [ca.vertcat(ca.if_else(ok, xc, L[:n]), ca.if_else(ok, vc, L[n]), ok)],
+    )
+    MX = ca.MX
+    Lm, Pm, Hm, gm, lm, um = (
+        MX.sym("L", n + 2), MX.sym("P", nP), MX.sym("H", n, n), MX.sym("g", n),
+        MX.sym("lower", n), MX.sym("upper", n),
+    )  # fmt: skip
+    keep = ca.Function("boxqp_armijo_done", [Lm, Pm, Hm, gm, lm, um], [Lm])
+    # nested: step j is tried, then step j+1 only if j failed
+    rest = keep
+    for j in reversed(range(line_search)):
+        L1 = trial(Lm, Pm, Hm, gm, lm, um, step_dec**j)
+        branch = ca.Function.if_else(f"boxqp_armijo_branch_{j}", keep, rest)
+        rest = ca.Function(
+            f"boxqp_armijo_{j}", [Lm, Pm, Hm, gm, lm, um], branch.call([L1[n + 1], L1, Pm, Hm, gm, lm, um])
+        )
+    search_fn = ca.Function.if_else("boxqp_armijo_start", keep, rest)
+    # post: the new state from S, P and the line search's L
+    Sp, Pp, Lp = SX.sym("S", 2 * n + 5), SX.sym("P", nP), SX.sym("L", n + 2)
+    stop_p = ca.logic_or(Pp[2 * n + 2], ca.logic_not(Lp[n + 1]))
+    code_p = ca.if_else(Pp[2 * n + 2], Pp[2 * n + 3], 2)  # a failed line search is status 2
+    free_p, small_p = Pp[2 * n + 4 : 3 * n + 4], Pp[3 * n + 4]
+    post = ca.Function(
+        "boxqp_post",
+        [Sp, Pp, Lp],
+        [
+            ca.vertcat(
+                ca.if_else(stop_p, Pp[:n], Lp[:n]),
+                ca.if_else(stop_p, Pp[n], Lp[n]),
+                Pp[n],
+                ca.if_else(stop_p, code_p, Sp[n + 2]),
+                stop_p,
+                ca.if_else(
+                    small_p, Sp[n + 4 : 2 * n + 4], free_p
+                ),  # the relative-gain stop keeps the free set
+                1,
+            )
+        ],
+    )
+    Sm = MX.sym("S", 2 * n + 5)
+    Pv = pre(Sm, Hm, gm, lm, um)
+    Lv = ca.vertcat(Pv[:n], Pv[n], Pv[2 * n + 2])  # found = stopped before the line search: skip it
+    Lv = search_fn.call([Lv[n + 1], Lv, Pv, Hm, gm, lm, um])[0]
+    return ca.Function("boxqp_iteration", [Sm, Hm, gm, lm, um], [post(Sm, Pv, Lv)])
 
 
 def boxqp_function(
@@ -312,10 +353,16 @@ def boxqp_function(
         MX.sym("u", n),
     )
     keep = ca.Function("boxqp_done", [Sa, Ha, ga, la, ha], [Sa])
-    cond = ca.Function.if_else("boxqp_branch", keep, it)
-    step = ca.Function("boxqp_step", [Sa, Ha, ga, la, ha], cond.call([Sa[n + 3], Sa, Ha, ga, la, ha]))
-    for _ in range(max_iter):
-        S = step(S, Hs, g, lo, hi)
+    # nested: iteration i runs, then iteration i+1 only if it did not stop (one C branch per
+    # iteration done, none for the iterations skipped)
+    rest = keep
+    for i in reversed(range(max_iter)):
+        S1 = it(Sa, Ha, ga, la, ha)
+        branch = ca.Function.if_else(f"boxqp_branch_{i}", keep, rest)
+        rest = ca.Function(
+            f"boxqp_from_{i}", [Sa, Ha, ga, la, ha], branch.call([S1[n + 3], S1, Ha, ga, la, ha])
+        )
+    S = rest(S, Hs, g, lo, hi)
     return ca.Function("boxqp", [H, g, lo, hi, x0], [S[:n], S[n + 2], S[n + 4 : 2 * n + 4]])
 
 
