@@ -1,7 +1,8 @@
 """The ``solvers`` section of ``infoctl bench``: iLQR, IPOPT and fatrop against crocoddyl.
 
 Problems (:mod:`infoctl.standard_problems`): crocoddyl's unicycle free and with ``u in [-1, 1]``
-and the README's pendulum. Each solver starts from u = 0; the first solve builds (and caches)
+and the README's pendulum. Solvers: iLQR (with its defaults, and with crocoddyl's regularisation
+factor 10 as ``ilqr lf=10``), IPOPT, fatrop. Each solver starts from u = 0; the first solve builds (and caches)
 its Functions and is not timed; the time is the median of ``reps`` solves after it, measured in
 this one run. crocoddyl (``pip install -e ".[bench]"``) solves the unicycle with its C++
 ``ActionModelUnicycle`` (``SolverDDP`` free, ``SolverBoxFDDP`` boxed, at most 200 iterations)
@@ -17,10 +18,12 @@ import time
 
 import numpy as np
 
-__all__ = ["run_solvers", "format_solvers", "CROCODDYL_MAX_ITER"]
+__all__ = ["run_solvers", "format_solvers", "CROCODDYL_MAX_ITER", "BOX_LAMBDA_FACTOR"]
 
 #: crocoddyl's iteration cap (the issue's BoxFDDP comparison is at 200).
 CROCODDYL_MAX_ITER = 200
+#: The iLQR's lambda_factor of the extra "ilqr lf=10" rows (crocoddyl's regularisation factor).
+BOX_LAMBDA_FACTOR = 10.0
 
 
 def _median(run, reps: int):
@@ -137,6 +140,12 @@ def run_solvers(quick: bool = False) -> dict:
         rows = []
         for label, solve in (
             ("ilqr", lambda o=ocp, u=u0: solve_ilqr(o, u)),
+            # crocoddyl's regularisation factor: on the boxed unicycle Tassa's 1.6 (the default)
+            # ends in another local minimum (docs/method.md, issue 14)
+            (
+                f"ilqr lf={BOX_LAMBDA_FACTOR:g}",
+                lambda o=ocp, u=u0: solve_ilqr(o, u, lambda_factor=BOX_LAMBDA_FACTOR),
+            ),
             ("ipopt", lambda o=ocp, u=u0: solve_ipopt(o, u)),
             ("fatrop", lambda o=ocp, u=u0: solve_fatrop(o, u_init=u)),
         ):
@@ -180,9 +189,15 @@ def format_solvers(result: dict, plans: dict | None = None) -> list[str]:
         timings, total = pl.get("timings", {}), pl.get("plan_s", 0.0)
         if total <= 0:
             continue
-        parts = ", ".join(
-            f"{k} {100 * timings.get(k, 0.0) / total:.1f} %" for k in ("derivatives", "backward", "forward")
-        )
+        # "trial": the first line-search step's rollout and the derivatives at its end, one call
+        # (infoctl.solvers.ilqr_iteration); its rollout alone is given as "trial_rollouts_s"
+        # when measured (scripts/bench_solvers.py)
+        keys = ("derivatives", "trial", "backward", "forward")
+        parts = ", ".join(f"{k} {100 * timings.get(k, 0.0) / total:.1f} %" for k in keys)
         bf = 100 * (timings.get("backward", 0.0) + timings.get("forward", 0.0)) / total
-        lines.append(f"{label} iLQR plan ({total:.3f} s): {parts}; backward + forward {bf:.1f} %")
+        line = f"{label} iLQR plan ({total:.3f} s): {parts}; backward + forward {bf:.1f} %"
+        if "trial_rollouts_s" in pl:
+            bfr = bf + 100 * pl["trial_rollouts_s"] / total
+            line += f" ({bfr:.1f} % with the trial calls' rollouts)"
+        lines.append(line)
     return lines

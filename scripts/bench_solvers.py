@@ -9,10 +9,36 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+
+import numpy as np
 
 from infoctl.bench import _plan
+from infoctl.numpy_call import NumpyCall
+from infoctl.recognition import solver_options
 from infoctl.scenarios.base import load
 from infoctl.solver_bench import format_solvers, run_solvers
+from infoctl.solvers.ilqr import solve_ilqr
+from infoctl.solvers.ilqr_iteration import rollout_function
+
+
+def _trial_rollouts(scenario, reps: int) -> float:
+    """Seconds of a plan's trial calls spent in their rollouts: the number of trial calls times
+    the median time of the rollout Function alone at the plan (the trial call fuses the rollout
+    with the derivatives at its end, so its time is not split by the solver's timings)."""
+    ocp = scenario.plan_ocp(scenario.prior(), 0)
+    sol = solve_ilqr(ocp, scenario.u_init(), **solver_options(scenario, "ilqr"))
+    roll = NumpyCall(rollout_function(ocp))
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    args = (ocp.x0, sol.u, sol.x[:-1], np.zeros((T, nu)), np.zeros((T, nx * nu)), 1.0, ocp.dynamics_p(),
+            ocp.u_min, ocp.u_max)  # fmt: skip
+    roll(*args)
+    times = []
+    for _ in range(max(5, reps)):
+        t0 = time.perf_counter()
+        roll(*args)
+        times.append(time.perf_counter() - t0)
+    return sol.info["n_trial"] * float(np.median(times))
 
 
 def main(argv=None) -> int:
@@ -28,6 +54,7 @@ def main(argv=None) -> int:
         name = s.kind
         rows[name] = {solver: _plan(s, solver, a.reps) for solver in ("ilqr", "ipopt", "fatrop")}
         plans[name] = rows[name]["ilqr"]
+        plans[name]["trial_rollouts_s"] = _trial_rollouts(s, a.reps)
     lines = format_solvers(res, plans)
     for name, r in rows.items():
         ip, fa = r["ipopt"], r["fatrop"]

@@ -23,6 +23,7 @@ is two calls of compiled Functions in the common case (:mod:`infoctl.solvers.ilq
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 
@@ -481,11 +482,15 @@ def solve_ilqr(
 
     Algorithm (Tassa et al. 2014, with the choices where it is silent):
 
-    - Each iteration: derivatives at the iterate (one :meth:`OCP.derivatives` call), then
-      :func:`backward_pass` with ``Quu + lambda I`` (or the state term of ``regularization="state"``;
-      raise lambda and redo until it succeeds), then a
-      backtracking line search over ``alphas`` with one mapped rollout and one mapped cost per step.
-      A rollout or cost with NaN/Inf is a rejected step; no accepted step raises lambda.
+    - Each iteration: the backward pass (:func:`infoctl.solvers.lqr.backward_function`, one
+      compiled call) with ``Quu + lambda I`` (or the state term of ``regularization="state"``;
+      raise lambda and redo until it succeeds) at the derivatives of the iterate, then a
+      backtracking line search over ``alphas``: the first step is one call that rolls out and
+      evaluates the derivatives (and the cost) at its end, which are the next iteration's when
+      it is accepted; each further step is one call of the rollout and its cost
+      (:mod:`infoctl.solvers.ilqr_iteration`). The derivatives are evaluated on their own only
+      where no accepted trial step brought them. A rollout or cost with NaN/Inf is a rejected
+      step; no accepted step raises lambda.
     - A step whose new iterate has non-finite derivatives is undone (with its lambda decrease) and
       lambda raised, so the returned plan always has finite derivatives (and gains).
     - The gradient test needs lambda < lambda_grad because a large lambda shrinks k too; when it holds
@@ -511,7 +516,8 @@ def solve_ilqr(
         ``converged``, ``max_iterations``, ``diverged``, ``infeasible`` (state bounds still violated by
         more than ``state_tol`` after ``al_max_outer`` AL iterations) or ``failed`` (the initial guess
         gives a non-finite rollout, cost or derivatives; the initial guess is returned), a ``message``,
-        ``timings`` (seconds in ``derivatives``, ``backward``, ``forward``), and ``info`` with
+        ``timings`` (seconds in ``derivatives``, ``trial`` (first line-search steps: rollout
+        and derivatives in one call), ``backward``, ``forward`` (the other steps)), and ``info`` with
         ``lambda``, ``outer_iterations``, ``mu_al``, ``al_history`` (violation after each outer
         iteration), ``al_multipliers`` (``{"lower", "upper"}``, (T, nx) each, the multipliers of
         x_min <= x_t and x_t <= x_max for t = 1..T, 0 where a bound is infinite),
@@ -524,7 +530,7 @@ def solve_ilqr(
         TypeError: an unknown option.
     """
     t_start = time.perf_counter()
-    opt = dataclasses.asdict(options if options is not None else ILQROptions.from_options(kw))
+    opt = _option_dict(options if options is not None else ILQROptions.from_options(kw))
     warm = _warm_multipliers(ocp, warm_start)
     us = ocp.check_inputs(u_init, "u_init")
     if not np.all(np.isfinite(us)):
@@ -565,6 +571,13 @@ def solve_ilqr(
         constraint_violation=violation,
         info=info,
     )
+
+
+@functools.lru_cache(maxsize=32)
+def _option_dict(options: ILQROptions) -> dict:
+    """``dataclasses.asdict(options)`` (options are frozen: one dict per distinct set, read only;
+    ``asdict`` costs as much as an iteration of a small problem)."""
+    return dataclasses.asdict(options)
 
 
 def _warm_multipliers(ocp: OCP, warm_start: Solution | None) -> tuple | None:
