@@ -1,7 +1,8 @@
 """The solvers section of ``infoctl bench`` on its own, compiled (the full run's setting), with the
 iLQR plan split and fatrop against IPOPT on the given scenarios, in one run.
 
-    python scripts/bench_solvers.py [models/arm.toml models/finger.toml ...] [--json FILE]
+    python scripts/bench_solvers.py [models/arm.toml models/finger.toml ...] [--plan-solvers ilqr]
+        [--json FILE]
 """
 
 from __future__ import annotations
@@ -45,18 +46,34 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenarios", nargs="*", default=["models/arm.toml", "models/finger.toml"])
     ap.add_argument("--reps", type=int, default=3, help="timed plans per solver (median)")
+    ap.add_argument(
+        "--plan-solvers",
+        default="ilqr,ipopt,fatrop",
+        help="comma-separated solvers of the scenario plans (the iLQR split needs ilqr)",
+    )
     ap.add_argument("--json")
     a = ap.parse_args(argv)
+    solvers = [x.strip() for x in a.plan_solvers.split(",") if x.strip()]
+    bad = [x for x in solvers if x not in ("ilqr", "ipopt", "fatrop")]
+    if bad:
+        print(
+            f"error: --plan-solvers: unknown solver {bad[0]!r} (expected ilqr, ipopt, fatrop)",
+            file=sys.stderr,
+        )
+        return 2
     res = run_solvers(quick=False)
     plans, rows = {}, {}
     for path in a.scenarios:
         s = load(path)
         name = s.kind
-        rows[name] = {solver: _plan(s, solver, a.reps) for solver in ("ilqr", "ipopt", "fatrop")}
-        plans[name] = rows[name]["ilqr"]
-        plans[name]["trial_rollouts_s"] = _trial_rollouts(s, a.reps)
+        rows[name] = {solver: _plan(s, solver, a.reps) for solver in solvers}
+        if "ilqr" in rows[name]:
+            plans[name] = rows[name]["ilqr"]
+            plans[name]["trial_rollouts_s"] = _trial_rollouts(s, a.reps)
     lines = format_solvers(res, plans)
     for name, r in rows.items():
+        if "ipopt" not in r or "fatrop" not in r:
+            continue
         ip, fa = r["ipopt"], r["fatrop"]
         lines.append(
             f"{name}: fatrop {fa['plan_s']:.3f} s ({fa['status']}, {fa['iterations']} it), IPOPT {ip['plan_s']:.3f} s "
