@@ -541,11 +541,13 @@ class OCP:
     def violation(self, xs, us) -> float:
         """Max violation of the input bounds and of the state bounds on x_1..x_T (>= 0)."""
         xs, us = np.asarray(xs), np.asarray(us)
-        v = [0.0]
         with np.errstate(invalid="ignore"):
-            v.append(np.max(np.maximum(self.u_min - us, us - self.u_max)))
-            v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
-        return float(max(0.0, np.nanmax(v)))
+            v = (
+                float(np.max(np.maximum(self.u_min - us, us - self.u_max))),
+                float(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max))),
+            )
+        # NaN entries are ignored (as nanmax would; a Python max costs less than nanmax)
+        return max([0.0, *(c for c in v if c == c)])
 
     def content_key(self) -> str | None:
         """A hash of what this problem's built Functions depend on: the serialised f, l, h (and

@@ -530,7 +530,9 @@ def solve_ilqr(
         TypeError: an unknown option.
     """
     t_start = time.perf_counter()
-    opt = _option_dict(options if options is not None else ILQROptions.from_options(kw))
+    if options is None:
+        options = _DEFAULT_OPTIONS if not kw else ILQROptions.from_options(kw)
+    opt = _option_dict(options)
     warm = _warm_multipliers(ocp, warm_start)
     us = ocp.check_inputs(u_init, "u_init")
     if not np.all(np.isfinite(us)):
@@ -571,6 +573,9 @@ def solve_ilqr(
         constraint_violation=violation,
         info=info,
     )
+
+
+_DEFAULT_OPTIONS = ILQROptions()
 
 
 @functools.lru_cache(maxsize=32)
