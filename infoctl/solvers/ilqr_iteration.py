@@ -41,7 +41,8 @@ class StageData(NamedTuple):
     """Derivatives of an OCP along a trajectory in the backward pass's layout.
 
     Attributes:
-        D: (T, nd) row t: column-major fx, fu, lx, lu, lxx, luu, lux of stage t
+        D: (T, nd) row j: column-major fx, fu, lx, lu, lxx, luu, lux of stage T-1-j (the
+            backward pass's order)
             (nd = 2 nx^2 + nx nu + nx + nu + nu^2 + nu nx, see
             :func:`infoctl.solvers.lqr.stage_sizes`).
         hx: (nx,) terminal gradient.  hxx: (nx * nx,) terminal Hessian, column-major.
@@ -112,7 +113,7 @@ def _total(*parts):
 
 def _data_outputs(ocp: OCP, X, U, P):
     """(J, D (nd, T), hx, vec hxx, check) of the derivative Functions at (X (nx, T+1),
-    U (nu, T)), MX; ``check`` sums D, hx and hxx."""
+    U (nu, T)), MX; D's columns in reversed time; ``check`` sums D, hx and hxx."""
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
     fj, lh, th = ocp.derivative_functions()
     fx, fu = fj(X[:, :T], U, P)
@@ -123,7 +124,7 @@ def _data_outputs(ocp: OCP, X, U, P):
             ca.reshape(fx, nx * nx, T), ca.reshape(fu, nx * nu, T), lx, lu,
             ca.reshape(lxx, nx * nx, T), ca.reshape(luu, nu * nu, T), ca.reshape(lux, nu * nx, T),
         )
-    )  # fmt: skip
+    )[:, list(range(T - 1, -1, -1))]  # fmt: skip
     hx, hxx = ca.densify(hx), ca.densify(ca.vec(hxx))
     return ca.sum2(l) + h, D, hx, hxx, _total(D, hx, hxx)
 

@@ -375,9 +375,10 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     """One stage of :func:`backward_pass` as a CasADi Function; :func:`backward_function` maps it
     over the horizon.
 
-    ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
-    the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
-    lx, lu, lxx, luu, lux, u, k_warm) with ``C`` the repeated (reg, use k_warm, u_min, u_max).
+    ``step(V, D (nd,), C (4 nu + 2 nx + 2,)) -> (V, k (nu,), K (nu nx,))`` is one stage of the
+    recursion: ``D`` the stage's column-major fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`),
+    ``C = [u; k_warm; g; hd; reg; use k_warm; u_min; u_max]`` with ``g`` added to lx and ``hd``
+    to the diagonal of lxx.
     ``V`` (nV = nx + nx^2 + 3 + nu) holds Vx, vec(Vxx), dV, a failure count and the k of the
     stage just done (the box-QP's warm start without k_warm). At each stage: the Newton step of
     ``Quu + reg I`` when it is positive definite (LAPACK's test, pivots > 0) and strictly inside
@@ -392,18 +393,20 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     Vx, Vxx = V[:nx], ca.reshape(V[nx : nx + nx * nx], nx, nx)
     dV0, dV1, bad = V[nx + nx * nx], V[nx + nx * nx + 1], V[nx + nx * nx + 2]
     k_prev = V[nx + nx * nx + 3 :]
-    sizes = [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx, nu, nu]
+    sizes = stage_sizes(nx, nu)
     D = SX.sym("D", sum(sizes))
     parts, o = [], 0
     for n in sizes:
         parts.append(D[o : o + n])
         o += n
+    C = SX.sym("C", 4 * nu + 2 * nx + 2)
+    u, kw, gx, hd = C[:nu], C[nu : 2 * nu], C[2 * nu : 2 * nu + nx], C[2 * nu + nx : 2 * nu + 2 * nx]
+    c = C[2 * nu + 2 * nx :]
+    reg, use_warm, lo, hi = c[0], c[1], c[2 : 2 + nu], c[2 + nu :]
     fx, fu = ca.reshape(parts[0], nx, nx), ca.reshape(parts[1], nx, nu)
-    lx, lu = parts[2], parts[3]
-    lxx, luu, lux = ca.reshape(parts[4], nx, nx), ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
-    u, kw = parts[7], parts[8]
-    C = SX.sym("C", 2 + 2 * nu)
-    reg, use_warm, lo, hi = C[0], C[1], C[2 : 2 + nu], C[2 + nu :]
+    lx, lu = parts[2] + gx, parts[3]
+    lxx = ca.reshape(parts[4], nx, nx) + ca.diag(hd)
+    luu, lux = ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
     VxxFx = ca.mtimes(Vxx, fx)
     Qx = lx + ca.mtimes(fx.T, Vx)
     Qxx = lxx + ca.mtimes(fx.T, VxxFx)
@@ -486,26 +489,17 @@ def stage_sizes(nx: int, nu: int) -> list[int]:
 
 
 def _pass_function(nx: int, nu: int, T: int, bounded: bool) -> ca.Function:
-    sizes = stage_sizes(nx, nu)
-    nd = sum(sizes)
-    o_lx = sizes[0] + sizes[1]
-    o_lxx = o_lx + sizes[2] + sizes[3]
-
-    def select(n, rows):  # (n, nx) 0/1: column i to row rows[i]
-        return ca.DM(ca.Sparsity.triplet(n, nx, rows, list(range(nx))), 1.0)
-
-    Eg = select(nd, [o_lx + i for i in range(nx)])
-    Eh = select(nd, [o_lxx + i * (nx + 1) for i in range(nx)])
-    Ehh = select(nx * nx, [i * (nx + 1) for i in range(nx)])
     MX = ca.MX
+    nd = sum(stage_sizes(nx, nu))
     D, hx, hxx = MX.sym("D", nd, T), MX.sym("hx", nx), MX.sym("hxx", nx * nx)
     U, Kw = MX.sym("U", nu, T), MX.sym("k_warm", nu, T)
     gx, Hd, s = MX.sym("gx", nx, T + 1), MX.sym("Hd", nx, T + 1), MX.sym("s", 2 + 2 * nu)
-    Da = D + ca.mtimes(Eg, gx[:, :T]) + ca.mtimes(Eh, Hd[:, :T])
     rev = list(range(T - 1, -1, -1))
-    Dr = ca.vertcat(Da, U, Kw)[:, rev]  # the recursion runs over reversed time
+    # the recursion runs over reversed time: D comes reversed, the small rest is reversed here
+    C = ca.vertcat(U[:, rev], Kw[:, rev], gx[:, rev], Hd[:, rev], ca.repmat(s, 1, T))
+    Ehh = ca.DM(ca.Sparsity.triplet(nx * nx, nx, [i * (nx + 1) for i in range(nx)], list(range(nx))), 1.0)
     V0 = ca.vertcat(hx + gx[:, T], hxx + ca.mtimes(Ehh, Hd[:, T]), MX.zeros(3 + nu))
-    Vs, ks, Ks = backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T)(V0, Dr, ca.repmat(s, 1, T))
+    Vs, ks, Ks = backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T)(V0, D, C)
     k, Kv = ks[:, rev], Ks[:, rev]
     last = Vs[:, T - 1]
     o = nx + nx * nx
@@ -530,7 +524,8 @@ def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Func
     ``bw(D (nd, T), hx (nx), hxx (nx^2), U (nu, T), k_warm (nu, T), gx (nx, T+1), Hd (nx, T+1),
     s (2 + 2 nu)) -> (k (nu, T), Kv (nu nx, T), dV (2), fails, gnorm, check)``.
 
-    ``D[:, t]``: stage t's fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`, column-major);
+    ``D[:, j]``: stage T-1-j's fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`, column-major;
+    reversed time, the recursion's order);
     ``hx``, ``hxx`` (column-major) the terminal cost's; ``gx[:, t]`` is added to the gradient of
     x_t (lx of stage t for t < T, hx for t = T) and ``Hd[:, t]`` to the diagonal of its Hessian
     (the augmented-Lagrangian terms of the state bounds and the proximal state regularisation);
@@ -579,11 +574,12 @@ def _backward_fast(
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
     call = backward_call(nx, nu, T, bounded)
 
-    def rows(a):  # (T, r, c) -> (T, r c): column-major blocks
-        return a.transpose(0, 2, 1).reshape(T, -1)
+    def rows(a):  # (T, r, c) -> (T, r c): column-major blocks, last stage first
+        return a[::-1].transpose(0, 2, 1).reshape(T, -1)
 
     # numpy (T, nd) C-order is the CasADi (nd, T) input
-    D = np.concatenate([rows(d.fx), rows(d.fu), d.lx, d.lu, rows(d.lxx), rows(d.luu), rows(d.lux)], axis=1)
+    parts = [rows(d.fx), rows(d.fu), d.lx[::-1], d.lu[::-1], rows(d.lxx), rows(d.luu), rows(d.lux)]
+    D = np.concatenate(parts, axis=1)
     kw = np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)
     s = np.concatenate([[reg, k_warm is not None], u_min, u_max])
     zero = np.zeros((T + 1, nx))
