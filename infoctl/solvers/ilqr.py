@@ -222,6 +222,7 @@ class _ILQR:
         self.k = np.zeros((self.T, self.nu))
         self.Kv = np.zeros((self.T, self.nx, self.nu))  # K[t].T, the Functions' layout
         self.K_current = False  # K was computed at the current iterate
+        self.full_steps = 2  # consecutive line searches that took their first step (2: as if)
         self.history: list[float] = []
         self.message = ""
 
@@ -360,10 +361,12 @@ class _ILQR:
                 return "converged"
             J_old = self.J + self.J_al
             accepted = None
+            # The first step with the derivatives at its end when the last two line searches took
+            # their first steps (the derivatives are then usually the next iteration's; a rejected
+            # step wastes them); the other steps with their cost only.
+            trial = self.full_steps >= 2
             for i, alpha in enumerate(alphas):
-                # the first step with the derivatives at its end (usually accepted: they are the
-                # next iteration's), the backtracking steps with their cost only
-                out = self.rollout(alpha, k, Kv, with_data=i == 0)
+                out = self.rollout(alpha, k, Kv, with_data=trial and i == 0)
                 if out is None:
                     self.counts["nonfinite"] += 1
                     continue
@@ -375,6 +378,7 @@ class _ILQR:
                 if z > opt["z_min"]:
                     accepted = (out, J_new, J_al_new, dcost)
                     break
+            self.full_steps = self.full_steps + 1 if accepted is not None and i == 0 else 0
             if accepted is None:
                 if not self.increase():
                     self.message = "lambda > lambda_max: no step of the line search reduced the cost"
