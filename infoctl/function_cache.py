@@ -21,6 +21,7 @@ half-written entry under the final name.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -30,11 +31,24 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_root", "cache_dir", "persistent", "compiled", "content_hash", "compiler", "COMPILE_FLAGS"]
+__all__ = [
+    "cache_root",
+    "cache_dir",
+    "persistent",
+    "cache_enabled",
+    "compiled",
+    "content_hash",
+    "compiler",
+    "write_atomic",
+    "serialised_encode",
+    "serialised_decode",
+    "serialised_contains",
+    "COMPILE_FLAGS",
+]
 
 #: Flags of :func:`compiled` (``-O2``: the generated code is straight-line arithmetic).
 COMPILE_FLAGS = ("-O2", "-fPIC", "-shared")
-_MAGIC = b"infoctl-function-cache 1\n"
+_MAGIC = b"infoctl-function-cache 2\n"
 _notified: set[str] = set()
 
 
@@ -66,7 +80,7 @@ def _notice(key: str, text: str) -> None:
         print(f"infoctl: {text}", file=sys.stderr)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     try:
@@ -79,7 +93,8 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 
 def _read_entry(path: Path) -> bytes | None:
-    """The payload of a cache entry, or None when it is missing, truncated or corrupt."""
+    """The payload of a cache entry, or None when it is missing, truncated or corrupt, or when a
+    file it depends on (its manifest: path and SHA-256 of each) is missing or changed."""
     try:
         raw = path.read_bytes()
     except OSError:
@@ -87,22 +102,45 @@ def _read_entry(path: Path) -> bytes | None:
     head = len(_MAGIC) + 65
     if len(raw) < head or not raw.startswith(_MAGIC):
         return None
-    digest, payload = raw[len(_MAGIC) : head - 1].decode("ascii", "replace"), raw[head:]
-    if hashlib.sha256(payload).hexdigest() != digest:
+    digest, body = raw[len(_MAGIC) : head - 1].decode("ascii", "replace"), raw[head:]
+    if hashlib.sha256(body).hexdigest() != digest:
         return None
+    manifest, sep, payload = body.partition(b"\n")
+    if not sep:
+        return None
+    try:
+        files = json.loads(manifest)
+    except ValueError:
+        return None
+    for f, sha in files:
+        if _file_sha(Path(f)) != sha:
+            return None
     return payload
 
 
-def _entry(payload: bytes) -> bytes:
-    return _MAGIC + hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload
+def _entry(payload: bytes, files=()) -> bytes:
+    """A cache entry: the payload and the manifest of the files it depends on, with a SHA-256."""
+    manifest = json.dumps([[str(f), _file_sha(Path(f))] for f in files]).encode()
+    body = manifest + b"\n" + payload
+    return _MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
 
 
-def persistent(key: str, make, enabled: bool = True):
+def cache_enabled() -> bool:
+    """False when ``INFOCTL_FUNCTION_CACHE=0``: every Function is built in the process, as built
+    (the reference path of the tests)."""
+    return os.environ.get("INFOCTL_FUNCTION_CACHE", "1") != "0"
+
+
+def persistent(key: str, make, enabled: bool = True, files=None):
     """``make()`` (a ``casadi.Function`` or a tuple/list of them), from the disk cache when an
     intact entry for ``key`` exists, else built and stored. ``key``: e.g. :func:`content_hash`
-    of everything the result depends on. A corrupt or unreadable entry is rebuilt and replaced;
-    an unwritable cache directory only costs the build."""
-    if not enabled or os.environ.get("INFOCTL_FUNCTION_CACHE", "1") == "0":
+    of everything the result depends on. ``files(value)``: the files (e.g. shared libraries of
+    external Functions) the stored value loads, from its serialised form (bytes); their SHA-256 is stored with the entry and
+    checked before it is deserialised. A corrupt or unreadable entry, or one whose files
+    changed, is rebuilt and replaced; an unwritable cache directory only costs the build. A
+    value that holds a Python callback (it serialises but cannot be deserialised) is not
+    stored."""
+    if not enabled or not cache_enabled():
         return make()
     path = cache_dir() / f"{key}.casadi"
     payload = _read_entry(path)
@@ -113,10 +151,36 @@ def persistent(key: str, make, enabled: bool = True):
             pass  # stale format or damaged: rebuild below
     value = make()
     try:
-        _write_atomic(path, _entry(_serialize(value)))
+        data = _serialize(value)
+        if not serialised_contains(data, b"CallbackInternal"):
+            write_atomic(path, _entry(data, files(data) if files is not None else ()))
     except (OSError, RuntimeError):
         pass
     return value
+
+
+def serialised_encode(raw: bytes) -> str:
+    """``raw`` as CasADi's string serialisation writes bytes (each byte as two letters
+    ``a``-``p``, low nibble first)."""
+    return "".join(chr(97 + (b & 15)) + chr(97 + (b >> 4)) for b in raw)
+
+
+def serialised_decode(text: str) -> bytes:
+    """The bytes of a CasADi string serialisation (inverse of :func:`serialised_encode`)."""
+    t = text.encode("ascii", "replace")
+    return bytes((t[i] - 97) | ((t[i + 1] - 97) << 4) for i in range(0, len(t) - 1, 2))
+
+
+def serialised_contains(data, raw: bytes) -> bool:
+    """Whether a CasADi string serialisation (str, or bytes of it) contains the bytes ``raw``."""
+    text = data.decode("ascii", "replace") if isinstance(data, bytes) else data
+    needle = serialised_encode(raw)
+    i = text.find(needle)
+    while i >= 0:
+        if i % 2 == (1 if text[:1] in ("F", "T") else 0):  # byte-aligned (after the kind letter)
+            return True
+        i = text.find(needle, i + 1)
+    return False
 
 
 def _serialize(value) -> bytes:
@@ -189,9 +253,9 @@ def compiled(make, key: str) -> ca.Function:
                 _notice(f"cc-{name}", f"compiling {name} failed ({last}); it runs uncompiled")
                 return fn
             data = out.read_bytes()
-        _write_atomic(lib, data)
-        _write_atomic(meta, name.encode())
-        _write_atomic(sig, hashlib.sha256(data).hexdigest().encode())
+        write_atomic(lib, data)
+        write_atomic(meta, name.encode())
+        write_atomic(sig, hashlib.sha256(data).hexdigest().encode())
         return ca.external(name, str(lib))
     except (OSError, RuntimeError) as e:
         _notice(

@@ -24,7 +24,8 @@ import casadi as ca
 import numpy as np
 
 from . import blas
-from .function_cache import compiled, content_hash, persistent
+from .blas_external import externalize, libraries
+from .function_cache import cache_enabled, compiled, content_hash, persistent
 from .numpy_call import NumpyCall
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "map_shared_p",
     "map_used_p",
     "p_entries",
+    "serialisable",
 ]
 
 #: Statuses a solver may report. ``converged`` is the only one that certifies optimality.
@@ -110,6 +112,14 @@ def map_used_p(fn: ca.Function, T: int) -> ca.Function:
     res = m(X, U, P[dep] if dep else ca.MX(0, 1))
     res = list(res) if isinstance(res, list | tuple) else [res]
     return ca.Function(f"{fn.name()}_map", [X, U, P], res)
+
+
+def serialisable(value):
+    """``value`` (a Function or a tuple of them) with its :mod:`infoctl.blas` callbacks replaced
+    by compiled external products (:func:`infoctl.blas_external.externalize`), so that it can
+    be cached across processes; ``value`` itself where that is not possible."""
+    ext = externalize(value)
+    return value if ext is None else ext
 
 
 def _depends_on(expr, sym) -> bool:
@@ -529,7 +539,9 @@ class OCP:
             else:
                 L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
             X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
-            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + self.h(X[:, T], P)])
+            # h inlined: a nested Function with callbacks could not be externalised (serialised)
+            hT = self.h.call([X[:, T], P], True, False)[0]
+            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
 
         return self.cached_function("cost_function", make)
 
@@ -547,22 +559,28 @@ class OCP:
         return float(max(0.0, np.nanmax(v)))
 
     def content_key(self) -> str | None:
-        """A hash of what this problem's built Functions depend on: the serialised f, l, h (and
-        the trajectory cost row when there is one), T, the casadi version; None when they do
-        not serialise (Functions with Python callbacks, e.g. :mod:`infoctl.blas` products),
-        and then nothing of this problem is cached on disk."""
+        """A hash of what this problem's built Functions depend on: one serialised Function of
+        the dynamics, running and terminal costs (and the trajectory cost row when there is
+        one; one Function, so that the constants they share are serialised once), T, the casadi
+        version; None when they do not serialise. A Python callback serialises by its name, so
+        :mod:`infoctl.blas` products (a pure function of their shape, which the name holds)
+        key correctly; other callbacks' Functions are never stored (see
+        :func:`infoctl.function_cache.persistent`)."""
 
         def make():
+            x, u, p, dyn, lc, tc = self._sym
+            outs = [dyn, lc, tc]
+            if self.stage_cost_batch is not None:
+                Zs = type(x).sym("Z", self.nx + self.nu, self.horizon)
+                outs.append(self._batch_expr(Zs[: self.nx, :], Zs[self.nx :, :], p))
+                ins = [x, u, p, Zs]
+            else:
+                ins = [x, u, p]
             try:
-                parts = [self.f.serialize(), self.l.serialize(), self.h.serialize(), self.horizon]
-                if self.stage_cost_batch is not None:
-                    x, u, p = self._sym[:3]
-                    Zs = type(x).sym("Z", self.nx + self.nu, self.horizon)
-                    row = self._batch_expr(Zs[: self.nx, :], Zs[self.nx :, :], p)
-                    parts.append(ca.Function("lbatch_key", [Zs, p], [row]).serialize())
+                text = ca.Function("content_key", ins, outs).serialize()
             except RuntimeError:
                 return None
-            return content_hash(*parts)
+            return content_hash(text, self.horizon)
 
         return self.cached("content_key", make)
 
@@ -574,9 +592,13 @@ class OCP:
             ck = self.content_key()
             if ck is None:
                 return make()
-            value = persistent(content_hash(ck, key), make)
-            if not self.compile:
-                return value
+            if cache_enabled():
+                value = persistent(content_hash(ck, key), lambda: serialisable(make()), files=libraries)
+            else:
+                value = make()
+            fns = [value] if isinstance(value, ca.Function) else list(value)
+            if not self.compile or any(libraries(f.serialize()) for f in fns):
+                return value  # (external products are loaded, not code-generated)
             if isinstance(value, ca.Function):
                 return compiled(lambda: value, content_hash(ck, key, "c"))
             return tuple(compiled(lambda f=f: f, content_hash(ck, key, "c", i)) for i, f in enumerate(value))

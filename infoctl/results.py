@@ -24,10 +24,21 @@ class OutputExists(ValueError):
     """The output file exists and ``--force`` was not given."""
 
 
+def _matplotlib_version() -> str:
+    """matplotlib's version without importing it (0.4-0.9 s) when no figure was made."""
+    if "matplotlib" in sys.modules:
+        return sys.modules["matplotlib"].__version__
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("matplotlib")
+    except PackageNotFoundError:
+        return "not installed"
+
+
 def versions() -> dict[str, str]:
     """Versions of Python and of the packages that determine the numbers."""
     import casadi
-    import matplotlib
     import scipy
 
     from .version import __version__
@@ -38,7 +49,7 @@ def versions() -> dict[str, str]:
         "numpy": np.__version__,
         "scipy": scipy.__version__,
         "casadi": casadi.__version__,
-        "matplotlib": matplotlib.__version__,
+        "matplotlib": _matplotlib_version(),
     }
     if "mujoco" in sys.modules:
         out["mujoco"] = sys.modules["mujoco"].__version__
