@@ -44,6 +44,10 @@ THREADS: int | None = 1
 #: Python call overhead (a few microseconds) exceeds what BLAS saves.
 MIN_FLOPS = 20_000
 
+#: Called after :func:`set_threads` (the compiled products of :mod:`infoctl.blas_external`
+#: register here, so that their OpenBLAS thread setting follows :data:`THREADS`).
+THREAD_HOOKS: list = []
+
 _CACHE: dict[tuple[int, int, int, bool], _Product] = {}
 _STATE = {"native": False}
 
@@ -116,6 +120,8 @@ def set_threads(n: int | None) -> None:
     if n is not None and int(n) < 1:
         raise ValueError(f"set_threads: expected an integer >= 1 or None, got {n!r}")
     THREADS = None if n is None else int(n)
+    for hook in THREAD_HOOKS:
+        hook()
 
 
 class _Product(ca.Callback):

@@ -218,9 +218,23 @@ def _sync_threads(path: Path) -> None:
 
 
 def set_threads_all() -> None:
-    """Pass the current :data:`infoctl.blas.THREADS` to every library loaded in this process."""
-    for path in list(_loaded):
+    """Pass the current :data:`infoctl.blas.THREADS` to every product library loaded in this
+    process (those CasADi loaded from a cache entry are found in ``/proc/self/maps``)."""
+    paths = set(_loaded)
+    try:
+        prefix = f"{cache_dir()}{os.sep}{_PREFIX[:-1]}-"
+        with open("/proc/self/maps") as fh:
+            for line in fh:
+                i = line.find(prefix)
+                if i >= 0 and line.rstrip().endswith(".so"):
+                    paths.add(line[i:].rstrip())
+    except OSError:
+        pass
+    for path in paths:
         _sync_threads(Path(path))
+
+
+blas.THREAD_HOOKS.append(set_threads_all)
 
 
 def _is_product(fn: ca.Function) -> bool:

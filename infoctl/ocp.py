@@ -476,7 +476,13 @@ class OCP:
         factors: a Function of the dynamics alone is passed these, not p (a call with the whole
         p costs a copy of it)."""
 
-        return self.cached("dynamics_p_entries", lambda: p_entries(self.f))
+        def make() -> list[int]:
+            p, dyn = self._sym[2], self._sym[3]
+            if isinstance(dyn, ca.MX) and not any(ca.is_equal(v, p) for v in ca.symvar(dyn)):
+                return []  # p is not in the graph: no sparsity analysis over ~1e5 entries
+            return p_entries(self.f)
+
+        return self.cached("dynamics_p_entries", make)
 
     def dynamics_p(self) -> np.ndarray:
         """The values of :meth:`dynamics_p_entries` in this problem's p."""

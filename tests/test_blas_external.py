@@ -225,3 +225,20 @@ def test_info_energy_problem_loads_its_functions_from_the_cache(tmp_path, monkey
     assert got.h == pytest.approx(ref.h, rel=1e-12)
     assert again.cost(xs, us) == pytest.approx(ref_ocp.cost(xs, us), rel=1e-12)
     assert Path(tmp_path / "functions").is_dir()
+
+
+def test_thread_setting_reaches_loaded_libraries(tmp_path, monkeypatch):
+    """blas.set_threads passes its setting to the product libraries loaded in the process; the
+    values do not depend on it."""
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
+    E = blas_external.externalize(_graph())
+    An, Bn = _data(2)
+    ref = np.asarray(E(An, Bn)[2])
+    (lib,) = (tmp_path / "functions").glob("blas-*.so")
+    old = blas.THREADS
+    try:
+        blas.set_threads(2)
+        assert str(lib) in blas_external._loaded
+        np.testing.assert_allclose(np.asarray(E(An, Bn)[2]), ref, rtol=1e-13, atol=1e-13)
+    finally:
+        blas.set_threads(old)

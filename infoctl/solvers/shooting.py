@@ -269,7 +269,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         # fatrop takes no assembled Hessian (nlpsol's hess_lag), and CasADi's own Hessian of an
         # MX graph with big parameters is the build of minutes the assembled one avoids: the
         # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
-        nlp_cb = {"x": w, "p": P, "f": _cost_callbacks(ocp)(w, P), "g": gaps}
+        nlp_cb = {"x": w, "p": P, "f": _cost_callbacks(ocp)(w), "g": gaps}
         solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
@@ -770,45 +770,60 @@ def solve_fatrop(
 
 
 class _Numeric(ca.Callback):
-    """``(w, p) -> out`` of the stage-wise NLP evaluated by numpy code, with a jacobian given by
+    """``w -> out`` of the stage-wise NLP evaluated by numpy code, with a jacobian given by
     another such callback (or none): how fatrop, which takes no ``hess_lag``, gets the cost's
     gradient and assembled block-diagonal Hessian without CasADi differentiating the cost graph.
-    Derivatives with respect to p are declared structurally zero (``calc_lam_p`` is off: nothing
-    reads them)."""
 
-    def __init__(self, name: str, nw: int, npar: int, sp_out: ca.Sparsity, fn, jac=None) -> None:
+    The parameters are not an input: the callbacks read ``p_value`` (set by ``_solve`` to the
+    solve's ``ocp.p_value`` before the solver runs). Passing the ~1e5 belief factors through
+    every callback call and declaring their (zero) jacobian blocks cost CasADi most of a fatrop
+    solve on the arm. Arguments and results go through CasADi's buffers (no DM conversion)."""
+
+    def __init__(
+        self, name: str, nw: int, npar: int, sp_out: ca.Sparsity, fn, jac=None, jac_sparsity=None
+    ) -> None:
         ca.Callback.__init__(self)
         self.nw, self.npar, self.sp_out, self.fn, self.jac = nw, npar, sp_out, fn, jac
+        self.jac_sparsity = jac_sparsity
         self.p_value = np.zeros(npar)
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self) -> int:
-        return 2
+        return 1
 
     def get_n_out(self) -> int:
         return 1
 
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.nw if i == 0 else self.npar, 1)
+        return ca.Sparsity.dense(self.nw, 1)
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return self.sp_out
 
-    def eval(self, arg):
-        w = np.asarray(arg[0], dtype=float).reshape(-1)
-        # p is the solve's ocp.p_value (set by _solve before the solver runs): converting the
-        # ~1e5 belief factors from the DM at every call would cost more than the evaluation.
-        return [self.fn(w, self.p_value)]
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg, res) -> int:
+        w = np.frombuffer(arg[0], dtype=np.float64).copy()
+        out = np.frombuffer(res[0], dtype=np.float64)
+        out[:] = np.asarray(self.fn(w, self.p_value), dtype=float).reshape(-1)
+        return 0
 
     def has_jacobian(self) -> bool:
         return self.jac is not None
 
+    def has_jac_sparsity(self, oind: int, iind: int) -> bool:
+        return self.jac_sparsity is not None
+
+    def get_jac_sparsity(self, oind: int, iind: int, symmetric: bool) -> ca.Sparsity:
+        # Without it CasADi takes the jacobian as dense: the Hessian of the Lagrangian was then
+        # dense (nw^2 entries, nw forward directions per evaluation) instead of block-diagonal.
+        return self.jac_sparsity
+
     def get_jacobian(self, name, inames, onames, opts):
-        jac_cb, sp_w = self.jac
-        w, p = ca.MX.sym("w", self.nw), ca.MX.sym("p", self.npar)
+        w = ca.MX.sym("w", self.nw)
         out = ca.MX.sym("out", self.sp_out)
-        n_out = self.sp_out.nnz()
-        return ca.Function(name, [w, p, out], [jac_cb(w, p), ca.MX(n_out, self.npar)], inames, onames)
+        return ca.Function(name, [w, out], [self.jac(w)], inames, onames)
 
 
 def _cost_callbacks(ocp: OCP) -> ca.Callback:
@@ -862,10 +877,12 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
         H[:T, nx:, :nx], H[:T, :nx, nx:] = lux, lux.transpose(0, 2, 1)
         H[T, :nx, :nx] = term[2].reshape(nx, nx)
         # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
-        return ca.DM(sp_h, H[hr // nz, hr % nz, hc % nz])
+        return H[hr // nz, hr % nz, hc % nz]  # the nonzeros of sp_h, in its (column-major) order
 
     h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess)
-    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, (h_cb, sp_h))
-    j_cb = _Numeric("cost", nw, npar, ca.Sparsity.dense(1, 1), cost, (lambda w, p: g_cb(w, p).T, None))
+    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, h_cb, sp_h)
+    j_cb = _Numeric(
+        "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
+    )
     ocp.cached("fatrop_callbacks", dict)["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
     return j_cb
