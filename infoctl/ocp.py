@@ -307,8 +307,9 @@ class OCP:
                 raise ValueError(f"{nm}_min[{i}] = {lo[i]} > {nm}_max[{i}] = {hi[i]}")
         self.p_value = _as_bound(p_value, self.np, "p_value", 0.0) if self.np else np.zeros(0)
         # Converting a large numpy parameter vector to a CasADi DM costs milliseconds (the belief
-        # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion.
-        self.p_dm = ca.DM(self.p_value)
+        # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion, made
+        # when first asked for (the iLQR passes numpy buffers and never asks).
+        self._p_dm = None
         self.name = name
         self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
         self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
@@ -427,8 +428,15 @@ class OCP:
         new.p_value = _as_bound(p_value, self.np, "p_value", 0.0)
         if not np.all(np.isfinite(new.p_value)):
             raise ValueError("p_value: must be finite")
-        new.p_dm = ca.DM(new.p_value)
+        new._p_dm = None
         return new
+
+    @property
+    def p_dm(self) -> ca.DM:
+        """``p_value`` as a CasADi DM (converted once per parameter vector)."""
+        if self._p_dm is None:
+            self._p_dm = ca.DM(self.p_value)
+        return self._p_dm
 
     def with_x0(self, x0) -> OCP:
         """A copy with another initial state, sharing Functions and caches."""
@@ -480,6 +488,10 @@ class OCP:
             p, dyn = self._sym[2], self._sym[3]
             if isinstance(dyn, ca.MX) and not any(ca.is_equal(v, p) for v in ca.symvar(dyn)):
                 return []  # p is not in the graph: no sparsity analysis over ~1e5 entries
+            if isinstance(dyn, ca.MX) and self.np > MAPACCUM_MAX_P:
+                # MX sparsity propagation (ms) instead of the SX expansion with one symbol per
+                # entry of p (0.2 s for the arm's 1e5): structural as well, at worst a superset
+                return sorted(set(ca.jacobian_sparsity(dyn, p).get_col()))
             return p_entries(self.f)
 
         return self.cached("dynamics_p_entries", make)
