@@ -9,9 +9,11 @@ What comes from where
 - ``[finger].data`` (relative to the scenario file): the artefact ``models/finger_data.npz`` built
   by ``scripts/build_finger.py`` (regenerate with
   ``.venv/bin/python scripts/build_finger.py --out models/finger_data.npz --seed 0``). It holds the
-  GP training set ``X`` (N, 4), ``Theta`` (N, 2), ``Y`` (N, 3), the objects ``names`` (L,) and their
-  manifold coordinates ``thetas`` (L, 2), the NARX parameters ``narx_FFJ3_*``/``narx_FFJ4_*`` and,
-  optionally, the held-out per-trajectory embeddings ``traj_embed`` (n, 2), ``traj_label`` (n,).
+  GP training set ``X`` (N, 4), ``Theta`` (N, dtheta), ``Y`` (N, 3), the objects ``names`` (L,) and
+  their manifold coordinates ``thetas`` (L, dtheta), the NARX parameters ``narx_FFJ3_*``/``narx_FFJ4_*``
+  and, optionally, the held-out per-trajectory embeddings ``traj_embed`` (n, dtheta), ``traj_label``
+  (n,). ``dtheta`` is ``[finger] dtheta`` (default 2; models/finger10.toml has 3), and the
+  artefact must agree.
 - The GP: :meth:`GaussianProcess.fit` on ``(X, Theta, Y)`` with the ``[gp]`` section's restarts,
   seed and noise floor (the sparse FITC GP with ``sparse_inducing = M > 0``), by
   :func:`infoctl.scenarios.base.fitted_gp`, cached under :func:`infoctl.scenarios.base.cache_dir` as
@@ -38,7 +40,7 @@ from ...inference.gp import GaussianProcess
 from ...narx import NarxModel
 from ..base import PlanningProblem, Scenario, ScenarioKind, fitted_gp, planning_problem
 from .plant import OBJECTS, FingerPlant
-from .schema import DIMS, SCHEMA
+from .schema import SCHEMA, dims
 from .sysid import NARX_KEYS, finger_narx
 
 __all__ = ["KIND", "TOP_SPEED", "barrier_positions", "REGENERATE", "figures"]
@@ -85,12 +87,18 @@ def _read_artefact(c: dict, path: Path) -> dict:
     X, Th, Y, thetas = (np.asarray(d[k], float) for k in ("X", "Theta", "Y", "thetas"))
     names = [str(s) for s in np.asarray(d["names"]).reshape(-1)]
     N = X.shape[0] if X.ndim == 2 else -1
-    if not (X.shape == (N, 4) and Th.shape == (N, 2) and Y.shape == (N, 3) and N > 0):
+    dt = int(c["finger"]["dtheta"])
+    if not (X.shape == (N, 4) and Th.shape == (N, dt) and Y.shape == (N, 3) and N > 0):
         raise _bad_artefact(
-            path, f, f"expected X (N, 4), Theta (N, 2), Y (N, 3), got {X.shape}, {Th.shape}, {Y.shape}"
+            path,
+            f,
+            f"expected X (N, 4), Theta (N, {dt}) ([finger] dtheta = {dt}), Y (N, 3), "
+            f"got {X.shape}, {Th.shape}, {Y.shape}",
         )
-    if thetas.shape != (len(names), 2):
-        raise _bad_artefact(path, f, f"expected thetas ({len(names)}, 2), got {thetas.shape}")
+    if thetas.shape != (len(names), dt):
+        raise _bad_artefact(
+            path, f, f"expected thetas ({len(names)}, {dt}) ([finger] dtheta = {dt}), got {thetas.shape}"
+        )
     if not all(np.all(np.isfinite(a)) for a in (X, Th, Y, thetas)):
         raise _bad_artefact(path, f, "non-finite values in X, Theta, Y or thetas")
     unknown = [n for n in names if n not in OBJECTS]
@@ -187,7 +195,7 @@ def _finger_plant(s: Scenario, i: int) -> FingerPlant:
 KIND = ScenarioKind(
     name="finger",
     schema=SCHEMA,
-    dims=DIMS,
+    dims=dims,
     load=_finger_load,
     problem=_finger_problem,
     plant=_finger_plant,

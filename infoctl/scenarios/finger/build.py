@@ -40,7 +40,9 @@ __all__ = ["KEYS", "SHIPPED", "build", "main", "mirror_training_set", "separatio
 
 #: Every shipped artefact: its object set and build settings (``--all`` rebuilds each from seed 0).
 #: finger10 uses fewer trajectories and less excitation per object and 60 GP samples per object
-#: (N = 600), chosen to keep the build and the GP fit short (the build took about 4 min of CPU).
+#: (N = 600), chosen to keep the build and the GP fit short (the build took about 4 min of CPU),
+#: and a 3-D theta (``dtheta``: the three leading discriminant directions; two do not separate
+#: the three ridged cups, docs/method.md "Ten objects").
 SHIPPED: dict[str, dict] = {
     "models/finger_data.npz": {
         "objects": "finger",
@@ -57,22 +59,24 @@ SHIPPED: dict[str, dict] = {
         "contact_s": 20.0,
         "n_traj": 50,
         "n_per_obj": 60,
+        "dtheta": 3,
     },
 }
 
 KEYS = (
-    "X (N, 4) GP training states; Theta (N, 2); Y (N, 3) noisy features; obj_index (N,)",
-    "names (L,); thetas (L, 2); most_similar (2,); seed; mujoco_version; noise_std (3,)",
+    "X (N, 4) GP training states; Theta (N, dtheta); Y (N, 3) noisy features; obj_index (N,)",
+    "names (L,); thetas (L, dtheta); most_similar (2,); seed; mujoco_version; noise_std (3,)",
     "narx_FFJ3_* / narx_FFJ4_* NARX parameters; fit_report (json str); feature_stats (json str)",
-    "manifold_mean, manifold_scale (6,), manifold_W (6, 2), manifold_shift (2,), manifold_factor",
-    "traj_embed (n, 2) held-out per-trajectory embeddings, traj_label (n,)",
-    "build_args (json str: objects, seed, free_s, contact_s, n_traj, n_per_obj; absent in the first artefact)",
+    "manifold_mean, manifold_scale (6,), manifold_W (6, dtheta), manifold_shift (dtheta,), manifold_factor",
+    "traj_embed (n, dtheta) held-out per-trajectory embeddings, traj_label (n,)",
+    "build_args (json str: objects, seed, free_s, contact_s, n_traj, n_per_obj, T, dtheta (absent: 2); "
+    "absent in the first artefact)",
     "separation (json str, see separation(); absent in the first artefact)",
 )
 
 
 def separation(Z: np.ndarray, lab: np.ndarray, thetas: np.ndarray, names) -> dict:
-    """How well the manifold separates the objects on held-out trajectories ``Z`` (n, 2), ``lab`` (n,):
+    """How well the manifold separates the objects on held-out trajectories ``Z`` (n, dtheta), ``lab`` (n,):
     the fraction classified by the nearest object parameter (overall and per object), and the
     closest pair's distance over the sum of their RMS within-object spreads (> 1: separated)."""
     L = len(names)
@@ -124,8 +128,10 @@ def build(
     n_per_obj: int,
     T: int = 100,
     objects: str = "finger",
+    dtheta: int = 2,
 ) -> dict:
-    """The artefact's arrays (``KEYS``) for the object set ``OBJECT_SETS[objects]``."""
+    """The artefact's arrays (``KEYS``) for the object set ``OBJECT_SETS[objects]``, theta of
+    dimension ``dtheta``."""
     rng = np.random.default_rng(seed)
     names = OBJECT_SETS[objects]
     t0 = time.time()
@@ -170,7 +176,7 @@ def build(
     X, Y, lab = np.concatenate(X), np.concatenate(Y), np.concatenate(lab)
     Phi, plab = np.array(Phi), np.array(plab)
     train = np.arange(len(plab)) % 2 == 0
-    man = fit_manifold(Phi[train], plab[train], names)
+    man = fit_manifold(Phi[train], plab[train], names, dim=dtheta)
     a, b, dist = most_similar_pair(man.thetas, names)
     Z = man.embed(Phi[~train])
     print(f"tactile data done in {time.time() - t0:.1f} s ({len(X)} samples)")
@@ -213,7 +219,7 @@ def build(
         "build_args": np.array(
             json.dumps(
                 {"objects": objects, "seed": seed, "free_s": free_s, "contact_s": contact_s}
-                | {"n_traj": n_traj, "n_per_obj": n_per_obj, "T": T}
+                | {"n_traj": n_traj, "n_per_obj": n_per_obj, "T": T, "dtheta": dtheta}
             )
         ),
         "separation": np.array(json.dumps(separation(Z, plab[~train], man.thetas, names))),
@@ -254,6 +260,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--n-traj", type=int, default=100, help="random trajectories per object")
     ap.add_argument("--n-per-obj", type=int, default=100, help="GP training samples per object")
     ap.add_argument(
+        "--dtheta", type=int, default=2, help="dimension of theta (leading discriminant directions)"
+    )
+    ap.add_argument(
         "--all",
         type=Path,
         metavar="DIR",
@@ -275,8 +284,17 @@ def main(argv: list[str] | None = None) -> None:
                     kw["n_traj"],
                     kw["n_per_obj"],
                     objects=kw["objects"],
+                    dtheta=kw.get("dtheta", 2),
                 ),
             )
         return
-    out = build(args.seed, args.free_s, args.contact_s, args.n_traj, args.n_per_obj, objects=args.objects)
+    out = build(
+        args.seed,
+        args.free_s,
+        args.contact_s,
+        args.n_traj,
+        args.n_per_obj,
+        objects=args.objects,
+        dtheta=args.dtheta,
+    )
     _write(args.out, out)

@@ -117,15 +117,19 @@ def _fig6(sc: Scenario, path: Path):
             ax.scatter(
                 e[:, 0], e[:, 1], s=10, color=cols(i), alpha=0.35, label=f"{name} (held-out trajectories)"
             )
-        ax.scatter(*sc.thetas[i], s=140, color=cols(i), edgecolor="k", marker="*", zorder=4)
-        ax.annotate(name, sc.thetas[i], xytext=(6, 6), textcoords="offset points", fontsize=10, weight="bold")
+        ax.scatter(*sc.thetas[i][:2], s=140, color=cols(i), edgecolor="k", marker="*", zorder=4)
+        ax.annotate(
+            name, sc.thetas[i][:2], xytext=(6, 6), textcoords="offset points", fontsize=10, weight="bold"
+        )
     prior = sc.prior()
-    w, V = np.linalg.eigh(prior.cov)
+    # a theta of more than two dimensions is drawn on its first two (the leading discriminant directions)
+    pm, pc = prior.mean[:2], prior.cov[:2, :2]
+    w, V = np.linalg.eigh(pc)
     ang = float(np.degrees(np.arctan2(V[1, -1], V[0, -1])))
     for k in (1, 2):
         ax.add_patch(
             Ellipse(
-                prior.mean,
+                pm,
                 2 * k * np.sqrt(w[-1]),
                 2 * k * np.sqrt(w[0]),
                 angle=ang,
@@ -135,7 +139,7 @@ def _fig6(sc: Scenario, path: Path):
                 label=f"prior {k} std" if k == 1 else "prior 2 std",
             )
         )
-    ax.plot(*prior.mean, "k+", ms=10)
+    ax.plot(*pm, "k+", ms=10)
     ax.set_xlabel("theta[0] (manifold coordinate, -)")
     ax.set_ylabel("theta[1] (manifold coordinate, -)")
     ax.set_title("Fig. 6: objects on the learned manifold (stars: object theta)")
@@ -149,15 +153,16 @@ def _belief_fig(episodes: dict, sc: Scenario, path: Path):
     from matplotlib.ticker import MaxNLocator
 
     k = len(episodes)
-    fig, axes = plt.subplots(2, k, figsize=(3.6 * k, 6.4), squeeze=False)
+    dt = sc.thetas.shape[1]
+    fig, axes = plt.subplots(dt, k, figsize=(3.6 * k, 3.2 * dt), squeeze=False)
     for c, (name, ep) in enumerate(episodes.items()):
         true = sc.thetas[sc.object_index(name)]
-        for j in range(2):
+        for j in range(dt):
             plots.belief_axis(axes[j, c], ep, true[j], j, label=f"theta[{j}] (belief)")
         axes[0, c].set_title(
             f"{name}: recognised {ep.recognized}\n({ep.updates} update{'s' if ep.updates != 1 else ''})"
         )
-        for j in range(2):
+        for j in range(dt):
             axes[j, c].xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Belief convergence per object (mean +- 1 std; cyan: true theta)")

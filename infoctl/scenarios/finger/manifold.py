@@ -1,4 +1,4 @@
-"""Object manifold: a 2-D object parameter ``theta`` per object, learned from tactile data.
+"""Object manifold: an object parameter ``theta`` (2-D, or ``dim``-D) per object, learned from tactile data.
 
 Method (Fisher discriminant embedding of action-conditioned feature statistics)
 ------------------------------------------------------------------------------
@@ -8,15 +8,16 @@ Method (Fisher discriminant embedding of action-conditioned feature statistics)
    rubbing (weighted by |qdot4|), std R while sliding]`` (see :func:`descriptor`; "sliding":
    ``R > 0.03``, three noise std, since R is 0 while the tip sticks). Pushing reveals stiffness (K),
    rubbing friction and ridges (R and its fluctuation).
-2. The descriptors are standardised and projected on the two leading Fisher (LDA) discriminant
-   directions, the generalised eigenvectors of ``S_b v = lambda (S_w + eps I) v`` (between- and
-   within-object scatter; ``scipy.linalg.eigh``, a Cholesky-based solve).
-3. ``theta`` of an object is the mean embedding of its trajectories, mapped to ``[0.1, 0.9]^2`` by one
-   shift and one isotropic scale (the same factor on both axes, so the discriminant geometry, in
-   units of within-object spread, is kept; the short axis then spans less than [0.1, 0.9]).
+2. The descriptors are standardised and projected on the ``dim`` leading Fisher (LDA)
+   discriminant directions (``dim = 2`` by default; L objects have at most L - 1), the
+   generalised eigenvectors of ``S_b v = lambda (S_w + eps I) v`` (between- and within-object
+   scatter; ``scipy.linalg.eigh``, a Cholesky-based solve).
+3. ``theta`` of an object is the mean embedding of its trajectories, mapped to ``[0.1, 0.9]^dim`` by
+   one shift and one isotropic scale (the same factor on every axis, so the discriminant geometry,
+   in units of within-object spread, is kept; the shorter axes then span less than [0.1, 0.9]).
 
-Notation: ``Phi`` (n, 6) descriptors, ``labels`` (n,) object indices, ``W`` (6, 2) projection,
-``Z`` (n, 2) embeddings, ``thetas`` (L, 2).
+Notation: ``Phi`` (n, 6) descriptors, ``labels`` (n,) object indices, ``W`` (6, dim) projection,
+``Z`` (n, dim) embeddings, ``thetas`` (L, dim).
 """
 
 from __future__ import annotations
@@ -55,8 +56,8 @@ def descriptor(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Manifold:
-    """A fitted embedding: ``names`` (L,), ``mean``/``scale`` (6,) standardisation, ``W`` (6, 2),
-    ``shift`` (2,), ``factor`` float, ``thetas`` (L, 2)."""
+    """A fitted embedding: ``names`` (L,), ``mean``/``scale`` (6,) standardisation, ``W`` (6, dim),
+    ``shift`` (dim,), ``factor`` float, ``thetas`` (L, dim)."""
 
     names: tuple[str, ...]
     mean: np.ndarray
@@ -67,7 +68,7 @@ class Manifold:
     thetas: np.ndarray
 
     def embed(self, Phi: np.ndarray) -> np.ndarray:
-        """Descriptors (n, 6) -> theta coordinates (n, 2)."""
+        """Descriptors (n, 6) -> theta coordinates (n, dim)."""
         Z = ((np.atleast_2d(Phi) - self.mean) / self.scale) @ self.W
         return 0.1 + (Z - self.shift) * self.factor
 
@@ -80,12 +81,20 @@ class Manifold:
         return {n: self.thetas[i].copy() for i, n in enumerate(self.names)}
 
 
-def fit_manifold(Phi: np.ndarray, labels: np.ndarray, names: Sequence[str], eps: float = 1e-6) -> Manifold:
-    """Fisher embedding of descriptors ``Phi`` (n, 6) with object indices ``labels`` (n,)."""
+def fit_manifold(
+    Phi: np.ndarray, labels: np.ndarray, names: Sequence[str], eps: float = 1e-6, dim: int = 2
+) -> Manifold:
+    """Fisher embedding of descriptors ``Phi`` (n, 6) with object indices ``labels`` (n,) on the
+    ``dim`` leading discriminant directions."""
     Phi, labels = np.asarray(Phi, float), np.asarray(labels, int)
     L = len(names)
     if Phi.ndim != 2 or labels.shape != (Phi.shape[0],) or set(labels.tolist()) != set(range(L)):
         raise ValueError("need Phi (n, d), labels (n,) covering every object index 0..L-1")
+    if not 1 <= int(dim) <= min(L - 1, Phi.shape[1]):
+        raise ValueError(
+            f"dim: need 1 <= dim <= min(L - 1, descriptor size) = {min(L - 1, Phi.shape[1])}, got {dim}"
+        )
+    dim = int(dim)
     mean, scale = Phi.mean(axis=0), Phi.std(axis=0) + 1e-12
     Xs = (Phi - mean) / scale
     d = Xs.shape[1]
@@ -99,9 +108,9 @@ def fit_manifold(Phi: np.ndarray, labels: np.ndarray, names: Sequence[str], eps:
     Sw /= len(Xs)
     Sb /= len(Xs)
     vals, vecs = eigh(Sb, Sw + eps * np.eye(d))
-    W = vecs[:, np.argsort(vals)[::-1][:2]]
+    W = vecs[:, np.argsort(vals)[::-1][:dim]]
     # a deterministic sign: the largest loading of each direction positive
-    W = W * np.sign(W[np.abs(W).argmax(axis=0), [0, 1]])
+    W = W * np.sign(W[np.abs(W).argmax(axis=0), np.arange(dim)])
     Zm = mus @ W
     shift = Zm.min(axis=0)
     factor = 0.8 / float((Zm.max(axis=0) - shift).max())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ...config import MAX_GAIN, POSITIVE, Field
 
-__all__ = ["SCHEMA", "DIMS"]
+__all__ = ["SCHEMA", "DIMS", "dims"]
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "finger": {
@@ -13,6 +13,13 @@ SCHEMA: dict[str, dict[str, Field]] = {
         ),
         "sensor_noise": Field(
             "vector", "std of the tactile features (pressure, stiffness, rubbing)", length=3, **POSITIVE
+        ),
+        "dtheta": Field(
+            "int",
+            "dimension of theta in the artefact (its manifold's directions)",
+            low=1,
+            required=False,
+            default=2,
         ),
     },
     "controllers": {
@@ -23,4 +30,14 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
 }
 
+#: The sizes with the default ``[finger] dtheta = 2``.
 DIMS = {"__nx__": 4, "__nu__": 2, "__dtheta__": 2}
+
+
+def dims(raw: dict) -> dict:
+    """``DIMS`` with ``__dtheta__`` from ``[finger] dtheta`` (None when it is not a positive int:
+    the key's own check then reports it)."""
+    f = raw.get("finger")
+    v = f.get("dtheta", 2) if isinstance(f, dict) else 2
+    ok = isinstance(v, int) and not isinstance(v, bool) and v >= 1
+    return DIMS | {"__dtheta__": v if ok else None}

@@ -2,7 +2,7 @@
 
 Per group (object, controller, gain bound): the recognition rate with its Wilson 95 % interval,
 the calibration (the fraction of episodes whose final 95 % region
-``(theta - mu)^T Sigma^{-1} (theta - mu) <= chi2_2(0.95) = 5.991`` holds the true theta), the
+``(theta - mu)^T Sigma^{-1} (theta - mu) <= chi2_d(0.95)`` holds the true theta; 5.991 for d = 2), the
 energy, and the gains: per plan the largest planned ``max |L_t|`` and the largest executed one
 (after ``[controllers] max_gain``, :mod:`infoctl.gain_bound`). The rates against the size of the
 database (``subset_rates``) re-decide the same episodes among the first k objects.
@@ -13,14 +13,29 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import chi2
 
 from ...evaluation.statistics import mcnemar_exact, wilson_interval
 from ...inference.database import decide_by_likelihood
 
-__all__ = ["margins", "episode_arrays", "load_episodes", "wilson", "summarise", "CHI2_95_2D", "subset_rates"]
+__all__ = [
+    "margins",
+    "episode_arrays",
+    "load_episodes",
+    "wilson",
+    "summarise",
+    "CHI2_95_2D",
+    "chi2_95",
+    "subset_rates",
+]
 
 #: chi-square quantile, 2 degrees of freedom, 0.95: -2 log(0.05).
 CHI2_95_2D = float(-2.0 * np.log(0.05))
+
+
+def chi2_95(d: int) -> float:
+    """The chi-square quantile with ``d`` degrees of freedom at 0.95 (``CHI2_95_2D`` for d = 2)."""
+    return CHI2_95_2D if d == 2 else float(chi2.ppf(0.95, d))
 
 
 def episode_arrays(ep, sc) -> dict[str, np.ndarray]:
@@ -76,7 +91,7 @@ def _in_region(e: dict) -> bool:
     d = theta - e["means"][-1]
     L = np.linalg.cholesky(e["covs"][-1])
     w = np.linalg.solve(L, d)
-    return bool(w @ w <= CHI2_95_2D)
+    return bool(w @ w <= chi2_95(d.size))
 
 
 def _nearest(mu: np.ndarray, thetas: np.ndarray) -> int:
@@ -120,7 +135,8 @@ def subset_rates(eps: list[dict], sizes: tuple[int, ...], rule: str = "mean") ->
 def summarise(d: Path, sc=None) -> dict:
     """Rates, intervals, calibration, gains and energy per (object, controller label) of the
     episodes in directory ``d``; the confusion matrix per label; exact McNemar tests of info
-    against every other label per object (paired by seed)."""
+    against every other label per object (paired by seed) and pooled over the objects (paired by
+    object and seed)."""
     eps = load_episodes(d)
     if not eps:
         raise ValueError(f"{d}: no episodes")
@@ -204,6 +220,26 @@ def summarise(d: Path, sc=None) -> dict:
                         {"rule": rule, "object": obj, "a": il, "b": lab, "pairs": len(common)}
                         | {"a_only": n10, "b_only": n01, "p": p}
                     )
+    # pooled over the objects: every (object, seed) pair that both labels ran, one McNemar test
+    # per rule (the per-object tests above have too few pairs to be significant at 3-5 seeds)
+    pooled = []
+    for rule, key in rules:
+        for il in info_labels:
+            for lab in labels:
+                if lab == il:
+                    continue
+                a = {(e["object"], int(e["seed"])): bool(e[key]) for e in eps if e["label"] == il}
+                b = {(e["object"], int(e["seed"])): bool(e[key]) for e in eps if e["label"] == lab}
+                common = sorted(set(a) & set(b))
+                if not common:
+                    continue
+                mc = mcnemar_exact([a[s] for s in common], [b[s] for s in common])
+                pooled.append(
+                    {"rule": rule, "a": il, "b": lab, "pairs": len(common)}
+                    | {"a_rate": float(np.mean([a[s] for s in common]))}
+                    | {"b_rate": float(np.mean([b[s] for s in common]))}
+                    | {"a_only": mc["only_first"], "b_only": mc["only_second"], "p": mc["p_value"]}
+                )
     if sc is not None:
         for lab in labels:
             C = np.zeros((len(names), len(names)), int)
@@ -249,6 +285,12 @@ def summarise(d: Path, sc=None) -> dict:
                 f"McNemar ({t['rule']}) {t['object']}: {t['a']} vs {t['b']}: {t['pairs']} pairs, "
                 f"{t['a_only']} only {t['a']}, {t['b_only']} only {t['b']}, p = {t['p']:.3g}"
             )
+    for t in pooled:
+        lines.append(
+            f"McNemar ({t['rule']}) pooled over objects: {t['a']} {t['a_rate']:.2f} vs {t['b']} {t['b_rate']:.2f} "
+            f"on {t['pairs']} (object, seed) pairs, {t['a_only']} only {t['a']}, {t['b_only']} only {t['b']}, "
+            f"p = {t['p']:.3g}"
+        )
     for r in rows:
         lines.append(
             f"margins {r['object']} {r['controller']}: mean rule (theta units) {r['mean_rule_margin']}, "
@@ -268,6 +310,7 @@ def summarise(d: Path, sc=None) -> dict:
         "confusion": confusion,
         "names": names,
         "tests": tests,
+        "pooled_tests": pooled,
         "subsets": subsets,
         "subsets_likelihood": subsets_lik,
         "text": "\n".join(lines),
