@@ -44,6 +44,8 @@ def test_shipped_artefact_reproduces_from_its_seed(rel):
         assert {k: args[k] for k in ("objects", "seed", "n_traj", "n_per_obj")} == {
             k: kw[k] for k in ("objects", "seed", "n_traj", "n_per_obj")
         }
+        assert args.get("dtheta", 2) == kw.get("dtheta", 2)
+    assert d["thetas"].shape == (len(names), kw.get("dtheta", 2))
     T = 100
     rng = np.random.default_rng(kw["seed"])
     for _ in range(kw["n_traj"]):  # the free-motion trajectories draw only their inputs
