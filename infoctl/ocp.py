@@ -24,7 +24,8 @@ import casadi as ca
 import numpy as np
 
 from . import blas
-from .function_cache import compiled, content_hash, persistent
+from .blas_external import externalize, libraries
+from .function_cache import cache_enabled, compiled, content_hash, persistent
 from .numpy_call import NumpyCall
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "map_shared_p",
     "map_used_p",
     "p_entries",
+    "serialisable",
 ]
 
 #: Statuses a solver may report. ``converged`` is the only one that certifies optimality.
@@ -110,6 +112,14 @@ def map_used_p(fn: ca.Function, T: int) -> ca.Function:
     res = m(X, U, P[dep] if dep else ca.MX(0, 1))
     res = list(res) if isinstance(res, list | tuple) else [res]
     return ca.Function(f"{fn.name()}_map", [X, U, P], res)
+
+
+def serialisable(value):
+    """``value`` (a Function or a tuple of them) with its :mod:`infoctl.blas` callbacks replaced
+    by compiled external products (:func:`infoctl.blas_external.externalize`), so that it can
+    be cached across processes; ``value`` itself where that is not possible."""
+    ext = externalize(value)
+    return value if ext is None else ext
 
 
 def _depends_on(expr, sym) -> bool:
@@ -333,7 +343,8 @@ class OCP:
         """Back to the per-stage path: drop the trajectory cost and every Function built on it."""
         for k in (
             "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
-            "batch_functions", "shooting", "ilqr_forward", "ilqr_forward_fn", "cost_function",
+            "batch_functions", "shooting", "ilqr_iteration", "ilqr_forward_call", "ilqr_trial_call",
+            "ilqr_data_call", "cost_function",
             "content_key",
         ):  # fmt: skip
             self._cache.pop(k, None)
@@ -474,7 +485,17 @@ class OCP:
         factors: a Function of the dynamics alone is passed these, not p (a call with the whole
         p costs a copy of it)."""
 
-        return self.cached("dynamics_p_entries", lambda: p_entries(self.f))
+        def make() -> list[int]:
+            p, dyn = self._sym[2], self._sym[3]
+            if isinstance(dyn, ca.MX) and not any(ca.is_equal(v, p) for v in ca.symvar(dyn)):
+                return []  # p is not in the graph: no sparsity analysis over ~1e5 entries
+            if isinstance(dyn, ca.MX) and self.np > MAPACCUM_MAX_P:
+                # MX sparsity propagation (ms) instead of the SX expansion with one symbol per
+                # entry of p (0.2 s for the arm's 1e5): structural as well, at worst a superset
+                return sorted(set(ca.jacobian_sparsity(dyn, p).get_col()))
+            return p_entries(self.f)
+
+        return self.cached("dynamics_p_entries", make)
 
     def dynamics_p(self) -> np.ndarray:
         """The values of :meth:`dynamics_p_entries` in this problem's p."""
@@ -537,7 +558,9 @@ class OCP:
             else:
                 L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
             X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
-            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + self.h(X[:, T], P)])
+            # h inlined: a nested Function with callbacks could not be externalised (serialised)
+            hT = self.h.call([X[:, T], P], True, False)[0]
+            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
 
         return self.cached_function("cost_function", make)
 
@@ -548,29 +571,37 @@ class OCP:
     def violation(self, xs, us) -> float:
         """Max violation of the input bounds and of the state bounds on x_1..x_T (>= 0)."""
         xs, us = np.asarray(xs), np.asarray(us)
-        v = [0.0]
         with np.errstate(invalid="ignore"):
-            v.append(np.max(np.maximum(self.u_min - us, us - self.u_max)))
-            v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
-        return float(max(0.0, np.nanmax(v)))
+            v = (
+                float(np.max(np.maximum(self.u_min - us, us - self.u_max))),
+                float(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max))),
+            )
+        # NaN entries are ignored (as nanmax would; a Python max costs less than nanmax)
+        return max([0.0, *(c for c in v if c == c)])
 
     def content_key(self) -> str | None:
-        """A hash of what this problem's built Functions depend on: the serialised f, l, h (and
-        the trajectory cost row when there is one), T, the casadi version; None when they do
-        not serialise (Functions with Python callbacks, e.g. :mod:`infoctl.blas` products),
-        and then nothing of this problem is cached on disk."""
+        """A hash of what this problem's built Functions depend on: one serialised Function of
+        the dynamics, running and terminal costs (and the trajectory cost row when there is
+        one; one Function, so that the constants they share are serialised once), T, the casadi
+        version; None when they do not serialise. A Python callback serialises by its name, so
+        :mod:`infoctl.blas` products (a pure function of their shape, which the name holds)
+        key correctly; other callbacks' Functions are never stored (see
+        :func:`infoctl.function_cache.persistent`)."""
 
         def make():
+            x, u, p, dyn, lc, tc = self._sym
+            outs = [dyn, lc, tc]
+            if self.stage_cost_batch is not None:
+                Zs = type(x).sym("Z", self.nx + self.nu, self.horizon)
+                outs.append(self._batch_expr(Zs[: self.nx, :], Zs[self.nx :, :], p))
+                ins = [x, u, p, Zs]
+            else:
+                ins = [x, u, p]
             try:
-                parts = [self.f.serialize(), self.l.serialize(), self.h.serialize(), self.horizon]
-                if self.stage_cost_batch is not None:
-                    x, u, p = self._sym[:3]
-                    Zs = type(x).sym("Z", self.nx + self.nu, self.horizon)
-                    row = self._batch_expr(Zs[: self.nx, :], Zs[self.nx :, :], p)
-                    parts.append(ca.Function("lbatch_key", [Zs, p], [row]).serialize())
+                text = ca.Function("content_key", ins, outs).serialize()
             except RuntimeError:
                 return None
-            return content_hash(*parts)
+            return content_hash(text, self.horizon)
 
         return self.cached("content_key", make)
 
@@ -582,9 +613,13 @@ class OCP:
             ck = self.content_key()
             if ck is None:
                 return make()
-            value = persistent(content_hash(ck, key), make)
-            if not self.compile:
-                return value
+            if cache_enabled():
+                value = persistent(content_hash(ck, key), lambda: serialisable(make()), files=libraries)
+            else:
+                value = make()
+            fns = [value] if isinstance(value, ca.Function) else list(value)
+            if not self.compile or any(libraries(f.serialize()) for f in fns):
+                return value  # (external products are loaded, not code-generated)
             if isinstance(value, ca.Function):
                 return compiled(lambda: value, content_hash(ck, key, "c"))
             return tuple(compiled(lambda f=f: f, content_hash(ck, key, "c", i)) for i, f in enumerate(value))
