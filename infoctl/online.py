@@ -279,7 +279,8 @@ def run_info_mpc(
                 stop = f"relinearisation at step {k} failed: {e}"
                 break
         if k and k % st.belief_refresh == 0:
-            refresh = (prob.model.factor_parts(online.belief.mean, online.belief.cov), online.belief, k * dt)
+            b = online.belief
+            refresh = (prob.model.factor_parts(b.mean, b.cov), b, k * dt)
             if st.belief_refresh < prob.model.dy:  # refreshed more often than it has pieces: at once
                 for _ in refresh[0]:
                     pass

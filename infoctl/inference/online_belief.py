@@ -200,6 +200,8 @@ class OnlineBelief:
         than, and off, its fixed point (docs/method.md, "Online control and history")."""
         if isinstance(iterations, bool) or int(iterations) != iterations or iterations < 1:
             raise ValueError(f"iterations: expected an integer >= 1, got {iterations!r}")
+        if not (isinstance(tol, int | float) and not isinstance(tol, bool) and 0.0 <= tol < np.inf):
+            raise ValueError(f"tol: expected a finite number >= 0, got {tol!r}")
         done = 0
         for _ in range(int(iterations)):
             before = self.mean

@@ -49,3 +49,5 @@ def test_relinearize_iterates_to_the_fixed_point():
     assert np.abs(one.mean - ob.mean).max() > 10 * FIXED_POINT_TOL * std.max()  # it moved on
     with pytest.raises(ValueError, match="iterations: expected an integer >= 1"):
         ob.relinearize(0)
+    with pytest.raises(ValueError, match="tol: expected a finite number >= 0"):
+        ob.relinearize(2, -1.0)
