@@ -351,7 +351,7 @@ def validate(
     # Two passes: lengths may refer to other keys ("object.names").
     for _ in range(2):
         for section, fields in schema.items():
-            sec = raw.get(section, {})
+            sec = raw.get(section) or {}  # left out (None): its defaults, as in the first pass
             for k, f in fields.items():
                 where = f"{source}: {section}.{k}"
                 if k in out[section]:
