@@ -4,8 +4,8 @@ Reference: :class:`infoctl.solvers.ilqr.ReferenceCalls`: the rollout stepped in 
 ``ocp.f``, the cost by ``OCP.cost``, the derivatives by ``OCP.derivatives``, the AL terms by
 ``AugmentedLagrangian.augment`` and the backward pass by the Python recursion with numpy's
 box-QP. Whole solves give the same iterates (1e-9) on the shared problems: nu = 1 and nu = 2,
-with and without active input bounds, state bounds (the AL outer loop), and the state
-regularisation."""
+with and without active input bounds, state bounds (the AL outer loop), the state
+regularisation, and a concave cost (failed backward passes, backtracking)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,16 @@ PROBLEMS = {
     "unicycle_boxed": (lambda: unicycle(40, boxed=True), {}),
     "reach_state_bounds": (lambda: reach(30), {}),
     "pendulum_state_regularisation": (lambda: pendulum(60), {"regularization": "state"}),
+    # concave in the velocity: indefinite Quu, failed backward passes, backtracking
+    "concave_cost": (
+        lambda: double_integrator(
+            30,
+            umax=2.0,
+            x0=(1.0, 0.5),
+            running=lambda x, u: 0.5 * x[0] ** 2 - 0.5 * x[1] ** 2 + 0.01 * u[0] ** 2,
+        ),
+        {},
+    ),
 }
 
 
@@ -43,6 +53,14 @@ def test_fused_iteration_gives_the_reference_iterates(name, monkeypatch):
     assert len(got.cost_history) > 3  # a real solve, not a stop at the initial guess
     if name == "unicycle_boxed":
         assert np.any(np.isclose(np.abs(got.u), 1.0))  # the box-QP was exercised
+    if name == "concave_cost":
+        # the raised regularisation, the line search's later steps and the first steps without
+        # the derivatives (after a rejected one) were exercised
+        assert (
+            got.info["n_backward_failures"] > 0
+            and got.info["n_forward"] > 0
+            and got.info["n_derivatives"] > 0
+        )
     if name == "reach_state_bounds":
         assert got.info["outer_iterations"] > 1 and got.converged  # the AL terms were exercised
 
