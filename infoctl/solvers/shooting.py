@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 
 from infoctl.numpy_call import NumpyCall
-from infoctl.ocp import OCP, Solution, map_used_p
+from infoctl.ocp import OCP, Derivatives, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
 from infoctl.solvers.options import options_from
 
@@ -408,8 +408,9 @@ def _initial_guess(ocp: OCP, u_init, x_init) -> tuple[np.ndarray, np.ndarray]:
     return xs, us
 
 
-def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
-    """'' if f, l, h and their derivatives are finite at the guess, else what is not (and where)."""
+def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray, keep: dict | None = None) -> str:
+    """'' if f, l, h and their derivatives are finite at the guess, else what is not (and where).
+    ``keep``: a dict that receives the derivatives at the guess (``keep["d"]``)."""
     T = ocp.horizon
     for name, arr in (("u_init", us), ("x_init", xs)):
         bad = np.argwhere(~np.isfinite(arr))
@@ -430,6 +431,8 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
     # sqrt or norm at 0 give finite values but NaN derivatives: IPOPT would stop at once with
     # Invalid_Number_Detected, so name the culprit here instead.
     d = ocp.derivatives(xs, us)
+    if keep is not None:
+        keep["d"] = d
     for name in ("fx", "fu", "lx", "lu", "lxx", "luu", "lux", "hx", "hxx"):
         arr = np.asarray(getattr(d, name))
         if not np.all(np.isfinite(arr)):
@@ -438,14 +441,17 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> str:
     return ""
 
 
-def _gains(ocp: OCP, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+def _gains(
+    ocp: OCP, xs: np.ndarray, us: np.ndarray, d: Derivatives | None = None
+) -> tuple[np.ndarray, dict[str, Any]]:
     """K (T, nu, nx) of the box-clamped LQR about (xs, us), by iLQR's own backward pass.
 
     At a strict local optimum ``Quu`` is positive definite on the free inputs and ``reg = 0``
     works; otherwise (a saddle or a poorly converged iterate) the smallest of a few
-    regularisations that succeeds is used and reported, and if none does, K is zero.
+    regularisations that succeeds is used and reported, and if none does, K is zero. ``d``: the
+    derivatives at (xs, us) when the caller has them.
     """
-    d = ocp.derivatives(xs, us)
+    d = ocp.derivatives(xs, us) if d is None else d
     for reg in (0.0, 1e-8, 1e-6, 1e-4, 1e-2, 1.0):
         out = backward_pass(d, us, ocp.u_min, ocp.u_max, reg=reg)
         if out is not None:
@@ -625,7 +631,8 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
             info={**info, **extra},
         )
 
-    problem = _check_guess(ocp, xs0, us0)
+    keep: dict = {}
+    problem = _check_guess(ocp, xs0, us0, keep)
     if problem:
         return result(xs0, us0, "failed", problem, 0, [], {"build": t_build, "solve": 0.0, "gains": 0.0}, {})
 
@@ -644,8 +651,14 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
 
     solver, callback = entry["solver"], entry["callback"]
     callback.reset()
-    for cb in ocp.cached("fatrop_callbacks", dict).get("keep", ()):
-        cb.p_value = ocp.p_value
+    fatrop_cb = ocp.cached("fatrop_callbacks", dict)
+    memo = fatrop_cb.get("memo")
+    for cb in fatrop_cb.get("keep", ()):
+        cb.problem = ocp
+    if memo is not None:
+        # the cost callbacks' first stage derivatives are the guess check's (same w and p)
+        memo.clear()
+        memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
     t0 = time.perf_counter()
     error = ""
     try:
@@ -692,13 +705,21 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         extra["violation"] = max(ocp.violation(xs, us), info["dynamics_gap"])
         extra["cost"] = ocp.cost(xs, us)
         t0 = time.perf_counter()
+        d_last = None
+        if memo is not None and memo.get("p") is ocp.p_value:
+            wf = np.empty(nw)
+            wf[ix], wf[iu] = xs, us
+            if np.array_equal(memo["w"], wf):  # fatrop's last derivatives are at the solution
+                d_last = memo["d"]
         with np.errstate(all="ignore"):
-            K, gain_info = _gains(ocp, xs, us)
+            K, gain_info = _gains(ocp, xs, us, d_last)
         timings["gains"] = time.perf_counter() - t0
         extra["K"] = K
         extra.update(gain_info)
     else:
         status = "failed" if status == "converged" else status
+    if memo is not None:
+        memo.clear()  # nothing of this solve is reused by the next one
     return result(xs, us, status, message, iterations, history, timings, extra)
 
 
@@ -774,8 +795,8 @@ class _Numeric(ca.Callback):
     another such callback (or none): how fatrop, which takes no ``hess_lag``, gets the cost's
     gradient and assembled block-diagonal Hessian without CasADi differentiating the cost graph.
 
-    The parameters are not an input: the callbacks read ``p_value`` (set by ``_solve`` to the
-    solve's ``ocp.p_value`` before the solver runs). Passing the ~1e5 belief factors through
+    The parameters are not an input: the callbacks evaluate ``problem`` (set by ``_solve`` to
+    the solve's OCP, whose ``p_value`` they read, before the solver runs). Passing the ~1e5 belief factors through
     every callback call and declaring their (zero) jacobian blocks cost CasADi most of a fatrop
     solve on the arm. Arguments and results go through CasADi's buffers (no DM conversion)."""
 
@@ -785,7 +806,7 @@ class _Numeric(ca.Callback):
         ca.Callback.__init__(self)
         self.nw, self.npar, self.sp_out, self.fn, self.jac = nw, npar, sp_out, fn, jac
         self.jac_sparsity = jac_sparsity
-        self.p_value = np.zeros(npar)
+        self.problem: OCP | None = None
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self) -> int:
@@ -806,7 +827,7 @@ class _Numeric(ca.Callback):
     def eval_buffer(self, arg, res) -> int:
         w = np.frombuffer(arg[0], dtype=np.float64).copy()
         out = np.frombuffer(res[0], dtype=np.float64)
-        out[:] = np.asarray(self.fn(w, self.p_value), dtype=float).reshape(-1)
+        out[:] = np.asarray(self.fn(w, self.problem), dtype=float).reshape(-1)
         return 0
 
     def has_jacobian(self) -> bool:
@@ -833,7 +854,6 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
     nz, nw = nx + nu, nx * (T + 1) + nu * T
     ix, iu = stage_layout(T, nx, nu)
     J = NumpyCall(ocp.cost_function())
-    _, lh, th = ocp.derivative_calls()
     rows, cols, _ = _hess_pattern(T, nx, nu)
     # the full symmetric pattern (the upper triangle mirrored)
     r = np.concatenate([rows, cols[rows != cols]])
@@ -846,36 +866,35 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
 
     # CasADi's Hessian of the Lagrangian evaluates the gradient and the Hessian callbacks in
     # several sweeps at one w (the colours of the block pattern): the stage derivatives are
-    # computed once per w and shared.
-    last: dict = {"w": None}
+    # computed once per w and shared (and with the solve's guess check and final gains, which
+    # evaluate them at the first and the last iterate: ``_solve`` fills and clears the memo).
+    memo: dict = {}
 
-    def stage_derivatives(w, p):
-        if last["w"] is None or last["p"] is not p or not np.array_equal(last["w"], w):
+    def stage_derivatives(w, problem):
+        if memo.get("w") is None or memo["p"] is not problem.p_value or not np.array_equal(memo["w"], w):
             xs, us = split(w)
-            last.update(w=w.copy(), p=p, xs=xs, out=lh(xs[:T], us, p), term=th(xs[T], p))
-        return last["xs"], last["out"], last["term"]
+            memo.clear()
+            memo.update(w=w.copy(), p=problem.p_value, xs=xs, d=problem.derivatives(xs, us))
+        return memo["xs"], memo["d"]
 
-    def cost(w, p):
+    def cost(w, problem):
         xs, us = split(w)
-        return J(xs, us, p)[0]
+        return J(xs, us, problem.p_value)[0]
 
-    def grad(w, p):
-        xs, out, term = stage_derivatives(w, p)
+    def grad(w, problem):
+        xs, d = stage_derivatives(w, problem)
         g = np.zeros(nw)
-        g[ix[:T]] = out[1].reshape(T, nx)
-        g[iu] = out[2].reshape(T, nu)
-        g[ix[T]] = term[1].reshape(nx)
+        g[ix[:T]] = d.lx
+        g[iu] = d.lu
+        g[ix[T]] = d.hx
         return g
 
-    def hess(w, p):
-        xs, out, term = stage_derivatives(w, p)
-        lxx = out[3].reshape(T, nx, nx).transpose(0, 2, 1)
-        luu = out[4].reshape(T, nu, nu).transpose(0, 2, 1)
-        lux = out[5].reshape(T, nx, nu).transpose(0, 2, 1)
+    def hess(w, problem):
+        xs, d = stage_derivatives(w, problem)
         H = np.zeros((T + 1, nz, nz))
-        H[:T, :nx, :nx], H[:T, nx:, nx:] = lxx, luu
-        H[:T, nx:, :nx], H[:T, :nx, nx:] = lux, lux.transpose(0, 2, 1)
-        H[T, :nx, :nx] = term[2].reshape(nx, nx)
+        H[:T, :nx, :nx], H[:T, nx:, nx:] = d.lxx, d.luu
+        H[:T, nx:, :nx], H[:T, :nx, nx:] = d.lux, d.lux.transpose(0, 2, 1)
+        H[T, :nx, :nx] = d.hxx.T  # (Derivatives transposes the terminal block; undone)
         # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
         return H[hr // nz, hr % nz, hc % nz]  # the nonzeros of sp_h, in its (column-major) order
 
@@ -884,5 +903,7 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
     j_cb = _Numeric(
         "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
     )
-    ocp.cached("fatrop_callbacks", dict)["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
+    keep = ocp.cached("fatrop_callbacks", dict)
+    keep["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
+    keep["memo"] = memo
     return j_cb
