@@ -229,8 +229,8 @@ class OCP:
         compile: compile the derivative, rollout and cost Functions the solvers call to C with
             the system compiler (:func:`infoctl.function_cache.compiled`, cached on disk by
             :meth:`content_key`; seconds once per problem, then several times faster per call
-            on small models). Problems whose Functions do not serialise (Python callbacks) are
-            never compiled.
+            on small models). Functions with BLAS products (:mod:`infoctl.blas_external`) or other
+            Python callbacks are not compiled (the products already are).
 
     Example (a pendulum, solved by both solvers)::
 
