@@ -53,7 +53,15 @@ from .function_cache import (
     write_atomic,
 )
 
-__all__ = ["externalize", "library", "libraries", "blas_library_path", "TEMPLATE_VERSION"]
+__all__ = [
+    "externalize",
+    "library",
+    "libraries",
+    "blas_library_path",
+    "blas_identity",
+    "set_threads_all",
+    "TEMPLATE_VERSION",
+]
 
 #: Bumped whenever the generated C changes (part of every library key).
 TEMPLATE_VERSION = 1
@@ -75,6 +83,19 @@ def blas_library_path() -> str | None:
             if hasattr(lib, sym):
                 return path
     return None
+
+
+def blas_identity() -> str:
+    """The BLAS library the compiled products load (:func:`blas_library_path`) and numpy's
+    version, computed once per process: part of the key of every cache entry that may hold
+    external products, so that a numpy upgrade (another bundled OpenBLAS) rebuilds them."""
+    if _IDENTITY:
+        return _IDENTITY[0]
+    _IDENTITY.append(f"{blas_library_path()} numpy {np.__version__}")
+    return _IDENTITY[0]
+
+
+_IDENTITY: list[str] = []
 
 
 def _symbols(path: str) -> tuple[str, str, str, str]:

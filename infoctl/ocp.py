@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import blas
-from .blas_external import externalize, libraries
+from .blas_external import blas_identity, externalize, libraries
 from .function_cache import cache_enabled, compiled, content_hash, persistent
 from .numpy_call import NumpyCall
 
@@ -611,7 +611,9 @@ class OCP:
             if ck is None:
                 return make()
             if cache_enabled():
-                value = persistent(content_hash(ck, key), lambda: serialisable(make()), files=libraries)
+                # the BLAS library the external products load is part of what an entry depends on
+                key_ = content_hash(ck, key, blas_identity())
+                value = persistent(key_, lambda: serialisable(make()), files=libraries)
             else:
                 value = make()
             fns = [value] if isinstance(value, ca.Function) else list(value)

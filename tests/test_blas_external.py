@@ -140,7 +140,12 @@ def test_stale_entries_are_not_used_after_a_version_or_template_change(tmp_path,
     lib2 = blas_external.library(shapes)
     monkeypatch.setattr(ca, "__version__", "0.0-test")
     lib3 = blas_external.library(shapes)
-    assert len({lib1, lib2, lib3}) == 3 and all(p.exists() for p in (lib1, lib2, lib3))
+    monkeypatch.setattr(
+        blas_external, "blas_library_path", lambda: str(Path(lib1).parent / "other-openblas.so")
+    )
+    monkeypatch.setattr(blas_external, "_symbols", lambda path: ("cblas_dgemm", "", "", "int"))
+    lib4 = blas_external.library(shapes)  # another BLAS (a numpy upgrade): another library
+    assert len({lib1, lib2, lib3, lib4}) == 4 and all(p.exists() for p in (lib1, lib2, lib3, lib4))
     k1 = function_cache.content_hash("x")
     monkeypatch.setattr(ca, "__version__", "0.1-test")
     assert function_cache.content_hash("x") != k1
