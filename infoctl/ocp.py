@@ -308,8 +308,8 @@ class OCP:
         self.p_value = _as_bound(p_value, self.np, "p_value", 0.0) if self.np else np.zeros(0)
         # Converting a large numpy parameter vector to a CasADi DM costs milliseconds (the belief
         # factors are ~1e5-1e6 numbers), so every Function call gets this one conversion, made
-        # when first asked for (the iLQR passes numpy buffers and never asks).
-        self._p_dm = None
+        # on first use (p_dm): the numpy paths (iLQR, info-mpc's replans) never need it.
+        self._p_dm: list = [None]  # shared by the with_x0 copies
         self.name = name
         self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
         self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
@@ -343,7 +343,8 @@ class OCP:
         """Back to the per-stage path: drop the trajectory cost and every Function built on it."""
         for k in (
             "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
-            "batch_functions", "shooting", "ilqr_forward", "ilqr_forward_fn", "cost_function",
+            "batch_functions", "shooting", "ilqr_iteration", "ilqr_forward_call", "ilqr_trial_call",
+            "ilqr_data_call", "cost_function",
             "content_key",
         ):  # fmt: skip
             self._cache.pop(k, None)
@@ -428,15 +429,15 @@ class OCP:
         new.p_value = _as_bound(p_value, self.np, "p_value", 0.0)
         if not np.all(np.isfinite(new.p_value)):
             raise ValueError("p_value: must be finite")
-        new._p_dm = None
+        new._p_dm = [None]
         return new
 
     @property
     def p_dm(self) -> ca.DM:
-        """``p_value`` as a CasADi DM (converted once per parameter vector)."""
-        if self._p_dm is None:
-            self._p_dm = ca.DM(self.p_value)
-        return self._p_dm
+        """``p_value`` as a CasADi DM, converted once (on first use) per parameter value."""
+        if self._p_dm[0] is None:
+            self._p_dm[0] = ca.DM(self.p_value)
+        return self._p_dm[0]
 
     def with_x0(self, x0) -> OCP:
         """A copy with another initial state, sharing Functions and caches."""
@@ -570,11 +571,13 @@ class OCP:
     def violation(self, xs, us) -> float:
         """Max violation of the input bounds and of the state bounds on x_1..x_T (>= 0)."""
         xs, us = np.asarray(xs), np.asarray(us)
-        v = [0.0]
         with np.errstate(invalid="ignore"):
-            v.append(np.max(np.maximum(self.u_min - us, us - self.u_max)))
-            v.append(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max)))
-        return float(max(0.0, np.nanmax(v)))
+            v = (
+                float(np.max(np.maximum(self.u_min - us, us - self.u_max))),
+                float(np.max(np.maximum(self.x_min - xs[1:], xs[1:] - self.x_max))),
+            )
+        # NaN entries are ignored (as nanmax would; a Python max costs less than nanmax)
+        return max([0.0, *(c for c in v if c == c)])
 
     def content_key(self) -> str | None:
         """A hash of what this problem's built Functions depend on: one serialised Function of

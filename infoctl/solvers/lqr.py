@@ -30,6 +30,8 @@ from infoctl.ocp import Derivatives
 __all__ = [
     "backward_pass",
     "backward_function",
+    "backward_call",
+    "stage_sizes",
     "backward_step",
     "boxqp",
     "BoxQPResult",
@@ -208,17 +210,19 @@ def _chol_solve_expr(L, B, n: int):
 
 
 def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_dec, armijo) -> ca.Function:
-    """One projected-Newton iteration of :func:`boxqp` as an SX Function.
+    """One projected-Newton iteration of :func:`boxqp` as a CasADi Function.
 
     ``it(S, H, g, lower, upper) -> S`` on the state ``S = [x (n); value; old_value; status; done;
     free (n); later]`` (``later``: not the first iteration), with every stopping test of
-    :func:`boxqp` in its order. ``H`` is read from its lower triangle.
+    :func:`boxqp` in its order. ``H`` is read from its lower triangle. The Armijo backtracking
+    is ``line_search`` nested branches (``if_else`` Functions, a C branch each): a trial step
+    is evaluated only when every longer one failed (usually the full step passes).
     """
     SX = ca.SX
     S, Hr = SX.sym("S", 2 * n + 5), SX.sym("H", n, n)
     g, lower, upper = SX.sym("g", n), SX.sym("lower", n), SX.sym("upper", n)
     H = ca.blockcat([[Hr[max(i, j), min(i, j)] for j in range(n)] for i in range(n)])
-    x, value, old_value, free, later = S[:n], S[n], S[n + 1], S[n + 4 : 2 * n + 4], S[2 * n + 4]
+    x, value, old_value, later = S[:n], S[n], S[n + 1], S[2 * n + 4]
 
     def val(z):
         return ca.dot(z, g) + 0.5 * ca.dot(z, ca.mtimes(H, z))
@@ -238,15 +242,6 @@ def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_d
     grad_clamped = g + ca.mtimes(H, x * clamped)
     search = (-_chol_solve_expr(Lf, grad_clamped * free_new, n) - x) * free_new
     sdotg = ca.dot(search, grad)
-    # Armijo backtracking: the first step 0.6^j (j < line_search) that passes
-    step_ok, x_acc, v_acc = SX(0.0), x, value
-    for j in reversed(range(line_search)):
-        st = step_dec**j
-        xc = clamp(x + st * search)
-        vc = val(xc)
-        ok = (vc - value) / (st * sdotg) >= armijo
-        x_acc, v_acc = ca.if_else(ok, xc, x_acc), ca.if_else(ok, vc, v_acc)
-        step_ok = ca.logic_or(step_ok, ok)
     code, stopped = SX(0.0), SX(0.0)
     for cond, c in (
         (small_gain, 4),
@@ -254,20 +249,68 @@ def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_d
         (bad > 0, -1),
         (ca.norm_2(grad * free_new) < min_grad, 5),
         (ca.logic_not(sdotg < 0), 0),
-        (ca.logic_not(step_ok), 2),
     ):
         code = ca.if_else(ca.logic_and(ca.logic_not(stopped), cond), c, code)
         stopped = ca.logic_or(stopped, cond)
-    out = ca.vertcat(
-        ca.if_else(stopped, x, x_acc),
-        ca.if_else(stopped, value, v_acc),
-        value,
-        ca.if_else(stopped, code, S[n + 2]),
-        stopped,
-        ca.if_else(small_gain, free, free_new),  # the relative-gain stop keeps the last free set
-        1,
+    nP = 3 * n + 5
+    pre = ca.Function(
+        "boxqp_pre",
+        [S, Hr, g, lower, upper],
+        [ca.vertcat(x, value, search, sdotg, stopped, code, free_new, small_gain)],
     )
-    return ca.Function("boxqp_iteration", [S, Hr, g, lower, upper], [out])
+    # Armijo backtracking, state L = [x_acc (n); v_acc; found]: the first step 0.6^j that passes
+    L, P, st = SX.sym("L", n + 2), SX.sym("P", nP), SX.sym("step")
+    xP, vP, sP, dP = P[:n], P[n], P[n + 1 : 2 * n + 1], P[2 * n + 1]
+    xc = clamp(xP + st * sP)
+    vc = val(xc)
+    ok = (vc - vP) / (st * dP) >= armijo
+    trial = ca.Function(
+        "boxqp_armijo",
+        [L, P, Hr, g, lower, upper, st],
+        [ca.vertcat(ca.if_else(ok, xc, L[:n]), ca.if_else(ok, vc, L[n]), ok)],
+    )
+    MX = ca.MX
+    Lm, Pm, Hm, gm, lm, um = (
+        MX.sym("L", n + 2), MX.sym("P", nP), MX.sym("H", n, n), MX.sym("g", n),
+        MX.sym("lower", n), MX.sym("upper", n),
+    )  # fmt: skip
+    keep = ca.Function("boxqp_armijo_done", [Lm, Pm, Hm, gm, lm, um], [Lm])
+    # nested: step j is tried, then step j+1 only if j failed
+    rest = keep
+    for j in reversed(range(line_search)):
+        L1 = trial(Lm, Pm, Hm, gm, lm, um, step_dec**j)
+        branch = ca.Function.if_else(f"boxqp_armijo_branch_{j}", keep, rest)
+        rest = ca.Function(
+            f"boxqp_armijo_{j}", [Lm, Pm, Hm, gm, lm, um], branch.call([L1[n + 1], L1, Pm, Hm, gm, lm, um])
+        )
+    search_fn = ca.Function.if_else("boxqp_armijo_start", keep, rest)
+    # post: the new state from S, P and the line search's L
+    Sp, Pp, Lp = SX.sym("S", 2 * n + 5), SX.sym("P", nP), SX.sym("L", n + 2)
+    stop_p = ca.logic_or(Pp[2 * n + 2], ca.logic_not(Lp[n + 1]))
+    code_p = ca.if_else(Pp[2 * n + 2], Pp[2 * n + 3], 2)  # a failed line search is status 2
+    free_p, small_p = Pp[2 * n + 4 : 3 * n + 4], Pp[3 * n + 4]
+    post = ca.Function(
+        "boxqp_post",
+        [Sp, Pp, Lp],
+        [
+            ca.vertcat(
+                ca.if_else(stop_p, Pp[:n], Lp[:n]),
+                ca.if_else(stop_p, Pp[n], Lp[n]),
+                Pp[n],
+                ca.if_else(stop_p, code_p, Sp[n + 2]),
+                stop_p,
+                ca.if_else(
+                    small_p, Sp[n + 4 : 2 * n + 4], free_p
+                ),  # the relative-gain stop keeps the free set
+                1,
+            )
+        ],
+    )
+    Sm = MX.sym("S", 2 * n + 5)
+    Pv = pre(Sm, Hm, gm, lm, um)
+    Lv = ca.vertcat(Pv[:n], Pv[n], Pv[2 * n + 2])  # found = stopped before the line search: skip it
+    Lv = search_fn.call([Lv[n + 1], Lv, Pv, Hm, gm, lm, um])[0]
+    return ca.Function("boxqp_iteration", [Sm, Hm, gm, lm, um], [post(Sm, Pv, Lv)])
 
 
 def boxqp_function(
@@ -310,10 +353,16 @@ def boxqp_function(
         MX.sym("u", n),
     )
     keep = ca.Function("boxqp_done", [Sa, Ha, ga, la, ha], [Sa])
-    cond = ca.Function.if_else("boxqp_branch", keep, it)
-    step = ca.Function("boxqp_step", [Sa, Ha, ga, la, ha], cond.call([Sa[n + 3], Sa, Ha, ga, la, ha]))
-    for _ in range(max_iter):
-        S = step(S, Hs, g, lo, hi)
+    # nested: iteration i runs, then iteration i+1 only if it did not stop (one C branch per
+    # iteration done, none for the iterations skipped)
+    rest = keep
+    for i in reversed(range(max_iter)):
+        S1 = it(Sa, Ha, ga, la, ha)
+        branch = ca.Function.if_else(f"boxqp_branch_{i}", keep, rest)
+        rest = ca.Function(
+            f"boxqp_from_{i}", [Sa, Ha, ga, la, ha], branch.call([S1[n + 3], S1, Ha, ga, la, ha])
+        )
+    S = rest(S, Hs, g, lo, hi)
     return ca.Function("boxqp", [H, g, lo, hi, x0], [S[:n], S[n + 2], S[n + 4 : 2 * n + 4]])
 
 
@@ -326,9 +375,10 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     """One stage of :func:`backward_pass` as a CasADi Function; :func:`backward_function` maps it
     over the horizon.
 
-    ``bwd(V0 (nV,), D (nd, T), C (2 + 2 nu, T)) -> (V (nV, T), k (nu, T), K (nu nx, T))`` runs
-    the recursion over the columns of ``D`` (stage data, last stage first: column-major fx, fu,
-    lx, lu, lxx, luu, lux, u, k_warm) with ``C`` the repeated (reg, use k_warm, u_min, u_max).
+    ``step(V, D (nd,), C (4 nu + 2 nx + 2,)) -> (V, k (nu,), K (nu nx,))`` is one stage of the
+    recursion: ``D`` the stage's column-major fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`),
+    ``C = [u; k_warm; g; hd; reg; use k_warm; u_min; u_max]`` with ``g`` added to lx and ``hd``
+    to the diagonal of lxx.
     ``V`` (nV = nx + nx^2 + 3 + nu) holds Vx, vec(Vxx), dV, a failure count and the k of the
     stage just done (the box-QP's warm start without k_warm). At each stage: the Newton step of
     ``Quu + reg I`` when it is positive definite (LAPACK's test, pivots > 0) and strictly inside
@@ -343,18 +393,20 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     Vx, Vxx = V[:nx], ca.reshape(V[nx : nx + nx * nx], nx, nx)
     dV0, dV1, bad = V[nx + nx * nx], V[nx + nx * nx + 1], V[nx + nx * nx + 2]
     k_prev = V[nx + nx * nx + 3 :]
-    sizes = [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx, nu, nu]
+    sizes = stage_sizes(nx, nu)
     D = SX.sym("D", sum(sizes))
     parts, o = [], 0
     for n in sizes:
         parts.append(D[o : o + n])
         o += n
+    C = SX.sym("C", 4 * nu + 2 * nx + 2)
+    u, kw, gx, hd = C[:nu], C[nu : 2 * nu], C[2 * nu : 2 * nu + nx], C[2 * nu + nx : 2 * nu + 2 * nx]
+    c = C[2 * nu + 2 * nx :]
+    reg, use_warm, lo, hi = c[0], c[1], c[2 : 2 + nu], c[2 + nu :]
     fx, fu = ca.reshape(parts[0], nx, nx), ca.reshape(parts[1], nx, nu)
-    lx, lu = parts[2], parts[3]
-    lxx, luu, lux = ca.reshape(parts[4], nx, nx), ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
-    u, kw = parts[7], parts[8]
-    C = SX.sym("C", 2 + 2 * nu)
-    reg, use_warm, lo, hi = C[0], C[1], C[2 : 2 + nu], C[2 + nu :]
+    lx, lu = parts[2] + gx, parts[3]
+    lxx = ca.reshape(parts[4], nx, nx) + ca.diag(hd)
+    luu, lux = ca.reshape(parts[5], nu, nu), ca.reshape(parts[6], nu, nx)
     VxxFx = ca.mtimes(Vxx, fx)
     Qx = lx + ca.mtimes(fx.T, Vx)
     Qxx = lxx + ca.mtimes(fx.T, VxxFx)
@@ -430,23 +482,81 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     return step
 
 
+def stage_sizes(nx: int, nu: int) -> list[int]:
+    """Sizes of fx, fu, lx, lu, lxx, luu, lux (column-major each) in a column of the stage data
+    ``D`` of :func:`backward_function`."""
+    return [nx * nx, nx * nu, nx, nu, nx * nx, nu * nu, nu * nx]
+
+
+def _pass_function(nx: int, nu: int, T: int, bounded: bool) -> ca.Function:
+    MX = ca.MX
+    nd = sum(stage_sizes(nx, nu))
+    D, hx, hxx = MX.sym("D", nd, T), MX.sym("hx", nx), MX.sym("hxx", nx * nx)
+    U, Kw = MX.sym("U", nu, T), MX.sym("k_warm", nu, T)
+    gx, Hd, s = MX.sym("gx", nx, T + 1), MX.sym("Hd", nx, T + 1), MX.sym("s", 2 + 2 * nu)
+    rev = list(range(T - 1, -1, -1))
+    # the recursion runs over reversed time: D comes reversed, the small rest is reversed here
+    C = ca.vertcat(U[:, rev], Kw[:, rev], gx[:, rev], Hd[:, rev], ca.repmat(s, 1, T))
+    Ehh = ca.DM(ca.Sparsity.triplet(nx * nx, nx, [i * (nx + 1) for i in range(nx)], list(range(nx))), 1.0)
+    V0 = ca.vertcat(hx + gx[:, T], hxx + ca.mtimes(Ehh, Hd[:, T]), MX.zeros(3 + nu))
+    Vs, ks, Ks = backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T)(V0, D, C)
+    k, Kv = ks[:, rev], Ks[:, rev]
+    last = Vs[:, T - 1]
+    o = nx + nx * nx
+    # Tassa's relative step size, mean over t of max_i |k_i| / (|u_i| + 1)
+    rel = ca.fabs(k) / (ca.fabs(U) + 1)
+    mx = rel[0, :]
+    for i in range(1, nu):
+        mx = ca.fmax(mx, rel[i, :])
+    check = ca.sum2(ca.sum1(k)) + ca.sum2(ca.sum1(Kv)) + last[o] + last[o + 1]
+    return ca.Function(
+        "ilqr_backward_pass",
+        [D, hx, hxx, U, Kw, gx, Hd, s],
+        [k, Kv, last[o : o + 2], last[o + 2], ca.sum2(mx) / T, check],
+    )
+
+
 def backward_function(nx: int, nu: int, T: int, bounded: bool = True) -> ca.Function:
-    """The pass over T stages: CasADi's ``mapaccum`` of :func:`backward_step`, compiled to C
-    once per (nx, nu, T, bounded) and cached across processes
-    (:func:`infoctl.function_cache.compiled`, keyed by this module's source)."""
+    """The backward pass over T stages as one Function, compiled to C once per
+    (nx, nu, T, bounded) and cached across processes (:func:`infoctl.function_cache.compiled`,
+    keyed by this module's source):
+
+    ``bw(D (nd, T), hx (nx), hxx (nx^2), U (nu, T), k_warm (nu, T), gx (nx, T+1), Hd (nx, T+1),
+    s (2 + 2 nu)) -> (k (nu, T), Kv (nu nx, T), dV (2), fails, gnorm, check)``.
+
+    ``D[:, j]``: stage T-1-j's fx, fu, lx, lu, lxx, luu, lux (:func:`stage_sizes`, column-major;
+    reversed time, the recursion's order);
+    ``hx``, ``hxx`` (column-major) the terminal cost's; ``gx[:, t]`` is added to the gradient of
+    x_t (lx of stage t for t < T, hx for t = T) and ``Hd[:, t]`` to the diagonal of its Hessian
+    (the augmented-Lagrangian terms of the state bounds and the proximal state regularisation);
+    ``s = [reg, use k_warm, u_min, u_max]``. The recursion is :func:`backward_step` by CasADi's
+    ``mapaccum`` over reversed time. Outputs: ``Kv[:, t]`` the column-major ``K[t]``, ``fails``
+    the number of failed stages, ``gnorm`` Tassa's ``mean_t max_i |k_i| / (|u_i| + 1)``, and
+    ``check`` a sum of every output (finite exactly when they all are, up to overflow).
+    """
     key = (nx, nu, T, bool(bounded))
     fn = _BACKWARD_FNS.get(key)
     if fn is not None:
         return fn
     fn = compiled(
-        lambda: backward_step(nx, nu, bounded).mapaccum("ilqr_backward", T),
-        content_hash("ilqr_backward", _SOURCE, nx, nu, T, bool(bounded)),
+        lambda: _pass_function(nx, nu, T, bool(bounded)),
+        content_hash("ilqr_backward_pass", _SOURCE, nx, nu, T, bool(bounded)),
     )
     _BACKWARD_FNS[key] = fn
     return fn
 
 
 _BACKWARD_CALLS: dict[tuple, NumpyCall] = {}
+
+
+def backward_call(nx: int, nu: int, T: int, bounded: bool = True) -> NumpyCall:
+    """:func:`backward_function` called on numpy arrays (:class:`~infoctl.numpy_call.NumpyCall`;
+    numpy (T, nd) is CasADi's (nd, T))."""
+    key = (nx, nu, T, bool(bounded))
+    call = _BACKWARD_CALLS.get(key)
+    if call is None:
+        call = _BACKWARD_CALLS[key] = NumpyCall(backward_function(*key))
+    return call
 
 
 def _backward_fast(
@@ -462,34 +572,22 @@ def _backward_fast(
     T, nu = us.shape
     nx = d.hx.shape[0]
     bounded = bool(np.any(np.isfinite(u_min)) or np.any(np.isfinite(u_max)))
-    key = (nx, nu, T, bounded)
-    call = _BACKWARD_CALLS.get(key)
-    if call is None:
-        call = _BACKWARD_CALLS[key] = NumpyCall(backward_function(nx, nu, T, bounded))
+    call = backward_call(nx, nu, T, bounded)
 
     def rows(a):  # (T, r, c) -> (T, r c): column-major blocks, last stage first
         return a[::-1].transpose(0, 2, 1).reshape(T, -1)
 
-    # numpy (T, nd) C-order is the CasADi (nd, T) input, column t = stage T-1-t
-    D = np.concatenate(
-        [
-            rows(d.fx), rows(d.fu), d.lx[::-1], d.lu[::-1], rows(d.lxx), rows(d.luu), rows(d.lux),
-            us[::-1], np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)[::-1],
-        ],
-        axis=1,
-    )  # fmt: skip
-    C = np.broadcast_to(np.concatenate([[reg, k_warm is not None], u_min, u_max]), (T, 2 + 2 * nu))
-    V0 = np.concatenate([d.hx, np.asarray(d.hxx, dtype=float).ravel("F"), np.zeros(3 + nu)])
-    Vs, ks, Ks = call(V0, D, C)
-    Vlast = Vs.reshape(T, -1)[-1]
-    if Vlast[nx + nx * nx + 2] != 0.0:
+    # numpy (T, nd) C-order is the CasADi (nd, T) input
+    parts = [rows(d.fx), rows(d.fu), d.lx[::-1], d.lu[::-1], rows(d.lxx), rows(d.luu), rows(d.lux)]
+    D = np.concatenate(parts, axis=1)
+    kw = np.zeros((T, nu)) if k_warm is None else np.asarray(k_warm, dtype=float)
+    s = np.concatenate([[reg, k_warm is not None], u_min, u_max])
+    zero = np.zeros((T + 1, nx))
+    hxx = np.asarray(d.hxx, dtype=float).ravel("F")
+    k, Kv, dV, fails, _, check = call(D, d.hx, hxx, us, kw, zero, zero, s)
+    if fails[0] != 0.0 or not np.isfinite(check[0]):
         return None
-    k = ks.reshape(T, nu)[::-1].copy()
-    K = Ks.reshape(T, nx, nu)[::-1].transpose(0, 2, 1).copy()
-    dV = Vlast[nx + nx * nx : nx + nx * nx + 2].copy()
-    if not (np.all(np.isfinite(k)) and np.all(np.isfinite(K)) and np.all(np.isfinite(dV))):
-        return None
-    return k, K, dV
+    return k.reshape(T, nu), Kv.reshape(T, nx, nu).transpose(0, 2, 1).copy(), dV.reshape(2)
 
 
 def check_regularization(value) -> None:
