@@ -240,11 +240,11 @@ def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
     first = time.perf_counter() - t0
     # plan_s: median over `reps` solves after the first (a plan of the recognition loop reuses
     # the built Functions); the first solve is first_call_s.
-    times = []
-    for _ in range(max(1, reps)):
-        sol = run()
-        times.append(sol.wall_time_s)
-    t = float(statistics.median(times))
+    # the timings split is that of the median solve itself, so its shares of plan_s add up
+    solves = sorted((run() for _ in range(max(1, reps))), key=lambda s: s.wall_time_s)
+    times = [s.wall_time_s for s in solves]
+    sol = solves[(len(solves) - 1) // 2]
+    t = float(sol.wall_time_s)
     return {
         "solver": solver,
         "T": ocp.horizon,

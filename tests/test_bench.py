@@ -84,3 +84,35 @@ def test_bench_quick_tiny(tmp_path):
     assert "finger, FITC M=12" in text and "0.25x the full plan" in text and "3.0 % (sum)" in text
     bench.plot_bench(res, tmp_path / "b.png")
     assert (tmp_path / "b.png").exists()
+
+
+def test_plan_reports_the_median_solve_with_its_own_timings(monkeypatch):
+    """plan_s and the timings split come from one solve (the median), so the split's shares of
+    plan_s add up; a split from another solve than the timed one could exceed 100 %."""
+    from types import SimpleNamespace
+
+    from infoctl import bench
+    from infoctl.solvers import ilqr
+
+    walls = iter([9.0, 2.0, 1.0, 3.0])  # the first (building) solve, then three timed ones
+
+    def fake_solve(ocp, u0, **kw):
+        w = next(walls)
+        return SimpleNamespace(
+            wall_time_s=w, iterations=1, status="converged", cost=w, timings={"backward": w / 2}
+        )
+
+    monkeypatch.setattr(ilqr, "solve_ilqr", fake_solve)
+    solver = {"max_iter": 1, "ilqr_tol_fun": 1e-3, "ilqr_mu_al": 1.0, "ilqr_al_tol_init": 1.0}
+    solver |= {"ilqr_al_tol_factor": 0.1, "ilqr_regularization": "control"}
+    scenario = SimpleNamespace(
+        plan_ocp=lambda belief, n: SimpleNamespace(horizon=10),
+        prior=lambda: None,
+        u_init=lambda: None,
+        dt=0.1,
+        config={"solver": solver},
+    )
+    out = bench._plan(scenario, "ilqr", reps=3)
+    assert out["plan_s"] == 2.0 and out["cost"] == 2.0  # the median of 2.0, 1.0, 3.0, not the last
+    assert out["timings"]["backward"] == 1.0  # that solve's own split
+    assert out["plan_min_s"] == 1.0 and out["first_call_s"] >= 0.0
