@@ -68,7 +68,7 @@ from .inference.belief import BeliefUpdateError, GaussianBelief
 from .inference.online_belief import FIXED_POINT_ITERATIONS, FIXED_POINT_TOL, OnlineBelief
 from .ocp import Solution
 from .scenarios.base import PlanningProblem, Scenario
-from .solvers.ilqr import solve_ilqr
+from .solvers.ilqr import ILQRSolver, solve_ilqr
 from .solvers.shooting import solve_ipopt
 
 __all__ = ["MPCSettings", "OnlineRun", "mpc_settings", "rho_of_time", "shift_plan", "run_info_mpc"]
@@ -267,6 +267,7 @@ def run_info_mpc(
             first_status, first_message = "error", str(e)
     first_plan_s = time.perf_counter() - tf
     refresh = None  # (factor pieces, belief, t) of a planning-belief refresh in progress
+    rti: ILQRSolver | None = None  # the replans' iLQR, kept across them
     k = 0
     while not stop and k < n_steps:
         t0, c0 = time.perf_counter(), time.thread_time()
@@ -297,7 +298,9 @@ def run_info_mpc(
             status, sol, message = "", None, ""
             try:
                 if solver == "ilqr":
-                    sol = solve_ilqr(ocp, u0, warm_start=warm, **opts)
+                    if rti is None:  # the replans' options are validated and converted once
+                        rti = ILQRSolver(**opts)
+                    sol = rti.solve(ocp, u0, warm_start=warm)
                 else:
                     sol = solve_ipopt(ocp, u_init=u0, x_init=None if warm is None else warm.x, **opts)
                 status, message = sol.status, sol.message

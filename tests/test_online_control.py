@@ -160,21 +160,25 @@ def test_info_mpc_episode_belief_is_the_batch_update_on_every_sample(mpc_scenari
 
 def test_failed_replan_keeps_the_previous_plan(mpc_scenario, monkeypatch):
     sc = mpc_scenario
-    real, plans, calls = online.solve_ilqr, [], {"n": 0}
+    real, real_solve, plans, calls = online.solve_ilqr, online.ILQRSolver.solve, [], {"n": 0}
 
-    def flaky(ocp, u0, **kw):
+    def flaky(ocp, u0, solve=real, **kw):
         calls["n"] += 1
         if calls["n"] == 3:
             raise ValueError("injected solver trouble")
         if calls["n"] == 4:
-            sol = real(ocp, u0, **kw)
+            sol = solve(ocp, u0, **kw)
             sol.u[:] = np.nan  # a plan that is not finite
             return sol
-        sol = real(ocp, u0, **kw)
+        sol = solve(ocp, u0, **kw)
         plans.append((calls["n"], sol))
         return sol
 
-    monkeypatch.setattr(online, "solve_ilqr", flaky)
+    def flaky_solve(self, ocp, u0, **kw):  # the replans (a persistent ILQRSolver)
+        return flaky(ocp, u0, solve=lambda o, u, **k: real_solve(self, o, u, **k), **kw)
+
+    monkeypatch.setattr(online, "solve_ilqr", flaky)  # the first plan
+    monkeypatch.setattr(online.ILQRSolver, "solve", flaky_solve)
     ep = run_episode(sc, "D=3", "info-mpc", seed=0)
     run = ep.online
     assert run.us.shape[0] >= 5, run.stop_reason

@@ -35,7 +35,7 @@ from infoctl.solvers.ilqr_iteration import IterationCalls
 from infoctl.solvers.lqr import backward_pass, check_regularization
 from infoctl.solvers.options import options_from
 
-__all__ = ["solve_ilqr", "ILQROptions", "ALIASES", "CALLS", "FusedCalls", "ReferenceCalls"]
+__all__ = ["solve_ilqr", "ILQRSolver", "ILQROptions", "ALIASES", "CALLS", "FusedCalls", "ReferenceCalls"]
 
 # ---------------------------------------------------------------------------------------- options
 #: Tassa's MATLAB option names, accepted as aliases.
@@ -119,6 +119,11 @@ class ReferenceCalls:
     def __init__(self, ocp: OCP) -> None:
         self.ocp = ocp
 
+    def bind(self, ocp: OCP) -> bool:
+        """Use these calls for ``ocp`` (always possible: nothing is kept per problem)."""
+        self.ocp = ocp
+        return True
+
     def forward(self, xs, us, alpha, k, Kv):
         o = self.ocp
         xn, un = np.empty_like(xs), np.empty_like(us)
@@ -172,6 +177,11 @@ class FusedCalls:
         self.forward, self.trial, self.data = self.calls.forward, self.calls.trial, self.calls.data
         self.T, self.nx = ocp.horizon, ocp.nx
 
+    def bind(self, ocp: OCP) -> bool:
+        """Use these calls for ``ocp``, a :meth:`OCP.with_x0` / :meth:`OCP.with_parameters` copy
+        of their problem (:meth:`IterationCalls.bind`); False when it is not one."""
+        return self.calls.bind(ocp)
+
     def backward(self, d, xs, us, reg, k_warm, al, regularization):
         gx = Hd = None
         if al is not None:
@@ -193,7 +203,7 @@ CALLS = FusedCalls
 class _ILQR:
     """State of one solve: the current iterate, its derivatives, the regularisation and counters."""
 
-    def __init__(self, ocp: OCP, opt: dict, us: np.ndarray) -> None:
+    def __init__(self, ocp: OCP, opt: dict, us: np.ndarray, calls) -> None:
         self.ocp, self.opt = ocp, opt
         self.T, self.nx, self.nu = ocp.horizon, ocp.nx, ocp.nu
         self.timings = {"derivatives": 0.0, "trial": 0.0, "backward": 0.0, "forward": 0.0}
@@ -206,7 +216,7 @@ class _ILQR:
             "nonfinite": 0,
             "rejected": 0,
         }
-        self.calls = CALLS(ocp)
+        self.calls = calls
         self.lam = float(opt["lambda_init"])
         self.dlam = float(opt["dlambda_init"])
         self.regularization = str(opt["regularization"])
@@ -364,7 +374,10 @@ class _ILQR:
             # The first step with the derivatives at its end when the last two line searches took
             # their first steps (the derivatives are then usually the next iteration's; a rejected
             # step wastes them); the other steps with their cost only.
-            trial = self.full_steps >= 2
+            # On the last iteration the derivatives at its end are only needed for the final gains
+            # (a real-time iteration, max_iter = 1 with final_gains off, skips them: the rollout
+            # and its cost cost about a third of the rollout with the derivatives on the arm).
+            trial = self.full_steps >= 2 and (self.iterations < opt["max_iter"] or opt["final_gains"])
             for i, alpha in enumerate(alphas):
                 out = self.rollout(alpha, k, Kv, with_data=trial and i == 0)
                 if out is None:
@@ -492,7 +505,9 @@ def solve_ilqr(
       backtracking line search over ``alphas``: the first step is one call that rolls out and
       evaluates the derivatives (and the cost) at its end, which are the next iteration's when
       it is accepted; each further step is one call of the rollout and its cost
-      (:mod:`infoctl.solvers.ilqr_iteration`). The derivatives are evaluated on their own only
+      (:mod:`infoctl.solvers.ilqr_iteration`). On the last iteration (``max_iter``) without
+      ``final_gains`` every step is the rollout and its cost only (nothing would use the
+      derivatives: a real-time iteration evaluates them once, at the start). The derivatives are evaluated on their own only
       where no accepted trial step brought them. A rollout or cost with NaN/Inf is a rejected
       step; no accepted step raises lambda.
     - A step whose new iterate has non-finite derivatives is undone (with its lambda decrease) and
@@ -536,13 +551,47 @@ def solve_ilqr(
     t_start = time.perf_counter()
     if options is None:
         options = _DEFAULT_OPTIONS if not kw else ILQROptions.from_options(kw)
-    opt = _option_dict(options)
+    return _solve(ocp, u_init, warm_start, _option_dict(options), CALLS(ocp), t_start)
+
+
+class ILQRSolver:
+    """Repeated iLQR solves with one set of options, e.g. the warm-started receding-horizon
+    replans of :func:`infoctl.online.run_info_mpc`: ``ILQRSolver(**options).solve(ocp, u_init,
+    warm_start=...)`` returns what ``solve_ilqr(ocp, u_init, warm_start=..., **options)`` does
+    (the same iterates), without its per-call set-up: the options are validated and converted
+    once, and the iteration's calls (:class:`FusedCalls`, their Function bindings and work
+    buffers) are kept across problems that are :meth:`~infoctl.ocp.OCP.with_x0` /
+    :meth:`~infoctl.ocp.OCP.with_parameters` copies of one OCP (other x0 and p; another OCP
+    gets calls of its own).
+
+    Raises (on creation): ValueError for an invalid option value, TypeError for an unknown one.
+    """
+
+    def __init__(self, options: ILQROptions | None = None, **kw) -> None:
+        if options is None:
+            options = _DEFAULT_OPTIONS if not kw else ILQROptions.from_options(kw)
+        elif kw:
+            raise TypeError("ILQRSolver: give options or keywords, not both")
+        self.options = options
+        self.opt = _option_dict(options)
+        self.calls = None
+
+    def solve(self, ocp: OCP, u_init: np.ndarray, *, warm_start: Solution | None = None) -> Solution:
+        """:func:`solve_ilqr` with this solver's options (same arguments, result and errors)."""
+        t_start = time.perf_counter()
+        if self.calls is None or not self.calls.bind(ocp):
+            self.calls = CALLS(ocp)
+        return _solve(ocp, u_init, warm_start, self.opt, self.calls, t_start)
+
+
+def _solve(ocp: OCP, u_init, warm_start, opt: dict, calls, t_start: float) -> Solution:
+    """:func:`solve_ilqr` with the option dict and the iteration's calls given."""
     warm = _warm_multipliers(ocp, warm_start)
     us = ocp.check_inputs(u_init, "u_init")
     if not np.all(np.isfinite(us)):
         raise ValueError("u_init: contains NaN or Inf")
     us = np.clip(us, ocp.u_min, ocp.u_max)
-    s = _ILQR(ocp, opt, us)
+    s = _ILQR(ocp, opt, us, calls)
     info: dict = {"outer_iterations": 0}
     if not s.start():
         status = "failed"

@@ -165,7 +165,7 @@ class IterationCalls:
 
     def __init__(self, ocp: OCP) -> None:
         self.ocp = ocp
-        fns = _functions(ocp)
+        self.fns = fns = _functions(ocp)
         self.forward_call = ocp.cached("ilqr_forward_call", lambda: NumpyCall(fns["forward"]))
         self._trial = ocp.cached("ilqr_trial_call", lambda: NumpyCall(fns["trial"]))
         self._data = ocp.cached("ilqr_data_call", lambda: NumpyCall(fns["data"]))
@@ -174,6 +174,22 @@ class IterationCalls:
         self._backward = backward_call(ocp.nx, ocp.nu, ocp.horizon, self.bounded)
         self._zero_terms = np.zeros((ocp.horizon + 1, ocp.nx))
         self._s = np.concatenate([[0.0, 1.0], ocp.u_min, ocp.u_max])  # [reg, use k_warm, bounds]
+
+    def bind(self, ocp: OCP) -> bool:
+        """Use these calls for ``ocp``, a copy of this problem by :meth:`OCP.with_x0` or
+        :meth:`OCP.with_parameters` (the same Functions, horizon and input bounds, other x0 or
+        p); False (nothing changed) when ``ocp`` is not one."""
+        o = self.ocp
+        if ocp is o:
+            return True
+        # the same Functions (shared by the copies; rebuilt after the problem's cache is cleared)
+        same = _functions(ocp) is self.fns and ocp.horizon == o.horizon
+        if not (same and np.array_equal(ocp.u_min, o.u_min) and np.array_equal(ocp.u_max, o.u_max)):
+            return False
+        if ocp.p_value is not o.p_value:
+            self.p_f = ocp.dynamics_p()
+        self.ocp = ocp
+        return True
 
     def _roll(self, call, xs, us, alpha, k, Kv):
         o = self.ocp
