@@ -37,6 +37,7 @@ __all__ = [
     "OCP",
     "Solution",
     "solve_ilqr",
+    "ILQRSolver",
     "solve_ipopt",
     "solve_fatrop",
     "load_scenario",
@@ -57,6 +58,10 @@ def __getattr__(name):
         from .solvers.ilqr import solve_ilqr
 
         return solve_ilqr
+    if name == "ILQRSolver":
+        from .solvers.ilqr import ILQRSolver
+
+        return ILQRSolver
     if name == "solve_ipopt":
         from .solvers.shooting import solve_ipopt
 
