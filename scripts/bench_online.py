@@ -6,7 +6,8 @@ For each horizon H (``[mpc] horizon``; the rest of ``[mpc]`` as in the file) and
 seed: one info-mpc episode after a warm-up episode that builds the Functions. Prints per episode
 the recognition, interaction time, energy, the final belief's z-score (one-dimensional theta) and
 the step time: wall (``step_compute_s``) and CPU of the control thread (``step_cpu_s``), median
-and max, the max's step and the first plan (made before motion). The load average is printed
+and max, the max's step, the replans' median wall time (the solver's share of a step) and the
+first plan (made before motion). The load average is printed
 before and after: on a shared machine compare horizons only within one run.
 """
 
@@ -57,6 +58,7 @@ def main() -> None:
                     f"t={run.interaction_time_s:.2f} s, energy {ep.energy:.3g}, z={np.array2string(z, precision=2)}; "
                     f"step wall median {1e3 * np.median(w):.1f} ms max {1e3 * w.max():.0f} ms (step {int(np.argmax(w))}), "
                     f"CPU median {1e3 * np.median(c):.1f} ms max {1e3 * c.max():.0f} ms; "
+                    f"replan wall median {1e3 * np.median([rp['time_s'] for rp in run.replans] or [np.nan]):.1f} ms; "
                     f"first plan {run.first_plan_s:.2f} s; {w.size} steps",
                     flush=True,
                 )
