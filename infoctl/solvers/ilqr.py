@@ -507,8 +507,8 @@ def solve_ilqr(
       it is accepted; each further step is one call of the rollout and its cost
       (:mod:`infoctl.solvers.ilqr_iteration`). On the last iteration (``max_iter``) without
       ``final_gains`` every step is the rollout and its cost only (nothing would use the
-      derivatives: a real-time iteration evaluates them once, at the start). The derivatives are evaluated on their own only
-      where no accepted trial step brought them. A rollout or cost with NaN/Inf is a rejected
+      derivatives: a real-time iteration evaluates them once, at the start). The derivatives
+      are evaluated on their own only where no accepted trial step brought them. A rollout or cost with NaN/Inf is a rejected
       step; no accepted step raises lambda.
     - A step whose new iterate has non-finite derivatives is undone (with its lambda decrease) and
       lambda raised, so the returned plan always has finite derivatives (and gains).

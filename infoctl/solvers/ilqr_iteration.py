@@ -180,14 +180,11 @@ class IterationCalls:
         :meth:`OCP.with_parameters` (the same Functions, horizon and input bounds, other x0 or
         p); False (nothing changed) when ``ocp`` is not one."""
         o = self.ocp
-        if ocp is o:
-            return True
         # the same Functions (shared by the copies; rebuilt after the problem's cache is cleared)
         same = _functions(ocp) is self.fns and ocp.horizon == o.horizon
         if not (same and np.array_equal(ocp.u_min, o.u_min) and np.array_equal(ocp.u_max, o.u_max)):
             return False
-        if ocp.p_value is not o.p_value:
-            self.p_f = ocp.dynamics_p()
+        self.p_f = ocp.dynamics_p()
         self.ocp = ocp
         return True
 

@@ -111,6 +111,12 @@ def test_persistent_solver_takes_another_problem_and_checks_its_options():
     ref = solve_ilqr(other, np.zeros((30, 2)), max_iter=3)
     np.testing.assert_allclose(b.u, ref.u, rtol=1e-12, atol=1e-12)
     assert a.iterations == 3 and b.iterations == ref.iterations
+    # a copy whose Functions were dropped (the problem's cache cleared) gets calls of its own
+    other.clear_stage_cost_batch()
+    calls_b = solver.calls
+    again = solver.solve(other.with_x0(other.x0), np.zeros((30, 2)))
+    assert solver.calls is not calls_b
+    np.testing.assert_allclose(again.u, ref.u, rtol=1e-12, atol=1e-12)
     with pytest.raises(ValueError, match="max_iter"):
         ILQRSolver(max_iter=0)
     with pytest.raises(TypeError, match="max_itr"):
