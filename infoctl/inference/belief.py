@@ -27,8 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cholesky, solve_triangular
 
+from ..linalg import cholesky, solve_triangular
 from .gp import GaussianProcess
 from .information import check_belief, trajectory_moments
 

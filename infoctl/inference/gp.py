@@ -21,7 +21,8 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, solve_triangular
+
+from ..linalg import cho_solve, cholesky, solve_triangular
 
 __all__ = ["GaussianProcess", "GP_FILE_VERSION", "HyperparameterBoundWarning", "warn_at_bounds"]
 

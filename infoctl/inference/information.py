@@ -63,9 +63,9 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import cho_solve, cholesky, qr, solve_triangular
 
 from .. import blas
+from ..linalg import cho_solve, cholesky, qr, solve_triangular
 from .gp import GaussianProcess
 
 __all__ = [

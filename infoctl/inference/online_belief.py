@@ -58,8 +58,8 @@ Design choices (documented in ``docs/method.md``, "Online belief"):
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cholesky, solve_triangular
 
+from ..linalg import cholesky, solve_triangular
 from .belief import BeliefUpdateError, GaussianBelief, check_samples
 from .gp import GaussianProcess
 from .information import FORMS, check_belief, information_model

@@ -57,8 +57,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.linalg import cholesky, solve_triangular
 
+from ..linalg import cholesky, solve_triangular
 from .gp import (
     DATA_KEYS,
     GaussianProcess,

@@ -1,0 +1,123 @@
+"""Dense Cholesky factors, triangular solves and QR factors without importing scipy.
+
+``import scipy.linalg`` takes 0.5-0.7 s of a cold ``infoctl plan`` (scipy's array-API layer
+imports ``numpy.testing`` and ``numpy.f2py``), for the handful of factorisations the belief and
+the GP need. numpy has Cholesky (``np.linalg.cholesky``) and QR but no triangular solve, so
+:func:`solve_triangular` calls LAPACK's ``dtrtrs`` (the routine ``scipy.linalg.solve_triangular``
+calls) in the OpenBLAS bundled with numpy, through ctypes; where numpy has no bundled OpenBLAS
+(another BLAS, another build) it falls back to scipy's, imported only then.
+
+The functions take the subset of scipy's signatures that infoctl uses and raise the same errors:
+``ValueError`` for infs or NaNs (``check_finite``), ``numpy.linalg.LinAlgError`` (which is
+scipy's) for a matrix that is not positive definite or a zero on a triangle's diagonal.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import numpy as np
+
+__all__ = ["cholesky", "solve_triangular", "cho_solve", "qr", "lapack_trtrs"]
+
+_COL_MAJOR = 102
+_TRTRS: list = []  # [the ctypes function or None], looked up once per process
+
+
+def lapack_trtrs():
+    """``LAPACKE_dtrtrs_work`` of the OpenBLAS bundled with numpy (64-bit integers), or None when
+    numpy has none (then :func:`solve_triangular` uses scipy's)."""
+    if _TRTRS:
+        return _TRTRS[0]
+    fn = None
+    root = os.path.dirname(os.path.dirname(np.__file__))
+    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", "lib*openblas*64*.so*"))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in ("scipy_LAPACKE_dtrtrs_work64_", "LAPACKE_dtrtrs_work64_"):
+            fn = getattr(lib, sym, None)
+            if fn is not None:
+                i64, ptr = ctypes.c_int64, ctypes.c_void_p
+                fn.restype = i64
+                fn.argtypes = [ctypes.c_int, ctypes.c_char, ctypes.c_char, ctypes.c_char]
+                fn.argtypes += [i64, i64, ptr, i64, ptr, i64]
+                break
+        if fn is not None:
+            break
+    _TRTRS.append(fn)
+    return fn
+
+
+def _finite(a: np.ndarray, check_finite: bool) -> None:
+    if check_finite and not np.isfinite(a).all():
+        raise ValueError("array must not contain infs or NaNs")
+
+
+def cholesky(a, lower: bool = True, check_finite: bool = True) -> np.ndarray:
+    """The Cholesky factor of the symmetric positive definite ``a`` (read from its lower
+    triangle): ``L`` with ``a = L L^T`` (``lower``), else ``L^T``. ``LinAlgError`` when ``a`` is
+    not positive definite."""
+    a = np.asarray(a, dtype=float)
+    _finite(a, check_finite)
+    L = np.linalg.cholesky(a)
+    return L if lower else L.T.copy()
+
+
+def solve_triangular(a, b, lower: bool = False, trans=0, check_finite: bool = True) -> np.ndarray:
+    """``X`` with ``op(a) X = b`` for the triangular (n, n) ``a`` (its lower triangle when
+    ``lower``; ``op`` transposes when ``trans`` is 1 or ``"T"``), ``b`` (n,) or (n, k), as
+    ``scipy.linalg.solve_triangular``. ``LinAlgError`` for a zero on the diagonal."""
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    transposed = trans in (1, "T", "C")
+    if trans not in (0, 1, "N", "T", "C"):
+        raise ValueError(f"trans: expected 0, 1, 'N', 'T' or 'C', got {trans!r}")
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"a: expected a square matrix, got shape {a.shape}")
+    if b.ndim not in (1, 2) or b.shape[0] != a.shape[0]:
+        raise ValueError(f"b: expected shape ({a.shape[0]},) or ({a.shape[0]}, k), got {b.shape}")
+    _finite(a, check_finite)
+    _finite(b, check_finite)
+    fn = lapack_trtrs()
+    if fn is None:
+        from scipy.linalg import solve_triangular as scipy_solve
+
+        return scipy_solve(a, b, lower=lower, trans=trans, check_finite=False)
+    n = a.shape[0]
+    x = np.array(b.reshape(n, -1), dtype=float, order="F", copy=True)  # dtrtrs overwrites it
+    if n == 0 or x.shape[1] == 0:
+        return x.reshape(b.shape)
+    if a.flags.f_contiguous:
+        uplo, op = (b"L" if lower else b"U"), (b"T" if transposed else b"N")
+    else:  # a C-ordered matrix is its transpose in column-major order
+        a = np.ascontiguousarray(a)
+        uplo, op = (b"U" if lower else b"L"), (b"N" if transposed else b"T")
+    info = fn(_COL_MAJOR, uplo, op, b"N", n, x.shape[1], a.ctypes.data, n, x.ctypes.data, n)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"singular matrix: resolution failed at diagonal {info - 1}")
+    if info < 0:  # an argument LAPACK rejects: a bug here, not bad input
+        raise RuntimeError(f"dtrtrs: illegal value in argument {-info}")
+    return x.reshape(b.shape)
+
+
+def cho_solve(c_and_lower, b, check_finite: bool = True) -> np.ndarray:
+    """``X`` with ``A X = b`` from the Cholesky factor ``(c, lower)`` of ``A`` (``c c^T`` when
+    ``lower``, else ``c^T c``): two triangular solves, as ``scipy.linalg.cho_solve``."""
+    c, lower = c_and_lower
+    y = solve_triangular(c, b, lower=lower, trans=0 if lower else 1, check_finite=check_finite)
+    return solve_triangular(c, y, lower=lower, trans=1 if lower else 0, check_finite=False)
+
+
+def qr(a, mode: str = "r", check_finite: bool = True) -> tuple[np.ndarray]:
+    """``(R,)``, the triangular factor (min(m, n), n) of ``a = Q R`` (Householder QR, LAPACK
+    ``dgeqrf``), as ``scipy.linalg.qr(a, mode="r")`` (whose extra rows are zeros); only
+    ``mode="r"``."""
+    if mode != "r":
+        raise ValueError(f"mode: only 'r' is supported, got {mode!r}")
+    a = np.asarray(a, dtype=float)
+    _finite(a, check_finite)
+    return (np.linalg.qr(a, mode="r"),)
