@@ -41,6 +41,7 @@ __all__ = [
     "cache_enabled",
     "compiled",
     "content_hash",
+    "function_bytes",
     "compiler",
     "write_atomic",
     "serialised_encode",
@@ -75,6 +76,18 @@ def content_hash(*parts) -> str:
         h.update(len(b).to_bytes(8, "little"))
         h.update(b)
     return h.hexdigest()
+
+
+def function_bytes(fn: ca.Function) -> bytes:
+    """CasADi's binary serialisation of ``fn`` (``FileSerializer``; the same stream as
+    ``fn.serialize()`` without its two-letters-per-byte text encoding, which takes about 3x as
+    long to write)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "f.casadi")
+        s = ca.FileSerializer(path)
+        s.pack(fn)
+        del s  # closes (and flushes) the file
+        return Path(path).read_bytes()
 
 
 def _notice(key: str, text: str) -> None:

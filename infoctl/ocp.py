@@ -25,7 +25,7 @@ import numpy as np
 
 from . import blas
 from .blas_external import blas_identity, externalize, libraries
-from .function_cache import cache_enabled, compiled, content_hash, persistent
+from .function_cache import cache_enabled, compiled, content_hash, function_bytes, persistent
 from .numpy_call import NumpyCall
 
 __all__ = [
@@ -580,10 +580,10 @@ class OCP:
         return max([0.0, *(c for c in v if c == c)])
 
     def content_key(self) -> str | None:
-        """A hash of what this problem's built Functions depend on: one serialised Function of
-        the dynamics, running and terminal costs (and the trajectory cost row when there is
-        one; one Function, so that the constants they share are serialised once), T, the casadi
-        version; None when they do not serialise. A Python callback serialises by its name, so
+        """A hash of what this problem's built Functions depend on: one Function of the dynamics,
+        running and terminal costs (and the trajectory cost row when there is one; one Function,
+        so that the constants they share are serialised once) in CasADi's binary serialisation,
+        T, the casadi version; None when they do not serialise. A Python callback serialises by its name, so
         :mod:`infoctl.blas` products (a pure function of their shape, which the name holds)
         key correctly; other callbacks' Functions are never stored (see
         :func:`infoctl.function_cache.persistent`)."""
@@ -598,10 +598,10 @@ class OCP:
             else:
                 ins = [x, u, p]
             try:
-                text = ca.Function("content_key", ins, outs).serialize()
+                data = function_bytes(ca.Function("content_key", ins, outs))
             except RuntimeError:
                 return None
-            return content_hash(text, self.horizon)
+            return content_hash("content key 2 (binary)", data, self.horizon)
 
         return self.cached("content_key", make)
 
