@@ -1,10 +1,13 @@
 """`infoctl plan SCENARIO` as a process (cache warm) against the same plan warm in one process, and
 fatrop against IPOPT on the same plan, each a median, in one run.
 
-    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop]
+    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop] [--bytecode]
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches);
-the warm plans are the plan n = 0 repeated in this process after its first solve.
+the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
+inherit the environment; ``--bytecode`` times them a second time with Python's bytecode cache on
+(``PYTHONDONTWRITEBYTECODE`` unset, the ``.pyc`` files in a temporary ``PYTHONPYCACHEPREFIX``,
+written by that warm-up run), for environments that set ``PYTHONDONTWRITEBYTECODE=1``.
 """
 
 from __future__ import annotations
@@ -18,8 +21,12 @@ import tempfile
 import time
 
 
-def process_walls(scenario: str, runs: int) -> list[float]:
+def process_walls(scenario: str, runs: int, bytecode: bool = False) -> list[float]:
     with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ)
+        if bytecode:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = os.path.join(tmp, "pycache")
         cmd = [
             sys.executable,
             "-m",
@@ -30,11 +37,11 @@ def process_walls(scenario: str, runs: int) -> list[float]:
             os.path.join(tmp, "p.json"),
             "--force",
         ]
-        subprocess.run(cmd, check=True, capture_output=True)  # warm-up: caches filled
+        subprocess.run(cmd, check=True, capture_output=True, env=env)  # warm-up: caches filled
         walls = []
         for _ in range(runs):
             t = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True)
+            subprocess.run(cmd, check=True, capture_output=True, env=env)
             walls.append(time.perf_counter() - t)
     return walls
 
@@ -73,9 +80,12 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--no-fatrop", action="store_true")
+    ap.add_argument("--bytecode", action="store_true", help="also time the processes with .pyc files")
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
+    print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
     walls = process_walls(a.scenario, a.runs)
+    walls_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else None
     solvers = ("ilqr",) if a.no_fatrop else ("ilqr", "ipopt", "fatrop")
     res = warm_plans(a.scenario, solvers, a.reps)
     med = statistics.median
@@ -86,6 +96,9 @@ def main(argv=None) -> int:
             f"{r['iterations']} it, {r['status']}, cost {r['cost']!r}"
         )
     print(f"process / warm iLQR plan: {med(walls) / med(res['ilqr']['wall']):.2f}")
+    if walls_pyc is not None:
+        print(f"process with .pyc: {', '.join(f'{w:.3f}' for w in walls_pyc)} s, median {med(walls_pyc):.3f} s")
+        print(f"process with .pyc / warm iLQR plan: {med(walls_pyc) / med(res['ilqr']['wall']):.2f}")
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(
