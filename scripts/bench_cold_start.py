@@ -97,7 +97,9 @@ def main(argv=None) -> int:
         )
     print(f"process / warm iLQR plan: {med(walls) / med(res['ilqr']['wall']):.2f}")
     if walls_pyc is not None:
-        print(f"process with .pyc: {', '.join(f'{w:.3f}' for w in walls_pyc)} s, median {med(walls_pyc):.3f} s")
+        print(
+            f"process with .pyc: {', '.join(f'{w:.3f}' for w in walls_pyc)} s, median {med(walls_pyc):.3f} s"
+        )
         print(f"process with .pyc / warm iLQR plan: {med(walls_pyc) / med(res['ilqr']['wall']):.2f}")
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
