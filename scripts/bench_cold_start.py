@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -21,7 +22,13 @@ import tempfile
 import time
 
 
-def process_walls(scenario: str, runs: int, bytecode: bool = False) -> list[float]:
+def child_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
+    """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
         if bytecode:
@@ -38,12 +45,13 @@ def process_walls(scenario: str, runs: int, bytecode: bool = False) -> list[floa
             "--force",
         ]
         subprocess.run(cmd, check=True, capture_output=True, env=env)  # warm-up: caches filled
-        walls = []
+        walls, cpus = [], []
         for _ in range(runs):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), child_cpu()
             subprocess.run(cmd, check=True, capture_output=True, env=env)
             walls.append(time.perf_counter() - t)
-    return walls
+            cpus.append(child_cpu() - c)
+    return walls, cpus
 
 
 def warm_plans(scenario: str, solvers, reps: int) -> dict:
@@ -84,8 +92,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
     print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
-    walls = process_walls(a.scenario, a.runs)
-    walls_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else None
+    walls, cpus = process_walls(a.scenario, a.runs)
+    walls_pyc, cpus_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else (None, None)
     solvers = ("ilqr",) if a.no_fatrop else ("ilqr", "ipopt", "fatrop")
     res = warm_plans(a.scenario, solvers, a.reps)
     med = statistics.median
