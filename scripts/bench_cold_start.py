@@ -5,9 +5,9 @@ fatrop against IPOPT on the same plan, each a median, in one run.
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches);
 the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
-inherit the environment; ``--bytecode`` times them a second time with Python's bytecode cache on
-(``PYTHONDONTWRITEBYTECODE`` unset, the ``.pyc`` files in a temporary ``PYTHONPYCACHEPREFIX``,
-written by that warm-up run), for environments that set ``PYTHONDONTWRITEBYTECODE=1``.
+run without bytecode files (``PYTHONDONTWRITEBYTECODE=1`` and an empty ``PYTHONPYCACHEPREFIX``:
+every module compiled, as in this project's CI environment); ``--bytecode`` times them a second
+time with the ``.pyc`` files (written by that warm-up run into a temporary prefix).
 """
 
 from __future__ import annotations
@@ -30,10 +30,13 @@ def child_cpu() -> float:
 def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
     """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        env = dict(os.environ)
+        # .pyc files only in an own (empty) prefix: stray __pycache__ directories in the source
+        # tree (written by some other run) would otherwise be read even without bytecode
+        env = dict(os.environ, PYTHONPYCACHEPREFIX=os.path.join(tmp, "pycache"))
         if bytecode:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
-            env["PYTHONPYCACHEPREFIX"] = os.path.join(tmp, "pycache")
+        else:
+            env["PYTHONDONTWRITEBYTECODE"] = "1"
         cmd = [
             sys.executable,
             "-m",
