@@ -5,9 +5,11 @@ fatrop against IPOPT on the same plan, each a median, in one run.
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches);
 the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
-run without bytecode files (``PYTHONDONTWRITEBYTECODE=1`` and an empty ``PYTHONPYCACHEPREFIX``:
-every module compiled, as in this project's CI environment); ``--bytecode`` times them a second
-time with the ``.pyc`` files (written by that warm-up run into a temporary prefix).
+inherit the environment (this project's sets ``PYTHONDONTWRITEBYTECODE=1``: infoctl's modules are
+compiled in every run, the installed packages' ``.pyc`` files are read; the script says when
+infoctl's source tree holds ``__pycache__`` files, which such runs would read); ``--bytecode``
+times them a second time with ``.pyc`` files for every module (``PYTHONDONTWRITEBYTECODE``
+unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 
 def child_cpu() -> float:
@@ -30,13 +33,10 @@ def child_cpu() -> float:
 def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
     """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        # .pyc files only in an own (empty) prefix: stray __pycache__ directories in the source
-        # tree (written by some other run) would otherwise be read even without bytecode
-        env = dict(os.environ, PYTHONPYCACHEPREFIX=os.path.join(tmp, "pycache"))
+        env = dict(os.environ)
         if bytecode:
             env.pop("PYTHONDONTWRITEBYTECODE", None)
-        else:
-            env["PYTHONDONTWRITEBYTECODE"] = "1"
+            env["PYTHONPYCACHEPREFIX"] = os.path.join(tmp, "pycache")
         cmd = [
             sys.executable,
             "-m",
@@ -95,23 +95,31 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
     print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
+    import infoctl
+
+    stray = list(Path(infoctl.__file__).parent.rglob("__pycache__/*.pyc"))
+    if stray:
+        print(f"note: {len(stray)} .pyc files under {Path(infoctl.__file__).parent} (read by every run)")
     walls, cpus = process_walls(a.scenario, a.runs)
     walls_pyc, cpus_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else (None, None)
     solvers = ("ilqr",) if a.no_fatrop else ("ilqr", "ipopt", "fatrop")
     res = warm_plans(a.scenario, solvers, a.reps)
     med = statistics.median
-    print(f"process: {', '.join(f'{w:.3f}' for w in walls)} s, median {med(walls):.3f} s")
     for s, r in res.items():
         print(
             f"{s}: first {r['first_s']:.3f} s, warm median {med(r['wall']):.3f} s (CPU {med(r['cpu']):.3f} s), "
             f"{r['iterations']} it, {r['status']}, cost {r['cost']!r}"
         )
-    print(f"process / warm iLQR plan: {med(walls) / med(res['ilqr']['wall']):.2f}")
-    if walls_pyc is not None:
+    ilqr = res["ilqr"]
+    for label, w, c in (("", walls, cpus), (" with .pyc", walls_pyc, cpus_pyc)):
+        if w is None:
+            continue
+        print(f"process{label}: {', '.join(f'{x:.3f}' for x in w)} s, median {med(w):.3f} s")
+        print(f"process{label} CPU: {', '.join(f'{x:.3f}' for x in c)} s, median {med(c):.3f} s")
         print(
-            f"process with .pyc: {', '.join(f'{w:.3f}' for w in walls_pyc)} s, median {med(walls_pyc):.3f} s"
+            f"process{label} / warm iLQR plan: {med(w) / med(ilqr['wall']):.2f} (wall), "
+            f"{med(c) / med(ilqr['cpu']):.2f} (CPU)"
         )
-        print(f"process with .pyc / warm iLQR plan: {med(walls_pyc) / med(res['ilqr']['wall']):.2f}")
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(
