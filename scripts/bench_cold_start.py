@@ -42,16 +42,17 @@ def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[lis
             "-m",
             "infoctl.cli",
             "plan",
-            scenario,
+            os.path.abspath(scenario),
             "--json",
             os.path.join(tmp, "p.json"),
             "--force",
         ]
-        subprocess.run(cmd, check=True, capture_output=True, env=env)  # warm-up: caches filled
+        # cwd: a directory without an infoctl package (``-m`` puts the cwd before PYTHONPATH)
+        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)  # warm-up: caches filled
         walls, cpus = [], []
         for _ in range(runs):
             t, c = time.perf_counter(), child_cpu()
-            subprocess.run(cmd, check=True, capture_output=True, env=env)
+            subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)
             walls.append(time.perf_counter() - t)
             cpus.append(child_cpu() - c)
     return walls, cpus
