@@ -93,3 +93,11 @@ def test_the_inference_modules_do_not_import_scipy_linalg():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_without_a_bundled_lapack_scipy_solves(monkeypatch):
+    monkeypatch.setattr(linalg, "lapack_trtrs", lambda: None)
+    L = sl.cholesky(spd(6, 5), lower=True)
+    B = np.random.default_rng(6).standard_normal((6, 2))
+    X = linalg.solve_triangular(L, B, lower=True, trans="T")
+    np.testing.assert_allclose(L.T @ X, B, atol=1e-12)
