@@ -95,10 +95,11 @@ def limit_threads(n: int | None = None) -> list[str]:
     of the process; returns the packages whose OpenBLAS was set. The command line and its
     worker processes call it.
 
-    The callback products set numpy's OpenBLAS only while they run; everything else (scipy's
-    Cholesky, QR and triangular solves of the belief factors and the belief update, numpy's
-    small products in the solvers) would run on every core, and a multi-threaded OpenBLAS
-    spin-waits for the core another worker holds.
+    The callback products set numpy's OpenBLAS only while they run; everything else (the
+    Cholesky, QR and triangular solves of the belief factors and the belief update, on numpy's
+    OpenBLAS through :mod:`infoctl.linalg`, scipy's where a GP is fitted, numpy's small products
+    in the solvers) would run on every core, and a multi-threaded OpenBLAS spin-waits for the
+    core another worker holds.
     """
     n = THREADS if n is None else int(n)
     if n is None:
