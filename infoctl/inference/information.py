@@ -693,14 +693,17 @@ class InformationModel:
                             else np.tensordot(C, A.reshape(Lt, r, -1), axes=(0, 0)).reshape(Lt * r, -1)
                         )
 
-                    comb = fac.Qf[("features", a)] = (combine(W), combine(V))
+                    # F_s enters only through inner products <F_s, F_t> = k_s^T A^T A k_t, so
+                    # A (L r, G) is replaced by the triangular R of A = Q R (min(L r, G), G):
+                    # the same products from a G-vector per sample instead of an L r-vector
+                    # (a sample's whitening reads R, not A: arm 0.05 against 0.46 MFlop)
+                    comb = fac.Qf[("features", a)] = tuple(
+                        None if A is None else qr(A, mode="r", check_finite=False)[0]
+                        for A in (combine(W), combine(V))
+                    )
                 kg = np.exp(-0.5 * d2).T  # (G, nt)
-
-                def whiten(A, kg=kg, r=r):  # (nt, r, L), the layout of the solves below
-                    return (A @ kg).reshape(self.L, r, nt).transpose(2, 1, 0)
-
-                F = whiten(comb[0]).reshape(nt, -1)
-                d = None if V is None else gp.signal_std[a] ** 2 - np.sum(whiten(comb[1]) ** 2, axis=(1, 2))
+                F = (comb[0] @ kg).T
+                d = None if V is None else gp.signal_std[a] ** 2 - np.sum((comb[1] @ kg) ** 2, axis=0)
                 out.append((F, d))
                 continue
             kx = np.exp(-0.5 * d2)[:, self.xi]  # (nt, N)
