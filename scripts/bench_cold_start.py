@@ -1,42 +1,61 @@
 """`infoctl plan SCENARIO` as a process (cache warm) against the same plan warm in one process, and
 fatrop against IPOPT on the same plan, each a median, in one run.
 
-    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop]
+    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop] [--bytecode]
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches);
-the warm plans are the plan n = 0 repeated in this process after its first solve.
+the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
+inherit the environment (this project's sets ``PYTHONDONTWRITEBYTECODE=1``: infoctl's modules are
+compiled in every run, the installed packages' ``.pyc`` files are read; the script says when
+infoctl's source tree holds ``__pycache__`` files, which such runs would read); ``--bytecode``
+times them a second time with ``.pyc`` files for every module (``PYTHONDONTWRITEBYTECODE``
+unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 
-def process_walls(scenario: str, runs: int) -> list[float]:
+def child_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
+    """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ)
+        if bytecode:
+            env.pop("PYTHONDONTWRITEBYTECODE", None)
+            env["PYTHONPYCACHEPREFIX"] = os.path.join(tmp, "pycache")
         cmd = [
             sys.executable,
             "-m",
             "infoctl.cli",
             "plan",
-            scenario,
+            os.path.abspath(scenario),
             "--json",
             os.path.join(tmp, "p.json"),
             "--force",
         ]
-        subprocess.run(cmd, check=True, capture_output=True)  # warm-up: caches filled
-        walls = []
+        # cwd: a directory without an infoctl package (``-m`` puts the cwd before PYTHONPATH)
+        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)  # warm-up: caches filled
+        walls, cpus = [], []
         for _ in range(runs):
-            t = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True)
+            t, c = time.perf_counter(), child_cpu()
+            subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)
             walls.append(time.perf_counter() - t)
-    return walls
+            cpus.append(child_cpu() - c)
+    return walls, cpus
 
 
 def warm_plans(scenario: str, solvers, reps: int) -> dict:
@@ -73,19 +92,35 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--no-fatrop", action="store_true")
+    ap.add_argument("--bytecode", action="store_true", help="also time the processes with .pyc files")
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
-    walls = process_walls(a.scenario, a.runs)
+    print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
+    import infoctl
+
+    stray = list(Path(infoctl.__file__).parent.rglob("__pycache__/*.pyc"))
+    if stray:
+        print(f"note: {len(stray)} .pyc files under {Path(infoctl.__file__).parent} (read by every run)")
+    walls, cpus = process_walls(a.scenario, a.runs)
+    walls_pyc, cpus_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else (None, None)
     solvers = ("ilqr",) if a.no_fatrop else ("ilqr", "ipopt", "fatrop")
     res = warm_plans(a.scenario, solvers, a.reps)
     med = statistics.median
-    print(f"process: {', '.join(f'{w:.3f}' for w in walls)} s, median {med(walls):.3f} s")
     for s, r in res.items():
         print(
             f"{s}: first {r['first_s']:.3f} s, warm median {med(r['wall']):.3f} s (CPU {med(r['cpu']):.3f} s), "
             f"{r['iterations']} it, {r['status']}, cost {r['cost']!r}"
         )
-    print(f"process / warm iLQR plan: {med(walls) / med(res['ilqr']['wall']):.2f}")
+    ilqr = res["ilqr"]
+    for label, w, c in (("", walls, cpus), (" with .pyc", walls_pyc, cpus_pyc)):
+        if w is None:
+            continue
+        print(f"process{label}: {', '.join(f'{x:.3f}' for x in w)} s, median {med(w):.3f} s")
+        print(f"process{label} CPU: {', '.join(f'{x:.3f}' for x in c)} s, median {med(c):.3f} s")
+        print(
+            f"process{label} / warm iLQR plan: {med(w) / med(ilqr['wall']):.2f} (wall), "
+            f"{med(c) / med(ilqr['cpu']):.2f} (CPU)"
+        )
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(
