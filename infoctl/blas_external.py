@@ -32,7 +32,6 @@ loaded libraries).
 from __future__ import annotations
 
 import ctypes
-import glob
 import hashlib
 import os
 import subprocess
@@ -52,6 +51,7 @@ from .function_cache import (
     serialised_encode,
     write_atomic,
 )
+from .linalg import bundled_openblas
 
 __all__ = [
     "externalize",
@@ -73,16 +73,8 @@ _failed: set[str] = set()
 def blas_library_path() -> str | None:
     """Path of the OpenBLAS shared library bundled with numpy (the one numpy's ``matmul`` calls),
     or None when numpy is not linked to a bundled OpenBLAS."""
-    root = os.path.dirname(os.path.dirname(np.__file__))
-    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", "lib*openblas*.so*"))):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in ("scipy_cblas_dgemm64_", "cblas_dgemm64_", "cblas_dgemm"):
-            if hasattr(lib, sym):
-                return path
-    return None
+    found = bundled_openblas(("scipy_cblas_dgemm64_", "cblas_dgemm64_", "cblas_dgemm"))
+    return None if found is None else found[0]
 
 
 def blas_identity() -> str:

@@ -20,10 +20,26 @@ import os
 
 import numpy as np
 
-__all__ = ["cholesky", "solve_triangular", "cho_solve", "qr", "lapack_trtrs"]
+__all__ = ["cholesky", "solve_triangular", "cho_solve", "qr", "lapack_trtrs", "bundled_openblas"]
 
 _COL_MAJOR = 102
 _TRTRS: list = []  # [the ctypes function or None], looked up once per process
+
+
+def bundled_openblas(symbols, pattern: str = "lib*openblas*.so*"):
+    """``(path, library, symbol)``: the first OpenBLAS bundled with numpy (a file of
+    ``numpy.libs`` matching ``pattern``) that exports one of ``symbols`` (tried in order), or
+    None when numpy has none (another BLAS, another build)."""
+    root = os.path.dirname(os.path.dirname(np.__file__))
+    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", pattern))):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for sym in symbols:
+            if hasattr(lib, sym):
+                return path, lib, sym
+    return None
 
 
 def lapack_trtrs():
@@ -32,22 +48,15 @@ def lapack_trtrs():
     if _TRTRS:
         return _TRTRS[0]
     fn = None
-    root = os.path.dirname(os.path.dirname(np.__file__))
-    for path in sorted(glob.glob(os.path.join(root, "numpy.libs", "lib*openblas*64*.so*"))):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in ("scipy_LAPACKE_dtrtrs_work64_", "LAPACKE_dtrtrs_work64_"):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                i64, ptr = ctypes.c_int64, ctypes.c_void_p
-                fn.restype = i64
-                fn.argtypes = [ctypes.c_int, ctypes.c_char, ctypes.c_char, ctypes.c_char]
-                fn.argtypes += [i64, i64, ptr, i64, ptr, i64]
-                break
-        if fn is not None:
-            break
+    found = bundled_openblas(
+        ("scipy_LAPACKE_dtrtrs_work64_", "LAPACKE_dtrtrs_work64_"), "lib*openblas*64*.so*"
+    )
+    if found is not None:
+        fn = getattr(found[1], found[2])
+        i64, ptr = ctypes.c_int64, ctypes.c_void_p
+        fn.restype = i64
+        fn.argtypes = [ctypes.c_int, ctypes.c_char, ctypes.c_char, ctypes.c_char]
+        fn.argtypes += [i64, i64, ptr, i64, ptr, i64]
     _TRTRS.append(fn)
     return fn
 
