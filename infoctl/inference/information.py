@@ -658,7 +658,7 @@ class InformationModel:
 
         With ``Q_aa = C C^T`` (:meth:`_Q_factor`) and ``B_s = diag(kx_a(x_s, x_i)) E C`` (N, L)
         (E: the training points' theta indicator), ``E_theta[k_s k_t^T] = B_s B_t^T``. Returns
-        ``(F (n, N L), d)`` per output, rows the samples xs (n, dx), such that
+        ``(F (n, k), d)`` per output (k = N L without a basis), rows the samples xs (n, dx), such that
 
         - full GP (``L = chol(K + sigma^2 I)``, ``F_s = L^{-1} B_s``, ``d`` None):
           ``E_theta[Cov_f(f(x_s), f(x_t))] = alpha^2 kx(x_s, x_t) - <F_s, F_t>``;
@@ -666,7 +666,10 @@ class InformationModel:
           ``d_s = alpha^2 - |V_s|^2``): test points independent given the inducing values,
           ``<F_s, F_t> + [s = t] d_s``.
 
-        A sample's vectors do not depend on the other samples, so an online belief
+        Only the inner products are defined: with a :meth:`feature_basis` the vectors are
+        ``R k_a(x_s)`` (k columns, k = min(L r, G)), R the triangular factor of the combined
+        basis, which has the same inner products as ``F_s`` in fewer numbers. A sample's vectors
+        do not depend on the other samples, so an online belief
         (:mod:`infoctl.inference.online_belief`) computes them once per sample.
         """
         gp, nt = self.gp, xs.shape[0]
