@@ -122,6 +122,29 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default="all",
         ),
+        "stop": Field(
+            "str",
+            "when an episode stops before n_max: ||Sigma||_F^2 < eps (sigma, the paper's) or when the "
+            "likelihood decision is settled (decision, the batch loop; info-mpc keeps eps: the same object after "
+            "stop_stable touches in a row and a margin >= stop_margin nats; infoctl.inference.database.RunningDecision)",
+            choices=("sigma", "decision"),
+            required=False,
+            default="sigma",
+        ),
+        "stop_margin": Field(
+            "float",
+            "stop = decision: least log-likelihood margin (nats) of the best object over the second",
+            low=0.0,
+            required=False,
+            default=0.0,
+        ),
+        "stop_stable": Field(
+            "int",
+            "stop = decision: touches in a row that must give the same object",
+            low=1,
+            required=False,
+            default=2,
+        ),
     },
     "solver": {
         "default": Field("str", "solver used by plan/recognize", choices=("ilqr", "ipopt", "fatrop")),
@@ -390,6 +413,11 @@ def _cross_checks(c: dict, source: str) -> None:
         raise ConfigError(
             f"{source}: planning.x0: x0[{i}] = {p['x0'][i]:g} outside the state bounds "
             f"[{p['x_min'][i]:g}, {p['x_max'][i]:g}]"
+        )
+    if b["stop"] == "decision" and b["decide"] != "likelihood":
+        raise ConfigError(
+            f'{source}: belief.stop: "decision" stops on the likelihood decision, so it needs '
+            f'belief.decide = "likelihood" (got "{b["decide"]}")'
         )
     S = b["prior_cov"]
     if not np.allclose(S, S.T):

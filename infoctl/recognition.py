@@ -4,7 +4,9 @@ For n = 0, 1, ...: plan an action from x0 with the belief ``N(mu_n, Sigma_n)`` a
 (controller ``info``), or take a baseline controller (``pd-high``, ``pd-low``, ``open-loop``);
 execute it on the plant (the simulator with sensor noise, not the planning model) as the
 feedback policy ``pi(t, x) = u[t] + K[t] (x - x[t])``; update the belief with the trajectory
-update of :mod:`infoctl.inference.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates.
+update of :mod:`infoctl.inference.belief`; stop when ``||Sigma||_F^2 < eps`` or after ``n_max`` updates
+(with ``[belief] stop = "decision"``: when the likelihood decision is settled,
+:class:`~infoctl.inference.database.RunningDecision`, instead of the eps test).
 The result is the database object nearest to the final mean (with ``[belief] decide = "likelihood"``: the object whose GP explains the touches best, :mod:`infoctl.inference.database`). Every plan starts from the
 scenario's ``u_init`` (the paper's); with ``[solver] warm_start = true`` the plans after the
 first start from the previous update's plan and its multipliers instead.
@@ -25,7 +27,7 @@ import numpy as np
 
 from .gain_bound import bounded_policy
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
-from .inference.database import decide_by_likelihood
+from .inference.database import RunningDecision, decide_by_likelihood
 from .inference.online_belief import OnlineBelief
 from .ocp import Solution
 from .online import OnlineRun, run_info_mpc
@@ -256,6 +258,12 @@ def run_episode(
     joint = (
         OnlineBelief(scenario.gp, belief.mean, belief.cov, bcfg["form"]) if bcfg["history"] == "all" else None
     )
+    # the likelihood decision touch by touch: the stopping rule stop = "decision" and the decision
+    running = (
+        RunningDecision(scenario.gp, scenario.thetas, belief.mean, belief.cov)
+        if bcfg["decide"] == "likelihood"
+        else None
+    )
     sol = None
     for n in range(n_max):
         prev, sol = sol, None
@@ -322,16 +330,23 @@ def run_episode(
                 f"std {np.array2string(belief.std, precision=3)}, plan {t_plan:.2f} s"
                 + ("" if sol is None else f" ({sol.status}, {sol.iterations} it)")
             )
-        if belief.frobenius2 < bcfg["eps"]:
+        if running is not None:
+            running.add(xs, ys)
+        if bcfg["stop"] == "decision":
+            if running.settled(bcfg["stop_stable"], bcfg["stop_margin"]):
+                ep.stop_reason = (
+                    f"decision settled: {scenario.names[running.decision]} after {bcfg['stop_stable']} "
+                    f"touches in a row, margin {running.margin:.4g} >= {bcfg['stop_margin']:g} nats"
+                )
+                break
+        elif belief.frobenius2 < bcfg["eps"]:
             ep.stop_reason = f"||Sigma||_F^2 = {belief.frobenius2:.3g} < eps = {bcfg['eps']:g}"
             break
     else:
         ep.stop_reason = f"n_max = {n_max} updates"
     ep.interaction_time_s = ep.updates * T * scenario.dt
-    if bcfg["decide"] == "likelihood":  # the database test of infoctl.inference.database
-        prior = ep.beliefs[0]
-        touches = [(rec.xs, rec.ys) for rec in ep.records]
-        idx, _ = decide_by_likelihood(scenario.gp, touches, scenario.thetas, prior.mean, prior.cov)
+    if running is not None:  # the database test of infoctl.inference.database
+        idx = running.decision
     else:
         idx = scenario.nearest(ep.beliefs[-1])
     ep.recognized = scenario.names[idx]

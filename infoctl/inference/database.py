@@ -19,8 +19,10 @@ observation noise), and the decision ``argmax_i ell_i``. The samples are scored 
 given the object. They are not (the GP's error is shared by nearby states, and the residuals of
 a touch are correlated over about 10 ms on the finger), so ``exp(ell_i)`` normalised is an
 overconfident posterior; the argmax does not depend on a common factor on the log-likelihoods,
-but a threshold on the normalised probabilities would. The decision is therefore only used at the
-end of an episode and the stopping rule stays the paper's.
+but a threshold on the normalised probabilities would. So the decision-based stopping rule,
+``[belief] stop = "decision"`` (:class:`RunningDecision`), stops on the decision's stability over
+touches and a margin ``ell_best - ell_second`` in these inflated nats, with its threshold measured
+on the scenario's own episodes (docs/method.md, Experiment 2), never on ``exp(ell)`` as a probability.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["object_log_likelihoods", "decide_by_likelihood"]
+__all__ = ["object_log_likelihoods", "decide_by_likelihood", "RunningDecision"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -58,11 +60,50 @@ def decide_by_likelihood(
     """The object index ``argmax_i ell_i`` and the scores ``ell`` (L,) (module docstring) for the
     executed touches ``[(xs (T+1, dx), ys (T+1, dy)), ...]`` and the prior ``N(prior_mean,
     prior_cov)`` evaluated at each object's theta."""
-    thetas = np.asarray(thetas, float)
-    d = thetas - np.asarray(prior_mean, float)
-    L = np.linalg.cholesky(np.asarray(prior_cov, float))
-    w = np.linalg.solve(L, d.T)
-    ell = -0.5 * np.sum(w**2, axis=0) - float(np.log(np.diag(L)).sum())
+    run = RunningDecision(gp, thetas, prior_mean, prior_cov)
     for xs, ys in touches:
-        ell = ell + object_log_likelihoods(gp, xs, ys, thetas)
-    return int(np.argmax(ell)), ell
+        run.add(xs, ys)
+    return run.decision, run.ell
+
+
+class RunningDecision:
+    """The likelihood decision after every touch of an episode: the scores ``ell`` (L,) summed
+    touch by touch from ``log p0(theta_i)``, and the decision after each touch.
+
+    :meth:`settled` is the decision-based stopping rule: the same object decided after each of the
+    last ``stable`` touches, and after the last one a margin ``ell_best - ell_second >= margin``
+    (nats, module docstring: inflated by the correlated residuals, so ``margin`` is a threshold
+    measured on episodes, not a probability)."""
+
+    def __init__(self, gp, thetas, prior_mean, prior_cov):
+        self.gp = gp
+        self.thetas = np.asarray(thetas, float)
+        d = self.thetas - np.asarray(prior_mean, float)
+        L = np.linalg.cholesky(np.asarray(prior_cov, float))
+        w = np.linalg.solve(L, d.T)
+        self.ell = -0.5 * np.sum(w**2, axis=0) - float(np.log(np.diag(L)).sum())
+        #: the decision after each touch so far
+        self.decisions: list[int] = []
+
+    def add(self, xs, ys) -> int:
+        """Score one touch ``xs`` (n, dx), ``ys`` (n, dy); the decision after it."""
+        self.ell = self.ell + object_log_likelihoods(self.gp, xs, ys, self.thetas)
+        self.decisions.append(self.decision)
+        return self.decisions[-1]
+
+    @property
+    def decision(self) -> int:
+        return int(np.argmax(self.ell))
+
+    @property
+    def margin(self) -> float:
+        """``ell_best - ell_second`` (nats; inf with a single object)."""
+        if self.ell.size < 2:
+            return float("inf")
+        s = np.sort(self.ell)
+        return float(s[-1] - s[-2])
+
+    def settled(self, stable: int, margin: float) -> bool:
+        """Whether the last ``stable`` touches gave the same decision and the margin is >= ``margin``."""
+        last = self.decisions[-stable:]
+        return len(last) == stable and len(set(last)) == 1 and self.margin >= margin
