@@ -12,7 +12,8 @@ resumed), with the beliefs ``means`` (n+1, 2) and ``covs`` (n+1, 2, 2), the exec
 (n, T+1, 4), ``ys`` (n, T+1, 3), ``us`` (n, T, 2), the planned and executed gains per update,
 the energies and the outcome; ``--summary`` prints the per-object and per-controller rates with
 Wilson 95 % intervals, the calibration and the gains (:mod:`infoctl.scenarios.finger.study`),
-and with ``--plot FILE`` the confusion matrices.
+with ``--plot FILE`` the confusion matrices, and with ``--stop-rules 2:200 ...`` the decision-based
+stopping rule (``[belief] stop = "decision"``, stop_stable:stop_margin) replayed on the episodes.
 """
 
 from __future__ import annotations
@@ -44,6 +45,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--summary", type=Path, help="summarise a directory of episodes instead")
     ap.add_argument("--json", type=Path, help="with --summary: write the summary as JSON")
     ap.add_argument("--plot", type=Path, help="with --summary: write the confusion matrices (PNG)")
+    ap.add_argument(
+        "--stop-rules",
+        nargs="+",
+        default=[],
+        metavar="STABLE:MARGIN",
+        help='with --summary and a scenario: replay [belief] stop = "decision" with these settings',
+    )
     a = ap.parse_args(argv)
 
     from infoctl.blas import limit_threads
@@ -54,7 +62,17 @@ def main(argv: list[str] | None = None) -> int:
     limit_threads()
     if a.summary is not None:
         sc = base.load(a.scenario) if a.scenario else None
-        out = summarise(a.summary, sc)
+        try:
+            rules = [(int(r.split(":")[0]), float(r.split(":")[1])) for r in a.stop_rules]
+        except (ValueError, IndexError):
+            ap.error(
+                f"--stop-rules: expected STABLE:MARGIN pairs such as 2:200, got {' '.join(a.stop_rules)}"
+            )
+        if any(st < 1 or not mg >= 0.0 for st, mg in rules):
+            ap.error("--stop-rules: STABLE must be >= 1 and MARGIN a number >= 0")
+        if rules and sc is None:
+            ap.error("--stop-rules: needs the scenario (its GP scores the touches)")
+        out = summarise(a.summary, sc, rules)
         print(out["text"])
         if a.json:
             a.json.write_text(json.dumps({k: v for k, v in out.items() if k != "text"}, indent=1))

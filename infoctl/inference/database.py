@@ -31,7 +31,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["object_log_likelihoods", "decide_by_likelihood", "RunningDecision"]
+__all__ = ["object_log_likelihoods", "decide_by_likelihood", "RunningDecision", "settled"]
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -105,5 +105,12 @@ class RunningDecision:
 
     def settled(self, stable: int, margin: float) -> bool:
         """Whether the last ``stable`` touches gave the same decision and the margin is >= ``margin``."""
-        last = self.decisions[-stable:]
-        return len(last) == stable and len(set(last)) == 1 and self.margin >= margin
+        return settled(self.decisions, self.margin, stable, margin)
+
+
+def settled(decisions: list[int], current_margin: float, stable: int, margin: float) -> bool:
+    """The stopping test of ``[belief] stop = "decision"`` on the decisions after each touch so far
+    and the last touch's margin (nats): the last ``stable`` decisions are one object and
+    ``current_margin >= margin``."""
+    last = decisions[-stable:]
+    return len(last) == stable and len(set(last)) == 1 and current_margin >= margin

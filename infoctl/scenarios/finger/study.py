@@ -5,7 +5,11 @@ the calibration (the fraction of episodes whose final 95 % region
 ``(theta - mu)^T Sigma^{-1} (theta - mu) <= chi2_d(0.95)`` holds the true theta; 5.991 for d = 2), the
 energy, and the gains: per plan the largest planned ``max |L_t|`` and the largest executed one
 (after ``[controllers] max_gain``, :mod:`infoctl.gain_bound`). The rates against the size of the
-database (``subset_rates``) re-decide the same episodes among the first k objects.
+database (``subset_rates``) re-decide the same episodes among the first k objects. ``stop_rules``
+replays the decision-based stopping rule (``[belief] stop = "decision"``) on the episodes: where it
+would have stopped each one and what it would have decided there. An episode stopped by the rule is
+the prefix of the longer one (same plans, same random stream), so the replay on full-length episodes
+is what the rule does when it runs.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from ...evaluation.statistics import mcnemar_exact, wilson_interval
-from ...inference.database import decide_by_likelihood
+from ...inference.database import RunningDecision, decide_by_likelihood, settled
 
 __all__ = [
     "margins",
@@ -27,6 +31,8 @@ __all__ = [
     "CHI2_95_2D",
     "chi2_95",
     "subset_rates",
+    "decision_trace",
+    "stop_rules",
 ]
 
 #: chi-square quantile, 2 degrees of freedom, 0.95: -2 log(0.05).
@@ -132,7 +138,71 @@ def subset_rates(eps: list[dict], sizes: tuple[int, ...], rule: str = "mean") ->
     }
 
 
-def summarise(d: Path, sc=None) -> dict:
+def decision_trace(e: dict, sc) -> list[tuple[int, float]]:
+    """The likelihood decision and its margin (nats) after each touch of episode ``e``
+    (:class:`~infoctl.inference.database.RunningDecision` from the scenario's prior)."""
+    b = sc.prior()
+    run = RunningDecision(sc.gp, e["thetas"], b.mean, b.cov)
+    out = []
+    for xs, ys in zip(e["xs"], e["ys"], strict=True):
+        run.add(xs, ys)
+        out.append((run.decision, run.margin))
+    return out
+
+
+def stop_rules(eps: list[dict], sc, rules) -> list[dict]:
+    """Per rule ``(stable, margin)`` and controller label: the replayed stop (touches and decision,
+    :func:`~infoctl.inference.database.settled`) against every touch of the episode: rate, Wilson
+    interval, mean touches, the episodes whose decision the rule changes, and per object."""
+    for e in eps:
+        if "trace" not in e:
+            e["trace"] = decision_trace(e, sc)
+    out = []
+    for stable, margin in rules:
+        by: dict = {}
+        for e in eps:
+            true = e["names"].index(e["object"])
+            decs = [dk for dk, _ in e["trace"]]
+            if not decs:  # stopped before its first touch (a plan that was not finite)
+                continue
+            n = next(
+                (k + 1 for k in range(len(decs)) if settled(decs[: k + 1], e["trace"][k][1], stable, margin)),
+                len(decs),
+            )
+            by.setdefault(e["label"], []).append((e, n, decs[n - 1] == true, decs[-1] == true))
+        for lab, rows in sorted(by.items()):
+            k = sum(r[2] for r in rows)
+            per_obj: dict = {}
+            for e, n, ok, _ in rows:
+                per_obj.setdefault(e["object"], []).append((ok, n))
+            out.append(
+                {
+                    "stable": stable,
+                    "margin": margin,
+                    "label": lab,
+                    "n": len(rows),
+                    "correct": int(k),
+                    "ci95": wilson(int(k), len(rows)),
+                    "correct_all_touches": int(sum(r[3] for r in rows)),
+                    "touches": float(np.mean([r[1] for r in rows])),
+                    "touches_all": float(np.mean([len(r[0]["trace"]) for r in rows])),
+                    "changed": sorted(
+                        f"{e['object']}/{int(e['seed'])}" for e, _, ok, ok_all in rows if ok != ok_all
+                    ),
+                    "per_object": {
+                        o: {
+                            "n": len(v),
+                            "correct": int(sum(a for a, _ in v)),
+                            "touches": float(np.mean([t for _, t in v])),
+                        }
+                        for o, v in per_obj.items()
+                    },
+                }
+            )
+    return out
+
+
+def summarise(d: Path, sc=None, stop_settings=()) -> dict:
     """Rates, intervals, calibration, gains and energy per (object, controller label) of the
     episodes in directory ``d``; the confusion matrix per label; exact McNemar tests of info
     against every other label per object (paired by seed) and pooled over the objects (paired by
@@ -305,8 +375,17 @@ def summarise(d: Path, sc=None) -> dict:
                     for k, v in dd.items()
                 )
             )
+    stops = stop_rules(eps, sc, stop_settings) if sc is not None and stop_settings else []
+    for r in stops:
+        lo, hi = r["ci95"]
+        lines.append(
+            f"stop = decision (stable {r['stable']}, margin {r['margin']:g}), {r['label']}: {r['correct']} of {r['n']} "
+            f"[{lo:.2f}, {hi:.2f}] in {r['touches']:.2f} touches on average; every touch: {r['correct_all_touches']} "
+            f"of {r['n']} in {r['touches_all']:.2f}; decision changed: {r['changed'] or 'none'}"
+        )
     return {
         "rows": rows,
+        "stop_rules": stops,
         "confusion": confusion,
         "names": names,
         "tests": tests,
