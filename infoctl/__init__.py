@@ -7,7 +7,7 @@ them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 
 from .gain_bound import bounded_policy
 from .inference.belief import GaussianBelief, update
-from .inference.database import decide_by_likelihood
+from .inference.database import RunningDecision, decide_by_likelihood
 from .inference.gp import GaussianProcess, HyperparameterBoundWarning
 from .inference.information import (
     InformationModel,
@@ -32,6 +32,7 @@ __all__ = [
     "GaussianBelief",
     "update",
     "decide_by_likelihood",
+    "RunningDecision",
     "bounded_policy",
     "OnlineBelief",
     "OCP",
