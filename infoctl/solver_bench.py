@@ -1,8 +1,8 @@
 """The ``solvers`` section of ``infoctl bench``: iLQR, IPOPT and fatrop against crocoddyl.
 
 Problems (:mod:`infoctl.standard_problems`): crocoddyl's unicycle free and with ``u in [-1, 1]``
-and the README's pendulum. Solvers: iLQR (with its defaults, and with crocoddyl's regularisation
-factor 10 as ``ilqr lf=10``), IPOPT, fatrop. Each solver starts from u = 0; the first solve builds (and caches)
+and the README's pendulum. Solvers: iLQR (with its defaults, whose regularisation factor is
+crocoddyl's 10, and with Tassa's factor 1.6 as ``ilqr lf=1.6``), IPOPT, fatrop. Each solver starts from u = 0; the first solve builds (and caches)
 its Functions and is not timed; the time is the median of ``reps`` solves after it, measured in
 this one run. crocoddyl (``pip install -e ".[bench]"``) solves the unicycle with its C++
 ``ActionModelUnicycle`` (``SolverDDP`` free, ``SolverBoxFDDP`` boxed, at most 200 iterations)
@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 
-__all__ = ["run_solvers", "format_solvers", "CROCODDYL_MAX_ITER", "BOX_LAMBDA_FACTOR"]
+__all__ = ["run_solvers", "format_solvers", "CROCODDYL_MAX_ITER", "TASSA_LAMBDA_FACTOR"]
 
 #: crocoddyl's iteration cap (the issue's BoxFDDP comparison is at 200).
 CROCODDYL_MAX_ITER = 200
-#: The iLQR's lambda_factor of the extra "ilqr lf=10" rows (crocoddyl's regularisation factor).
-BOX_LAMBDA_FACTOR = 10.0
+#: The iLQR's lambda_factor of the extra "ilqr lf=1.6" rows (Tassa's regularisation factor).
+TASSA_LAMBDA_FACTOR = 1.6
 
 
 def _median(run, reps: int):
@@ -140,11 +140,11 @@ def run_solvers(quick: bool = False) -> dict:
         rows = []
         for label, solve in (
             ("ilqr", lambda o=ocp, u=u0: solve_ilqr(o, u)),
-            # crocoddyl's regularisation factor: on the boxed unicycle Tassa's 1.6 (the default)
-            # ends in another local minimum (docs/method.md, issue 14)
+            # Tassa's regularisation factor: on the boxed unicycle it ends in the other local
+            # minimum (docs/method.md, issue 14)
             (
-                f"ilqr lf={BOX_LAMBDA_FACTOR:g}",
-                lambda o=ocp, u=u0: solve_ilqr(o, u, lambda_factor=BOX_LAMBDA_FACTOR),
+                f"ilqr lf={TASSA_LAMBDA_FACTOR:g}",
+                lambda o=ocp, u=u0: solve_ilqr(o, u, lambda_factor=TASSA_LAMBDA_FACTOR),
             ),
             ("ipopt", lambda o=ocp, u=u0: solve_ipopt(o, u)),
             ("fatrop", lambda o=ocp, u=u0: solve_fatrop(o, u_init=u)),

@@ -66,7 +66,7 @@ class ILQROptions:
     tol_grad: float = 1e-4
     lambda_init: float = 1.0
     dlambda_init: float = 1.0
-    lambda_factor: float = 1.6
+    lambda_factor: float = 10.0
     lambda_min: float = 1e-6
     lambda_max: float = 1e10
     lambda_grad: float = 1e-5
@@ -92,6 +92,13 @@ class ILQROptions:
         if self.gains not in ("plain", "augmented"):
             raise ValueError(f"gains: expected 'plain' or 'augmented', got {self.gains!r}")
         check_regularization(self.regularization)
+        if not float(self.lambda_factor) > 1.0:
+            raise ValueError(f"lambda_factor: expected a number > 1, got {self.lambda_factor!r}")
+        for name in ("lambda_init", "lambda_min", "tol_fun", "tol_grad"):
+            if not float(getattr(self, name)) >= 0.0:
+                raise ValueError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if not float(self.lambda_max) > float(self.lambda_min):
+            raise ValueError(f"lambda_max: expected a number > lambda_min, got {self.lambda_max!r}")
         alphas = tuple(float(a) for a in np.atleast_1d(np.asarray(self.alphas, dtype=float)))
         if not alphas or min(alphas) <= 0:
             raise ValueError(f"alphas: expected positive step sizes, got {self.alphas!r}")
@@ -365,6 +372,8 @@ class _ILQR:
                     k, Kv, dV, gnorm = res0
                     self.k, self.Kv = k, Kv
                     self.lam = 0.0
+            # Gains from a regularised pass are not the plan's LQR policy: final_gains redoes them.
+            self.K_current = self.lam == 0.0
             if gnorm < tol_grad and self.lam < opt["lambda_grad"]:
                 self.decrease()
                 self.message = f"gradient criterion {gnorm:.3g} < tol_grad"
@@ -466,7 +475,8 @@ def solve_ilqr(
     lambda_grad       1e-5                    ... and lambda < lambda_grad
     lambda_init       1.0                     initial regularisation lambda (added to Quu)
     dlambda_init      1.0                     initial multiplicative change of lambda
-    lambda_factor     1.6                     growth factor of the change of lambda
+    lambda_factor     10.0                    growth factor of the change of lambda (crocoddyl's 10;
+                                              Tassa's MATLAB code has 1.6)
     lambda_min        1e-6                    below it lambda is set to 0 on success
     lambda_max        1e10                    above it the solve stops, status ``"diverged"``
     z_min             0.0                     accept a step when actual / expected reduction > z_min

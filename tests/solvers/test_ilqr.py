@@ -54,8 +54,9 @@ def test_lqr_default_options_reach_riccati():
 
 def test_state_fallback_when_quu_cannot_be_made_positive_definite():
     """x+ = 1.5 x + 0.1 u with the concave cost -x^2 / 2: Vxx grows like -2.25^t, so at T = 32
-    no lambda <= lambda_max on Quu gives a positive-definite Quu at the first iteration. The
-    optimum is known: u = u_max at every step but the last (whose input only costs energy)."""
+    (2.25^32 = 1.9e11) no lambda <= lambda_max = 1e9 on Quu gives a positive-definite Quu at the
+    first iteration. The optimum is known: u = u_max at every step but the last (whose input only
+    costs energy)."""
     x, u = ca.SX.sym("x", 1), ca.SX.sym("u")
     T = 32
     ocp = OCP(
@@ -69,9 +70,9 @@ def test_state_fallback_when_quu_cannot_be_made_positive_definite():
         u_min=[-1],
         u_max=[1],
     )
-    stopped = solve_ilqr(ocp, np.zeros((T, 1)), state_fallback=False)
+    stopped = solve_ilqr(ocp, np.zeros((T, 1)), state_fallback=False, lambda_max=1e9)
     assert stopped.status == "diverged" and "backward pass" in stopped.message
-    sol = solve_ilqr(ocp, np.zeros((T, 1)))
+    sol = solve_ilqr(ocp, np.zeros((T, 1)), lambda_max=1e9)
     assert sol.status == "converged", sol.message
     assert sol.info["regularization"] == "state" and sol.info["regularization_switched_at"] == 1
     assert "state regularisation from iteration 1" in sol.message
@@ -281,7 +282,9 @@ def test_nan_derivatives_during_the_solve_undo_the_step():
         return 0.01 * u[0] ** 2 + (x[0] + 1) ** 2 + ca.sqrt(ca.fmax(x[0], 0))
 
     ocp = double_integrator(T=30, running=run, x0=(1.0, 0.0), umax=5.0)
-    sol = solve_ilqr(ocp, np.zeros((30, 1)))
+    # Tassa's factor 1.6 takes small enough steps in lambda to reach the NaN region (with 10 the
+    # backward pass fails first, on the curvature of sqrt near 0: another path to "diverged").
+    sol = solve_ilqr(ocp, np.zeros((30, 1)), lambda_factor=1.6)
     assert sol.status == "diverged" and "non-finite derivatives" in sol.message
     assert sol.info["n_rejected"] >= 1
     assert sol.cost == pytest.approx(min(sol.cost_history)) and sol.cost < sol.cost_history[0]
@@ -328,6 +331,10 @@ API = [
     ("ilqr u_init NaN", lambda: solve_ilqr(_ocp, np.full((5, 1), np.nan)), ValueError, "u_init: contains NaN or Inf"),
     ("ilqr unknown option", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), maxiter=3), TypeError, "solve_ilqr: unknown option 'maxiter'"),
     pytest.param("ilqr u_init str", lambda: solve_ilqr(_ocp, "abc"), TypeError, "u_init"),
+    ("ilqr lambda_factor 1", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), lambda_factor=1.0), ValueError, "lambda_factor: expected a number > 1, got 1.0"),
+    ("ilqr lambda_init < 0", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), lambda_init=-1.0), ValueError, "lambda_init: expected a number >= 0"),
+    ("ilqr tol_fun NaN", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), tol_fun=float("nan")), ValueError, "tol_fun: expected a number >= 0"),
+    ("ilqr lambda_max <= lambda_min", lambda: solve_ilqr(_ocp, np.zeros((5, 1)), lambda_max=1e-7), ValueError, "lambda_max: expected a number > lambda_min"),
 ]
 # fmt: on
 

@@ -54,13 +54,27 @@ def test_compiled_iteration_gives_the_python_recursions_iterates(name, monkeypat
         assert np.any(np.isclose(np.abs(got.u), 1.0))  # the box-QP was exercised
 
 
-def test_boxed_unicycle_stops_at_a_point_ipopt_confirms():
-    """The issue's boxed unicycle (T = 100): iLQR's "converged" plan (J = 893.18) is a local
-    optimum, not a premature stop: IPOPT started there stays within 1e-7 of its cost. The optimum
-    IPOPT finds from u = 0 (J = 892.486) is another one: iLQR started there stays within 1e-6."""
+def test_boxed_unicycle_default_reaches_ipopts_minimum():
+    """The issue's target: from u = 0 the default iLQR ends within 1e-6 (relative) of the cost
+    IPOPT reaches on the boxed unicycle (J = 892.486), and calls it converged."""
     ocp = _unicycle(100, boxed=True)
     u0 = np.zeros((100, 2))
     il = ilqr_module.solve_ilqr(ocp, u0)
+    ip = solve_ipopt(ocp, u0)
+    assert il.converged and ip.converged
+    assert abs(il.cost - ip.cost) <= 1e-6 * ip.cost
+    assert np.abs(il.u).max() <= 1.0 + 1e-12
+
+
+def test_boxed_unicycle_stops_at_a_point_ipopt_confirms():
+    """The boxed unicycle (T = 100) with Tassa's regularisation factor 1.6: iLQR's "converged"
+    plan (J = 893.18) is a local optimum, not a premature stop: IPOPT started there stays within
+    1e-7 of its cost. The optimum IPOPT finds from u = 0 (J = 892.486) is another one: iLQR
+    started there stays within 1e-6."""
+    ocp = _unicycle(100, boxed=True)
+    u0 = np.zeros((100, 2))
+    il = ilqr_module.solve_ilqr(ocp, u0, lambda_factor=1.6)
+    assert il.cost > 893.0  # the other minimum, which this test is about
     assert il.converged
     check = solve_ipopt(ocp, il.u, il.x)
     assert check.converged
