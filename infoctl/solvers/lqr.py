@@ -313,6 +313,26 @@ def _boxqp_iteration(n: int, line_search: int, min_grad, min_rel_improve, step_d
     return ca.Function("boxqp_iteration", [Sm, Hm, gm, lm, um], [post(Sm, Pv, Lv)])
 
 
+#: An input this close to its bound (relative to 1 + |u|, a few ulps) is at the bound.
+BOUND_SNAP = 8.0 * np.finfo(float).eps
+
+
+def step_bound(bound: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The bound ``bound - u`` of the step k on an input at ``u``, 0 where u is at the bound to
+    round-off. Without the snap an input at ``1 - 1e-16`` leaves the box-QP a free dimension
+    whose whole Newton step the projection absorbs: its Armijo search then backtracks to about
+    1e-16 (numpy's, ~70 halvings) or gives up at its cap (the compiled one's 30) and keeps the
+    input free, so the two passes part (different gains, then different plans)."""
+    gap = np.asarray(bound, dtype=float) - u
+    return np.where(np.abs(gap) <= BOUND_SNAP * (1.0 + np.abs(u)), 0.0, gap)
+
+
+def step_bounds_expr(bound, u):
+    """:func:`step_bound` as a CasADi expression (the same rule in the compiled pass)."""
+    gap = bound - u
+    return ca.if_else(ca.fabs(gap) <= BOUND_SNAP * (1.0 + ca.fabs(u)), 0.0, gap)
+
+
 def boxqp_function(
     n: int,
     *,
@@ -423,17 +443,18 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
     for i in range(nu):
         inside = ca.logic_and(inside, ca.logic_and(u[i] + kn[i] > lo[i], u[i] + kn[i] < hi[i]))
     xw = ca.if_else(use_warm, kw, k_prev)
+    lo_k, hi_k = step_bounds_expr(lo, u), step_bounds_expr(hi, u)
     if not bounded:
         kt, Kt, fail = kn, Kn, ca.logic_not(pd)
     elif nu == 1:
         # One input: with a positive curvature the box-QP's answer is the clipped Newton step
         # (no feedback where it clips); with curvature <= 0 it is boxqp's first iteration from
         # the clamped warm start, a success only when that is "all clamped".
-        kc = ca.fmin(ca.fmax(kn, lo - u), hi - u)
+        kc = ca.fmin(ca.fmax(kn, lo_k), hi_k)
         q = QuuF[0, 0]
-        xq = ca.fmin(ca.fmax(xw, lo - u), hi - u)
+        xq = ca.fmin(ca.fmax(xw, lo_k), hi_k)
         gw = Qu + q * xq
-        clamped = ca.logic_or(ca.logic_and(xq == lo - u, gw > 0), ca.logic_and(xq == hi - u, gw < 0))
+        clamped = ca.logic_or(ca.logic_and(xq == lo_k, gw > 0), ca.logic_and(xq == hi_k, gw < 0))
         kt = ca.if_else(pd, ca.if_else(inside, kn, kc), xq)
         Kt = ca.if_else(ca.logic_and(pd, inside), Kn, SX.zeros(1, nx))
         fail = ca.logic_and(ca.logic_not(pd), ca.logic_not(clamped))
@@ -441,7 +462,7 @@ def backward_step(nx: int, nu: int, bounded: bool = True) -> ca.Function:
         # The Newton step when it is inside the box, else the box-QP: a branch per stage
         # (short-circuit), so that the box-QP runs only where a bound is active.
         newton = ca.logic_and(pd, inside)
-        P = ca.vertcat(ca.vec(QuuF), Qu, ca.vec(Qux), lo - u, hi - u, xw, kn, ca.vec(Kn))
+        P = ca.vertcat(ca.vec(QuuF), Qu, ca.vec(Qux), lo_k, hi_k, xw, kn, ca.vec(Kn))
         pre = ca.Function("ilqr_backward_q", [V, D, C], [newton, P])
         MX = ca.MX
         Pm = MX.sym("P", P.numel())
@@ -689,14 +710,14 @@ def backward_pass(
                 elif nu == 1:
                     # One input with positive curvature: the box-QP solution is the clipped Newton
                     # step, clamped (so no feedback) at the bound.
-                    kt = np.minimum(np.maximum(kt, u_min - us[t]), u_max - us[t])
+                    kt = np.minimum(np.maximum(kt, step_bound(u_min, us[t])), step_bound(u_max, us[t]))
                 else:
                     sol = None
             if sol is None:
                 if not bounded or not np.all(np.isfinite(QuQux)) or not np.all(np.isfinite(QuuF)):
                     return None
                 warm = k_warm[t] if k_warm is not None else (k[t + 1] if t + 1 < T else np.zeros(nu))
-                res = boxqp(QuuF, Qu, u_min - us[t], u_max - us[t], warm)
+                res = boxqp(QuuF, Qu, step_bound(u_min, us[t]), step_bound(u_max, us[t]), warm)
                 if res.status < 1:
                     return None
                 kt = res.x

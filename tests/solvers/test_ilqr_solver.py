@@ -27,13 +27,12 @@ PROBLEMS = {
     "reach_state_bounds": lambda: reach(30),
 }
 RTI = {"max_iter": 1, "final_gains": False}
-# The boxed unicycle is left out of the comparison with the reference: in the fourth solve of
-# the sequence (the third warm-started real-time iteration) the compiled box-QP and numpy's take
-# different steps (6e-2 in u), with the derivatives at the line search's end (final_gains on) as
-# without them: not this path's doing.
+# The boxed unicycle's fourth solve has an input at 1 - 1e-16: without the snap of
+# lqr.step_bound the compiled pass and numpy's parted there (6e-2 in u).
 REFERENCE = {
     "pendulum": PROBLEMS["pendulum"],
     "unicycle": lambda: unicycle(30),
+    "unicycle_boxed": PROBLEMS["unicycle_boxed"],
     "reach": PROBLEMS["reach_state_bounds"],
 }
 
@@ -121,3 +120,19 @@ def test_persistent_solver_takes_another_problem_and_checks_its_options():
         ILQRSolver(max_iter=0)
     with pytest.raises(TypeError, match="max_itr"):
         ILQRSolver(max_itr=3)
+
+
+def test_an_input_at_its_bound_to_round_off_is_clamped():
+    """lqr.step_bound: an input 1 ulp inside its bound is at the bound for the step k (so the
+    box-QP clamps it, as it would at exactly the bound); a real gap and an infinite bound stay."""
+    from infoctl.solvers.lqr import boxqp, step_bound
+
+    u = np.array([np.nextafter(1.0, 0.0), 0.5, 0.0])
+    hi = step_bound(np.array([1.0, 1.0, np.inf]), u)
+    assert hi[0] == 0.0 and hi[1] == 0.5 and hi[2] == np.inf
+    lo = step_bound(np.array([-1.0, -1.0, -np.inf]), u)
+    # a QP pulling input 0 up (against its bound) and the others to their unconstrained minimum
+    H, g = np.diag([7.0, 6.0, 5.0]), np.array([-6.0, 3.0, 1.0])
+    res = boxqp(H, g, lo, hi, np.zeros(3))
+    assert res.status >= 1 and res.x[0] == 0.0 and not res.free[0]
+    np.testing.assert_allclose(res.x[1:], [-0.5, -0.2], atol=1e-12)
