@@ -151,6 +151,14 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default=0.1,
         ),
+        "ilqr_lambda_factor": Field(
+            "float",
+            "growth factor of iLQR's regularisation lambda (10, crocoddyl's, the default; Tassa's 1.6)",
+            low=1.0,
+            strict=True,
+            required=False,
+            default=10.0,
+        ),
         "ilqr_regularization": Field(
             "str",
             "where iLQR's lambda goes: control (Quu + lambda I) or state (lambda/2 |dx_t|^2)",

@@ -163,6 +163,7 @@ def solver_options(scenario: Scenario, solver: str) -> dict:
             "al_tol_init": s["ilqr_al_tol_init"],
             "al_tol_factor": s["ilqr_al_tol_factor"],
             "regularization": s["ilqr_regularization"],
+            "lambda_factor": s["ilqr_lambda_factor"],
         }
     return {"max_iter": s["max_iter"], "tol": s["ipopt_tol"]}
 

@@ -105,6 +105,7 @@ LOADER = [
         ("solver", "ilqr_regularization", "states"),
         "f.toml: solver.ilqr_regularization: expected one of control, state, got 'states'",
     ),
+    (("solver", "ilqr_lambda_factor", 1.0), "f.toml: solver.ilqr_lambda_factor: must be > 1, got 1.0"),
     (("solver", "warm_start", "yes"), "f.toml: solver.warm_start: expected true or false, got 'yes'"),
     (("planning", "x_min", [-math.inf, -math.nan]), "f.toml: planning.x_min[1]: is NaN"),
     (("controllers", None, None), "f.toml: controllers: missing section"),

@@ -94,15 +94,24 @@ def test_solver_section_reaches_the_solvers():
     from types import SimpleNamespace
 
     from infoctl.recognition import solver_options
+    from infoctl.solvers.ilqr import ILQROptions
 
     raw = copy.deepcopy(RAWS[0])
     assert (
         solver_options(SimpleNamespace(config=validate(raw, "f.toml")), "ilqr")["regularization"] == "control"
     )
-    raw["solver"] |= {"ilqr_al_tol_init": 50.0, "ilqr_al_tol_factor": 0.5, "ilqr_regularization": "state"}
+    default = solver_options(SimpleNamespace(config=validate(copy.deepcopy(RAWS[0]), "f.toml")), "ilqr")
+    assert default["lambda_factor"] == ILQROptions().lambda_factor
+    raw["solver"] |= {
+        "ilqr_al_tol_init": 50.0,
+        "ilqr_al_tol_factor": 0.5,
+        "ilqr_regularization": "state",
+        "ilqr_lambda_factor": 1.6,
+    }
     sc = SimpleNamespace(config=validate(raw, "f.toml"))
     opts = solver_options(sc, "ilqr")
     assert (opts["al_tol_init"], opts["al_tol_factor"], opts["regularization"]) == (50.0, 0.5, "state")
+    assert opts["lambda_factor"] == 1.6
     assert opts["tol_fun"] == raw["solver"]["ilqr_tol_fun"]
     assert solver_options(sc, "ipopt") == {
         "max_iter": raw["solver"]["max_iter"],
