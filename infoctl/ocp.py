@@ -344,7 +344,7 @@ class OCP:
         for k in (
             "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
             "batch_functions", "shooting", "ilqr_iteration", "ilqr_forward_call", "ilqr_trial_call",
-            "ilqr_data_call", "cost_function",
+            "ilqr_data_call", "cost_function", "problem_functions",
             "content_key",
         ):  # fmt: skip
             self._cache.pop(k, None)
@@ -550,19 +550,18 @@ class OCP:
     def cost_function(self) -> ca.Function:
         """``J(X (nx, T+1), U (nu, T), p)`` as one Function (the trajectory path when there is
         one), for solvers that fuse it into their rollouts."""
+        return self.cached("cost_function", lambda: self._problem_functions()[3])
 
-        def make() -> ca.Function:
-            T = self.horizon
-            if self.stage_cost_batch is not None:
-                L = self._batch_functions()[0]
-            else:
-                L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
-            X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
-            # h inlined: a nested Function with callbacks could not be externalised (serialised)
-            hT = self.h.call([X[:, T], P], True, False)[0]
-            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
-
-        return self.cached_function("cost_function", make)
+    def _make_cost_function(self) -> ca.Function:
+        T = self.horizon
+        if self.stage_cost_batch is not None:
+            L = self._batch_functions()[0]
+        else:
+            L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
+        X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
+        # h inlined: a nested Function with callbacks could not be externalised (serialised)
+        hT = self.h.call([X[:, T], P], True, False)[0]
+        return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
 
     def cost(self, xs, us) -> float:
         """J = h(x_T) + sum_t l(x_t, u_t)."""
@@ -642,28 +641,36 @@ class OCP:
         ``cost_hess(X, U, p) -> (l, lx, lu, lxx, luu, lux)`` stacked the same way;
         ``term_hess(x, p) -> (h, hx, hxx)``.
         """
+        return self.cached("derivative_functions", lambda: self._problem_functions()[:3])
 
-        def make():
-            x, u, p, dyn, lc, tc = self._sym
-            fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
-            nx = self.nx
-            fj = ca.Function("fjac", [x, u, p], [fx, fu])
-            if self.stage_cost_batch is None:
-                z = ca.vertcat(x, u)
-                H, g = _hessian(lc, z)
-                lh = ca.Function(
-                    "lhess",
-                    [x, u, p],
-                    [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
-                )
-            Hh, gh = _hessian(tc, x)
-            th = ca.Function("thess", [x, p], [tc, gh, Hh])
-            T = self.horizon
-            if self.stage_cost_batch is not None:
-                return map_used_p(fj, T), self._batch_functions()[1], th
-            return map_used_p(fj, T), map_shared_p(lh, T, 2), th
+    def _make_derivative_functions(self):
+        x, u, p, dyn, lc, tc = self._sym
+        fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
+        nx = self.nx
+        fj = ca.Function("fjac", [x, u, p], [fx, fu])
+        if self.stage_cost_batch is None:
+            z = ca.vertcat(x, u)
+            H, g = _hessian(lc, z)
+            lh = ca.Function(
+                "lhess",
+                [x, u, p],
+                [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
+            )
+        Hh, gh = _hessian(tc, x)
+        th = ca.Function("thess", [x, p], [tc, gh, Hh])
+        T = self.horizon
+        if self.stage_cost_batch is not None:
+            return map_used_p(fj, T), self._batch_functions()[1], th
+        return map_used_p(fj, T), map_shared_p(lh, T, 2), th
 
-        return self.cached_function("derivative_functions", make)
+    def _problem_functions(self):
+        """(dyn_jac, cost_hess, term_hess, J): :meth:`derivative_functions` and
+        :meth:`cost_function` built, and cached across processes, as one entry, so that what
+        they share (the parameter's dense sparsity pattern, the patterns of its blocks, the
+        constants) is stored and deserialised once; asked for by either, it builds both."""
+        return self.cached_function(
+            "problem_functions", lambda: (*self._make_derivative_functions(), self._make_cost_function())
+        )
 
     def derivative_calls(self) -> tuple[NumpyCall, NumpyCall, NumpyCall]:
         """:meth:`derivative_functions` called on numpy arrays without conversion."""

@@ -17,21 +17,43 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["versions", "to_jsonable", "write_json", "write_npz", "check_writable", "OutputExists", "umask"]
+__all__ = [
+    "versions",
+    "installed_version",
+    "to_jsonable",
+    "write_json",
+    "write_npz",
+    "check_writable",
+    "OutputExists",
+    "umask",
+]
 
 
 class OutputExists(ValueError):
     """The output file exists and ``--force`` was not given."""
 
 
-def _matplotlib_version() -> str:
-    """matplotlib's version without importing it (0.4-0.9 s) when no figure was made."""
-    if "matplotlib" in sys.modules:
-        return sys.modules["matplotlib"].__version__
+def installed_version(name: str) -> str:
+    """The version of the installed package ``name`` without importing it (matplotlib: 0.4-0.9
+    s) nor ``importlib.metadata`` (0.1-0.2 s per process): the imported module's
+    ``__version__``, else the ``name-VERSION.dist-info`` directory beside the package, else its
+    metadata; "not installed" when there is none."""
+    if name in sys.modules:
+        return sys.modules[name].__version__
+    import importlib.util
+
+    spec = importlib.util.find_spec(name)
+    if spec is None:
+        return "not installed"
+    if spec.origin:
+        site = Path(spec.origin).parent.parent
+        found = sorted(site.glob(f"{name}-*.dist-info"))
+        if len(found) == 1:  # exactly one installed distribution of that name
+            return found[0].name[len(name) + 1 : -len(".dist-info")]
     from importlib.metadata import PackageNotFoundError, version
 
     try:
-        return version("matplotlib")
+        return version(name)
     except PackageNotFoundError:
         return "not installed"
 
@@ -39,7 +61,6 @@ def _matplotlib_version() -> str:
 def versions() -> dict[str, str]:
     """Versions of Python and of the packages that determine the numbers."""
     import casadi
-    import scipy
 
     from .version import __version__
 
@@ -47,9 +68,9 @@ def versions() -> dict[str, str]:
         "infoctl": __version__,
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "scipy": scipy.__version__,
+        "scipy": installed_version("scipy"),
         "casadi": casadi.__version__,
-        "matplotlib": _matplotlib_version(),
+        "matplotlib": installed_version("matplotlib"),
     }
     if "mujoco" in sys.modules:
         out["mujoco"] = sys.modules["mujoco"].__version__

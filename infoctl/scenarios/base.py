@@ -16,7 +16,6 @@ and solver objects serve every plan.
 from __future__ import annotations
 
 import importlib
-import importlib.metadata
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +31,7 @@ from ..inference.belief import GaussianBelief
 from ..inference.gp import GaussianProcess
 from ..inference.sparse_gp import SparseGaussianProcess
 from ..ocp import OCP
+from ..parameter_cache import prior_parameters
 from ..problem import InfoEnergyProblem
 
 __all__ = [
@@ -94,7 +94,13 @@ class PlanningProblem:
         """rho(n) = rho0 exp(-rho_decay n^2)."""
         return self.info.rho(n)
 
-    def parameters(self, belief: GaussianBelief, n: int, r: float, p_dyn) -> np.ndarray:
+    def parameters(
+        self, belief: GaussianBelief, n: int, r: float, p_dyn, persist: bool = False
+    ) -> np.ndarray:
+        """The OCP parameter vector of the belief; ``persist``: cached across processes
+        (:func:`infoctl.parameter_cache.prior_parameters`, for the scenario's prior)."""
+        if persist:
+            return prior_parameters(self.info, belief.mean, belief.cov, n, r, p_dyn)
         return self.info.parameters(belief.mean, belief.cov, n, r, p_dyn)
 
     def mutual_information(self, xs: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -169,7 +175,11 @@ class Scenario:
         if not np.isfinite(r) or r < 0:
             raise ConfigError(f"{self.path}: --r: must be a finite number >= 0, got {r}")
         prob = self.problem
-        ocp = prob.ocp.with_parameters(prob.parameters(belief, n, r, self.dynamics_parameters(belief)))
+        prior = self.prior()  # its parameters (asked for by every plan command and episode) persist
+        persist = np.array_equal(belief.mean, prior.mean) and np.array_equal(belief.cov, prior.cov)
+        ocp = prob.ocp.with_parameters(
+            prob.parameters(belief, n, r, self.dynamics_parameters(belief), persist)
+        )
         return ocp if x0 is None else ocp.with_x0(x0)
 
     def supports(self, controller: str) -> bool:
@@ -347,6 +357,8 @@ def register(kind: ScenarioKind) -> ScenarioKind:
 def plugin_entry_points() -> dict:
     """name -> entry point of the group :data:`ENTRY_POINT_GROUP` (read from the installed
     distributions' metadata; nothing is imported). A bundled kind's name is not overridden."""
+    import importlib.metadata  # deferred: 0.1-0.2 s of every process, needed only for plugins
+
     try:
         eps = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
     except Exception:  # broken metadata of some installed distribution: no plugins, not a crash
@@ -396,7 +408,9 @@ def validate(raw: dict, source: str = "<scenario>") -> dict:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a table")
     name = raw.get("kind")
-    if not isinstance(name, str) or name not in kind_names():
+    # a bundled or registered kind is known without reading the installed distributions' metadata
+    known = isinstance(name, str) and (name in BUILTIN_KINDS or name in _REGISTRY)
+    if not known and (not isinstance(name, str) or name not in kind_names()):
         raise ConfigError(f"{source}: kind: expected one of {', '.join(kind_names())}, got {name!r}")
     try:
         kind = get_kind(name)

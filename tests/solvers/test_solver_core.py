@@ -207,7 +207,8 @@ def test_ocp_functions_are_cached_across_problems(tmp_path, monkeypatch):
     a = pendulum()
     sa = ilqr_module.solve_ilqr(a, np.zeros((80, 1)))
     n_entries = len(list((tmp_path / "functions").glob("*.casadi")))
-    assert n_entries >= 3 and a.content_key() == pendulum().content_key()
+    # the derivative and cost Functions share one entry (OCP._problem_functions), the rollout another
+    assert n_entries >= 2 and a.content_key() == pendulum().content_key()
     b = pendulum()
     sb = ilqr_module.solve_ilqr(b, np.zeros((80, 1)))
     assert len(list((tmp_path / "functions").glob("*.casadi"))) == n_entries

@@ -1,0 +1,116 @@
+"""The OCP parameter vector of a belief (its factors, ``[p_info; rho(n); r; p_dyn]``) cached
+across processes.
+
+Every ``infoctl plan`` and every episode's first plan start from the scenario's prior, and its
+belief factors (the QR of the stacked epistemic blocks and the triangular solves, after the
+belief-independent bases of the GP) are most of what a process computes before its first solve.
+:func:`prior_parameters` stores that vector under ``$INFOCTL_CACHE/parameters``, keyed by
+:func:`parameters_key`: everything the vector is computed from (the GP's data and
+hyper-parameters, the belief, n, r, p_dyn, the problem's settings), the source of the modules
+that compute it and the numpy version. An entry carries the SHA-256 of its bytes, its dtype and
+its shape; a missing, truncated or corrupt entry, or one of another length, is recomputed and
+replaced, never trusted. Only the prior is stored (one file per problem and prior), not every
+belief of an episode or of the online controller.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from .function_cache import cache_enabled, cache_root, write_atomic
+
+__all__ = ["parameters_key", "prior_parameters", "parameters_dir", "SOURCES"]
+
+_MAGIC = b"infoctl-parameters 1\n"
+
+#: The modules whose code computes the parameter vector (their source is part of the key).
+SOURCES = (
+    "problem.py",
+    "linalg.py",
+    "inference/information.py",
+    "inference/gp.py",
+    "inference/sparse_gp.py",
+)
+
+#: GP attributes that define it (the data and hyper-parameters of the full GP; the inducing
+#: inputs and jitter of FITC); the rest (Cholesky factors, weights) is computed from them.
+_GP_KEYS = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std", "Xu", "Thetau", "jitter")
+
+
+def parameters_dir() -> Path:
+    """``cache_root() / "parameters"``."""
+    return cache_root() / "parameters"
+
+
+def _update(h, label: str, value) -> None:
+    a = np.ascontiguousarray(np.asarray(value))
+    head = f"{label} {a.dtype.str} {a.shape}\n".encode()
+    h.update(len(head).to_bytes(8, "little") + head)
+    b = a.tobytes()
+    h.update(len(b).to_bytes(8, "little") + b)
+
+
+def parameters_key(problem, mu, Sigma, n: int, r: float, p_dyn) -> str:
+    """SHA-256 (hex) of what :meth:`InfoEnergyProblem.parameters
+    <infoctl.problem.InfoEnergyProblem.parameters>` computes the vector from: the GP's class,
+    data and hyper-parameters (:data:`_GP_KEYS`), the information model's layout (low rank or
+    dense, length of p), rho0, rho_decay, the belief (mu, Sigma), n, r, p_dyn, the source of
+    :data:`SOURCES` and the numpy version."""
+    h = hashlib.sha256(f"infoctl parameters 1\nnumpy {np.__version__}\n".encode())
+    root = Path(__file__).parent
+    for rel in SOURCES:
+        try:
+            h.update(hashlib.sha256((root / rel).read_bytes()).digest())
+        except OSError:
+            h.update(b"missing " + rel.encode())
+    gp = problem.model.gp
+    h.update(f"{type(gp).__module__}.{type(gp).__qualname__}\n".encode())
+    for k in _GP_KEYS:
+        if hasattr(gp, k):
+            _update(h, k, getattr(gp, k))
+    m = problem.model
+    _update(h, "layout", [float(m.lowrank), m.n_params, m.G, m.L, problem.rho0, problem.rho_decay])
+    for label, v in (("mu", mu), ("Sigma", Sigma), ("n", n), ("r", r)):
+        _update(h, label, np.asarray(v, dtype=float))
+    _update(h, "p_dyn", np.zeros(0) if p_dyn is None else np.asarray(p_dyn, dtype=float))
+    return h.hexdigest()
+
+
+def _read(path: Path, size: int) -> np.ndarray | None:
+    try:
+        raw = path.read_bytes()
+    except OSError:
+        return None
+    head = len(_MAGIC) + 65
+    if len(raw) < head or not raw.startswith(_MAGIC):
+        return None
+    digest, body = raw[len(_MAGIC) : head - 1].decode("ascii", "replace"), raw[head:]
+    if hashlib.sha256(body).hexdigest() != digest or len(body) != 8 * size:
+        return None
+    a = np.frombuffer(body, dtype="<f8").astype(float)
+    return a if np.all(np.isfinite(a)) else None
+
+
+def prior_parameters(problem, mu, Sigma, n: int, r: float, p_dyn) -> np.ndarray:
+    """``problem.parameters(mu, Sigma, n, r, p_dyn)``, from the cache when an intact entry for
+    :func:`parameters_key` exists, else computed and stored (``INFOCTL_FUNCTION_CACHE=0``
+    turns the cache off, as for the Functions; an unwritable cache directory only costs the
+    computation)."""
+    r = problem.r if r is None else r
+    compute = lambda: problem.parameters(mu, Sigma, n, r, p_dyn)  # noqa: E731
+    if not cache_enabled():
+        return compute()
+    path = parameters_dir() / f"{parameters_key(problem, mu, Sigma, n, r, p_dyn)}.f8"
+    hit = _read(path, problem.template.np)
+    if hit is not None:
+        return hit
+    p = np.asarray(compute(), dtype=float)
+    body = p.astype("<f8").tobytes()
+    try:
+        write_atomic(path, _MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+    except OSError:
+        pass
+    return p
