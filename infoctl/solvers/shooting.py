@@ -259,6 +259,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 
     expanded, expand_error = False, ""
     solver = None
+    fatrop_callbacks: dict = {}
     if opts["expand"]:
         try:
             solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_stage(), {**base, "expand": True})
@@ -269,7 +270,8 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         # fatrop takes no assembled Hessian (nlpsol's hess_lag), and CasADi's own Hessian of an
         # MX graph with big parameters is the build of minutes the assembled one avoids: the
         # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
-        nlp_cb = {"x": w, "p": P, "f": _cost_callbacks(ocp)(w), "g": gaps}
+        j_cb, fatrop_callbacks = _cost_callbacks(ocp)
+        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps}
         solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
@@ -286,6 +288,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "gaps": gap_fun,
         "expanded": expanded,
         "expand_error": expand_error,
+        "fatrop_callbacks": fatrop_callbacks,
     }
 
 
@@ -651,7 +654,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
 
     solver, callback = entry["solver"], entry["callback"]
     callback.reset()
-    fatrop_cb = ocp.cached("fatrop_callbacks", dict)
+    fatrop_cb = entry["fatrop_callbacks"]
     memo = fatrop_cb.get("memo")
     for cb in fatrop_cb.get("keep", ()):
         cb.problem = ocp
@@ -847,9 +850,10 @@ class _Numeric(ca.Callback):
         return ca.Function(name, [w, out], [self.jac(w)], inames, onames)
 
 
-def _cost_callbacks(ocp: OCP) -> ca.Callback:
+def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
     """J(w, p) as a :class:`_Numeric` chain: J -> gradient -> block-diagonal Hessian, each by the
-    OCP's own numeric Functions (the trajectory cost row and derivative Functions)."""
+    OCP's own numeric Functions (the trajectory cost row and derivative Functions); and what the
+    solver's entry keeps (the callbacks and their memo of stage derivatives)."""
     T, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.np
     nz, nw = nx + nu, nx * (T + 1) + nu * T
     ix, iu = stage_layout(T, nx, nu)
@@ -903,7 +907,6 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
     j_cb = _Numeric(
         "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
     )
-    keep = ocp.cached("fatrop_callbacks", dict)
-    keep["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
-    keep["memo"] = memo
-    return j_cb
+    # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
+    # a second solver of the same problem, with other options, leaves the first one's alive)
+    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo}

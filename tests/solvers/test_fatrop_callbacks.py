@@ -71,7 +71,8 @@ def test_shared_derivatives_give_the_gains_at_the_plan_and_do_not_outlive_the_so
     assert fa.converged
     _, K, _ = backward_pass(ocp.derivatives(fa.x, fa.u), fa.u, ocp.u_min, ocp.u_max, reg=0.0)
     np.testing.assert_allclose(fa.K, K, rtol=1e-12, atol=1e-12)
-    assert ocp.cached("fatrop_callbacks", dict)["memo"] == {}
+    (entry,) = ocp.cached("shooting", dict).values()
+    assert entry["fatrop_callbacks"]["memo"] == {}
     other = ocp.with_parameters([0.5, 1.0, -2.0])
     fb = solve_fatrop(other, u_init=u0, expand=False)
     ref = solve_ipopt(other, u_init=u0, expand=False)
