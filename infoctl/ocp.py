@@ -25,6 +25,7 @@ import numpy as np
 
 from . import blas
 from .blas_external import blas_identity, externalize, libraries
+from .content import source_digest
 from .function_cache import cache_enabled, compiled, content_hash, function_bytes, persistent
 from .numpy_call import NumpyCall
 
@@ -231,6 +232,11 @@ class OCP:
             :meth:`content_key`; seconds once per problem, then several times faster per call
             on small models). Functions with BLAS products (:mod:`infoctl.blas_external`) or other
             Python callbacks are not compiled (the products already are).
+        content: bytes that determine every expression of this problem (dynamics, costs, the
+            trajectory cost row), given by a builder that can name them more cheaply than
+            CasADi can serialise the expressions (:class:`~infoctl.problem.InfoEnergyProblem`:
+            its inputs and the source of the modules that build it); :meth:`content_key` then
+            hashes them. The builder must guarantee that equal content means equal expressions.
 
     Example (a pendulum, solved by both solvers)::
 
@@ -258,6 +264,7 @@ class OCP:
         name: str = "ocp",
         stage_cost_batch=None,
         compile: bool = False,
+        content: bytes | None = None,
     ) -> None:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
@@ -316,6 +323,9 @@ class OCP:
         self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
         self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
         self.compile = bool(compile)
+        if content is not None and not isinstance(content, bytes):
+            raise TypeError(f"content: expected bytes, got {type(content).__name__}")
+        self._content = content
         self._cache: dict = {}
         if stage_cost_batch is not None:
             self.set_stage_cost_batch(stage_cost_batch)
@@ -588,6 +598,8 @@ class OCP:
         :func:`infoctl.function_cache.persistent`)."""
 
         def make():
+            if self._content is not None:
+                return content_hash("content key 3 (given by the builder)", self._content, self.horizon)
             x, u, p, dyn, lc, tc = self._sym
             outs = [dyn, lc, tc]
             if self.stage_cost_batch is not None:
@@ -613,8 +625,11 @@ class OCP:
             if ck is None:
                 return make()
             if cache_enabled():
-                # the BLAS library the external products load is part of what an entry depends on
-                key_ = content_hash(ck, key, blas_identity())
+                # the BLAS library the external products load is part of what an entry depends on,
+                # and so is the code that builds it (this module, the product rewrite, the maker's)
+                maker = getattr(getattr(make, "__code__", None), "co_filename", "")
+                code = source_digest(("ocp.py", "blas_external.py", maker))
+                key_ = content_hash(ck, key, blas_identity(), code)
                 value = persistent(key_, lambda: serialisable(make()), files=libraries)
             else:
                 value = make()

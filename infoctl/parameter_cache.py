@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .content import array_digest, gp_digest, source_digest
 from .function_cache import cache_enabled, cache_root, write_atomic
 
 __all__ = ["parameters_key", "prior_parameters", "parameters_dir", "SOURCES"]
@@ -35,47 +36,26 @@ SOURCES = (
     "inference/sparse_gp.py",
 )
 
-#: GP attributes that define it (the data and hyper-parameters of the full GP; the inducing
-#: inputs and jitter of FITC); the rest (Cholesky factors, weights) is computed from them.
-_GP_KEYS = ("X", "Theta", "Y", "lengthscales", "signal_std", "noise_std", "Xu", "Thetau", "jitter")
-
 
 def parameters_dir() -> Path:
     """``cache_root() / "parameters"``."""
     return cache_root() / "parameters"
 
 
-def _update(h, label: str, value) -> None:
-    a = np.ascontiguousarray(np.asarray(value))
-    head = f"{label} {a.dtype.str} {a.shape}\n".encode()
-    h.update(len(head).to_bytes(8, "little") + head)
-    b = a.tobytes()
-    h.update(len(b).to_bytes(8, "little") + b)
-
-
 def parameters_key(problem, mu, Sigma, n: int, r: float, p_dyn) -> str:
     """SHA-256 (hex) of what :meth:`InfoEnergyProblem.parameters
     <infoctl.problem.InfoEnergyProblem.parameters>` computes the vector from: the GP's class,
-    data and hyper-parameters (:data:`_GP_KEYS`), the information model's layout (low rank or
+    data and hyper-parameters (:data:`infoctl.content.GP_KEYS`), the information model's layout (low rank or
     dense, length of p), rho0, rho_decay, the belief (mu, Sigma), n, r, p_dyn, the source of
     :data:`SOURCES` and the numpy version."""
     h = hashlib.sha256(f"infoctl parameters 1\nnumpy {np.__version__}\n".encode())
-    root = Path(__file__).parent
-    for rel in SOURCES:
-        try:
-            h.update(hashlib.sha256((root / rel).read_bytes()).digest())
-        except OSError:
-            h.update(b"missing " + rel.encode())
-    gp = problem.model.gp
-    h.update(f"{type(gp).__module__}.{type(gp).__qualname__}\n".encode())
-    for k in _GP_KEYS:
-        if hasattr(gp, k):
-            _update(h, k, getattr(gp, k))
+    h.update(source_digest(SOURCES))
+    gp_digest(h, problem.model.gp)
     m = problem.model
-    _update(h, "layout", [float(m.lowrank), m.n_params, m.G, m.L, problem.rho0, problem.rho_decay])
+    array_digest(h, "layout", [float(m.lowrank), m.n_params, m.G, m.L, problem.rho0, problem.rho_decay])
     for label, v in (("mu", mu), ("Sigma", Sigma), ("n", n), ("r", r)):
-        _update(h, label, np.asarray(v, dtype=float))
-    _update(h, "p_dyn", np.zeros(0) if p_dyn is None else np.asarray(p_dyn, dtype=float))
+        array_digest(h, label, np.asarray(v, dtype=float))
+    array_digest(h, "p_dyn", np.zeros(0) if p_dyn is None else np.asarray(p_dyn, dtype=float))
     return h.hexdigest()
 
 

@@ -18,15 +18,49 @@ products, the fast path of :mod:`infoctl.ocp`.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
 
+from . import blas
+from .content import array_digest, gp_digest, source_digest
+from .function_cache import function_bytes
 from .inference.information import information_model
 from .ocp import OCP
 
-__all__ = ["InfoEnergyProblem"]
+__all__ = ["InfoEnergyProblem", "expression_content", "SOURCES"]
+
+#: The modules whose code builds an info-energy problem's expressions and the arrays in them.
+SOURCES = (
+    "problem.py",
+    "ocp.py",
+    "blas.py",
+    "linalg.py",
+    "inference/information.py",
+    "inference/gp.py",
+    "inference/sparse_gp.py",
+)
+
+
+def expression_content(gp, dynamics: Callable, nx: int, nu: int, n_dyn: int, settings) -> bytes:
+    """SHA-256 of what an :class:`InfoEnergyProblem`'s expressions are built from (its OCP's
+    ``content``): the GP (class, data, hyper-parameters: the arrays in the MI are computed from
+    them), the dynamics (called on symbols of their own and serialised), nx, nu, n_dyn, the
+    cost's numeric settings, whether :func:`infoctl.blas.mtimes` makes BLAS products (and from
+    which size), the source of :data:`SOURCES` and the numpy version."""
+    h = hashlib.sha256(f"infoctl info-energy expressions 1\nnumpy {np.__version__}\n".encode())
+    h.update(source_digest(SOURCES))
+    gp_digest(h, gp)
+    probe = blas.mtimes(ca.MX.sym("a", 64, 64), ca.MX.sym("b", 64, 64))  # native() or BLAS
+    array_digest(h, "sizes", [nx, nu, n_dyn, blas.MIN_FLOPS, probe.op()])
+    array_digest(h, "settings", np.asarray(settings, dtype=float))
+    x, u, pd = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p_dyn", n_dyn)
+    f = dynamics(x, u, pd) if n_dyn else dynamics(x, u)
+    f = ca.vertcat(*f) if isinstance(f, list | tuple) else ca.MX(f)
+    h.update(function_bytes(ca.Function("dynamics", [x, u, pd], [f])))
+    return h.digest()
 
 
 def _vector(name: str, value, n: int | None, finite: bool = True) -> np.ndarray:
@@ -165,6 +199,16 @@ class InfoEnergyProblem:
             raise TypeError("dynamics: returned an SX expression; build it from the x and u it is given (MX)")
         self.cost_row = cost_row
         self._states = states
+        # What the OCP's expressions are built from, so that its content key is a hash of these
+        # inputs instead of a serialisation of the expressions (0.1 s per process on the arm)
+        content = expression_content(
+            gp,
+            dynamics,
+            nx,
+            nu,
+            self.n_dyn,
+            [npi, info_weight, barrier_weight, barrier_slope, *lo, *hi],
+        )
         self.template = OCP(
             x,
             u,
@@ -181,6 +225,7 @@ class InfoEnergyProblem:
             p_value=np.zeros(p.numel()),
             name=name,
             stage_cost_batch=cost_row,
+            content=content,
         )
         self._mi_fns: dict[int, ca.Function] = {}
 

@@ -15,7 +15,7 @@ import pytest
 from conftest import small_gp
 
 import infoctl
-from infoctl import parameter_cache
+from infoctl import content, parameter_cache
 from infoctl.inference.belief import GaussianBelief
 from infoctl.inference.gp import GaussianProcess
 
@@ -98,6 +98,7 @@ def test_a_changed_source_module_changes_the_key(tmp_path, monkeypatch):
     monkeypatch.setattr(parameter_cache, "SOURCES", (*parameter_cache.SOURCES, str(src)))
     k1 = parameter_cache.parameters_key(prob, MU, SIGMA, 0, 0.05, PD)
     src.write_text("x = 2\n")
+    content._source_digest.cache_clear()  # read once per process: a new process reads it again
     k2 = parameter_cache.parameters_key(prob, MU, SIGMA, 0, 0.05, PD)
     assert len({key, k1, k2}) == 3
 
