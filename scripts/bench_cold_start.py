@@ -9,7 +9,8 @@ inherit the environment (this project's sets ``PYTHONDONTWRITEBYTECODE=1``: info
 compiled in every run, the installed packages' ``.pyc`` files are read; the script says when
 infoctl's source tree holds ``__pycache__`` files, which such runs would read); ``--bytecode``
 times them a second time with ``.pyc`` files for every module (``PYTHONDONTWRITEBYTECODE``
-unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``).
+unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``). The floor is a
+process that imports numpy and casadi only, plus the warm plan: no plan process can be faster.
 """
 
 from __future__ import annotations
@@ -53,6 +54,19 @@ def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[lis
         for _ in range(runs):
             t, c = time.perf_counter(), child_cpu()
             subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)
+            walls.append(time.perf_counter() - t)
+            cpus.append(child_cpu() - c)
+    return walls, cpus
+
+
+def floor_runs(runs: int) -> tuple[list[float], list[float]]:
+    """(wall, CPU) of ``python -c "import numpy, casadi"``: what any process of the plan pays
+    before infoctl's own code (the floor of the ratio, with the warm plan added)."""
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(runs):
+            t, c = time.perf_counter(), child_cpu()
+            subprocess.run([sys.executable, "-c", "import numpy, casadi"], check=True, cwd=tmp)
             walls.append(time.perf_counter() - t)
             cpus.append(child_cpu() - c)
     return walls, cpus
@@ -102,6 +116,7 @@ def main(argv=None) -> int:
     if stray:
         print(f"note: {len(stray)} .pyc files under {Path(infoctl.__file__).parent} (read by every run)")
     walls, cpus = process_walls(a.scenario, a.runs)
+    floor_w, floor_c = floor_runs(a.runs)
     walls_pyc, cpus_pyc = process_walls(a.scenario, a.runs, bytecode=True) if a.bytecode else (None, None)
     solvers = ("ilqr",) if a.no_fatrop else ("ilqr", "ipopt", "fatrop")
     res = warm_plans(a.scenario, solvers, a.reps)
@@ -121,6 +136,11 @@ def main(argv=None) -> int:
             f"process{label} / warm iLQR plan: {med(w) / med(ilqr['wall']):.2f} (wall), "
             f"{med(c) / med(ilqr['cpu']):.2f} (CPU)"
         )
+    fw, fc = med(floor_w) + med(ilqr["wall"]), med(floor_c) + med(ilqr["cpu"])
+    print(
+        f"floor (python + numpy + casadi: {med(floor_w):.3f} s, CPU {med(floor_c):.3f} s; plus the warm plan): "
+        f"{fw / med(ilqr['wall']):.2f} (wall), {fc / med(ilqr['cpu']):.2f} (CPU) x the warm plan"
+    )
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(

@@ -29,7 +29,6 @@ from ..config import validate as validate_sections
 from ..function_cache import cache_root
 from ..inference.belief import GaussianBelief
 from ..inference.gp import GaussianProcess
-from ..inference.sparse_gp import SparseGaussianProcess
 from ..ocp import OCP
 from ..parameter_cache import prior_parameters
 from ..problem import InfoEnergyProblem
@@ -256,7 +255,11 @@ def fitted_gp(kind: str, key_content: dict, g: dict, data, refit: bool) -> Gauss
     n_inducing = int(g.get("sparse_inducing", 0))
     gcfg = {k: v for k, v in g.items() if k != "sparse_inducing" or n_inducing > 0}
     key = content_hash(key_content | {"gp": gcfg})
-    cls = SparseGaussianProcess if n_inducing > 0 else GaussianProcess
+    cls = GaussianProcess
+    if n_inducing > 0:  # deferred: a full GP's scenario does not import FITC
+        from ..inference.sparse_gp import SparseGaussianProcess
+
+        cls = SparseGaussianProcess
     f = cache_dir() / f"{kind}-{'sgp' if n_inducing > 0 else 'gp'}-{key}.npz"
     cached = load_cached(cls, f, refit)
     if cached is not None:
@@ -267,11 +270,7 @@ def fitted_gp(kind: str, key_content: dict, g: dict, data, refit: bool) -> Gauss
         "seed": int(g["seed"]),
         "min_noise_ratio": float(g["min_noise_ratio"]),
     }
-    gp = (
-        SparseGaussianProcess.fit(X, Th, Y, n_inducing, **opts)
-        if n_inducing > 0
-        else GaussianProcess.fit(X, Th, Y, **opts)
-    )
+    gp = cls.fit(X, Th, Y, n_inducing, **opts) if n_inducing > 0 else cls.fit(X, Th, Y, **opts)
     gp.save(f)
     return gp
 
