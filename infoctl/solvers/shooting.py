@@ -662,6 +662,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         # the cost callbacks' first stage derivatives are the guess check's (same w and p)
         memo.clear()
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
+        fatrop_cb["last_cost"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -723,6 +724,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         status = "failed" if status == "converged" else status
     if memo is not None:
         memo.clear()  # nothing of this solve is reused by the next one
+        fatrop_cb["last_cost"].clear()
     return result(xs, us, status, message, iterations, history, timings, extra)
 
 
@@ -881,9 +883,19 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
             memo.update(w=w.copy(), p=problem.p_value, xs=xs, d=problem.derivatives(xs, us))
         return memo["xs"], memo["d"]
 
+    # CasADi's jacobian of a callback takes the callback's output as an input, so every
+    # gradient and Hessian evaluation also asks for J at its w, where fatrop has just evaluated
+    # it (the accepted trial point): the last value is kept (3.7 ms of a 20 ms iteration on the arm)
+    last_cost: dict = {}
+
     def cost(w, problem):
+        if last_cost.get("p") is problem.p_value and np.array_equal(last_cost["w"], w):
+            return last_cost["J"]
         xs, us = split(w)
-        return J(xs, us, problem.p_value)[0]
+        value = np.array(J(xs, us, problem.p_value)[0], dtype=float)  # a copy: the call reuses its buffer
+        last_cost.clear()
+        last_cost.update(w=w.copy(), p=problem.p_value, J=value)
+        return value
 
     def grad(w, problem):
         xs, d = stage_derivatives(w, problem)
@@ -909,4 +921,4 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
     )
     # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
     # a second solver of the same problem, with other options, leaves the first one's alive)
-    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo}
+    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost}
