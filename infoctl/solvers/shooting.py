@@ -422,18 +422,18 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray, keep: dict | None = N
     F = _dynamics_map(ocp)
     with np.errstate(all="ignore"):
         fx = np.asarray(F(xs[:T].T, us.T, ocp.p_dm)).T
-        costs = ocp.costs(xs, us)
+        # the derivative Functions give the stage costs too (l, h): no separate cost evaluation
+        d = ocp.derivatives(xs, us)
     bad = np.argwhere(~np.isfinite(fx))
     if bad.size:
         return f"initial guess: dynamics f(x_t, u_t) is not finite at t={int(bad[0, 0])}"
-    bad = np.nonzero(~np.isfinite(costs[:T]))[0]
+    bad = np.nonzero(~np.isfinite(d.l))[0]
     if bad.size:
         return f"initial guess: running cost l(x_t, u_t) is not finite at t={int(bad[0])}"
-    if not np.isfinite(costs[T]):
+    if not np.isfinite(d.h):
         return "initial guess: terminal cost h(x_T) is not finite"
     # sqrt or norm at 0 give finite values but NaN derivatives: IPOPT would stop at once with
     # Invalid_Number_Detected, so name the culprit here instead.
-    d = ocp.derivatives(xs, us)
     if keep is not None:
         keep["d"] = d
     for name in ("fx", "fu", "lx", "lu", "lxx", "luu", "lux", "hx", "hxx"):
