@@ -104,7 +104,7 @@ def test_plan_reports_the_median_solve_with_its_own_timings(monkeypatch):
 
     monkeypatch.setattr(ilqr, "solve_ilqr", fake_solve)
     solver = {"max_iter": 1, "ilqr_tol_fun": 1e-3, "ilqr_mu_al": 1.0, "ilqr_al_tol_init": 1.0}
-    solver |= {"ilqr_al_tol_factor": 0.1, "ilqr_regularization": "control"}
+    solver |= {"ilqr_al_tol_factor": 0.1, "ilqr_regularization": "control", "ilqr_lambda_factor": 10.0}
     scenario = SimpleNamespace(
         plan_ocp=lambda belief, n: SimpleNamespace(horizon=10),
         prior=lambda: None,
