@@ -46,7 +46,7 @@ def _bumped_gp(name):
     return GaussianProcess(**a)
 
 
-def test_same_key_exactly_when_the_expressions_are_the_same():
+def test_one_key_only_for_the_same_expressions():
     variants = {
         "base": _problem(),
         "same again": _problem(),
