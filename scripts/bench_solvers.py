@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from infoctl.bench import _plan
+from infoctl.blas import limit_threads
 from infoctl.numpy_call import NumpyCall
 from infoctl.recognition import solver_options
 from infoctl.scenarios.base import load
@@ -61,6 +62,7 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
+    limit_threads()  # one BLAS thread, as `infoctl bench` and every CLI command run
     res = run_solvers(quick=False)
     plans, rows = {}, {}
     for path in a.scenarios:
