@@ -61,7 +61,6 @@ def main(argv: list[str] | None = None) -> int:
 
     limit_threads()
     if a.summary is not None:
-        sc = base.load(a.scenario) if a.scenario else None
         try:
             rules = [(int(r.split(":")[0]), float(r.split(":")[1])) for r in a.stop_rules]
         except (ValueError, IndexError):
@@ -70,8 +69,9 @@ def main(argv: list[str] | None = None) -> int:
             )
         if any(st < 1 or not mg >= 0.0 for st, mg in rules):
             ap.error("--stop-rules: STABLE must be >= 1 and MARGIN a number >= 0")
-        if rules and sc is None:
+        if rules and a.scenario is None:
             ap.error("--stop-rules: needs the scenario (its GP scores the touches)")
+        sc = base.load(a.scenario) if a.scenario else None
         out = summarise(a.summary, sc, rules)
         print(out["text"])
         if a.json:
