@@ -21,7 +21,10 @@ MODELS = [p for p in (ROOT / "models" / "arm.toml", ROOT / "models" / "finger.to
 EXISTS = "exists (use --force to overwrite)"
 
 SMALL = {
-    "grid = [15, 15]": "grid = [7, 7]",
+    # the paper's uniform grid, reduced (the shipped qdot spacing has its own tests:
+    # tests/scenarios/arm/test_training_design.py)
+    "grid = [9, 25]": "grid = [7, 7]",
+    "qdot_power = 2.0": "qdot_power = 1.0",
     "horizon = 100": "horizon = 30",
     "dt = 0.01": "dt = 0.03",
     "n_max = 10": "n_max = 3",

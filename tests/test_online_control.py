@@ -24,7 +24,10 @@ from infoctl.scenarios import base
 ROOT = Path(__file__).resolve().parents[1]
 ARM = ROOT / "models" / "arm.toml"
 SMALL = {
-    "grid = [15, 15]": "grid = [7, 7]",
+    # the paper's uniform grid, reduced (the shipped qdot spacing has its own tests:
+    # tests/scenarios/arm/test_training_design.py)
+    "grid = [9, 25]": "grid = [7, 7]",
+    "qdot_power = 2.0": "qdot_power = 1.0",
     "horizon = 100": "horizon = 20",
     "dt = 0.01": "dt = 0.04",
     "n_max = 10": "n_max = 2",

@@ -179,7 +179,8 @@ def test_scenario_selects_sparse_gp(tmp_path, monkeypatch):
     from infoctl.scenarios.base import validate
 
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "cache"))
-    text = Path("models/arm.toml").read_text().replace("grid = [15, 15]", "grid = [6, 6]")
+    text = Path("models/arm.toml").read_text().replace("grid = [9, 25]", "grid = [6, 6]")
+    assert "grid = [6, 6]" in text
     f = tmp_path / "arm_sparse.toml"
     f.write_text(text.replace("min_noise_ratio = 1e-3", "min_noise_ratio = 1e-3\nsparse_inducing = 30"))
     s = scn.load(f)

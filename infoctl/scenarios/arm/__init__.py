@@ -59,13 +59,16 @@ def _training(c: dict, grid, seed: int):
         t["qdot_range"],
         c["object"]["sensor_noise"],
         np.random.default_rng(seed),
+        qdot_power=t["qdot_power"],
     )
 
 
 def _gp(c: dict, refit: bool) -> GaussianProcess:
+    # the uniform qdot spacing leaves qdot_power out of the key: entries of files without it stay valid
+    training = {k: v for k, v in c["training"].items() if k != "qdot_power" or v != 1.0}
     return fitted_gp(
         "arm",
-        {k: c[k] for k in ("arm", "object", "training")} | {"v": 2},
+        {"arm": c["arm"], "object": c["object"], "training": training} | {"v": 2},
         c["gp"],
         lambda: _training(c, c["training"]["grid"], c["gp"]["seed"]),
         refit,

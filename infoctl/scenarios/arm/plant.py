@@ -12,7 +12,7 @@ import numpy as np
 
 from .dynamics import ArmParams, arm_acceleration, arm_forces
 
-__all__ = ["ArmPlant", "arm_training_data"]
+__all__ = ["ArmPlant", "arm_training_data", "qdot_points"]
 
 
 class ArmPlant:
@@ -86,16 +86,43 @@ class ArmPlant:
         return xs, us, ys
 
 
+def qdot_points(n: int, qdot_range, power: float = 1.0) -> np.ndarray:
+    """The training grid's n qdot values (n,), increasing.
+
+    ``power`` p = 1: evenly spaced over ``qdot_range``. p > 1 (the range must be ``[-a, a]``):
+    ``a sign(s_j) |s_j|^p`` with ``s_j`` evenly spaced in [-1, 1], denser near qdot = 0. There
+    ``sign(dxi_y) = sign(qdot)`` switches, so f2 = -sign(dxi_y) mu' f1 has a kink (slope
+    mu' D l |sin q|) and a jump (2 mu' K l cos q) that a squared-exponential kernel smooths over
+    about one grid spacing; every motion from rest starts there (docs/method.md, "Calibration on
+    the arm").
+    """
+    lo, hi = float(qdot_range[0]), float(qdot_range[1])
+    if power == 1.0:
+        return np.linspace(lo, hi, int(n))
+    if lo != -hi:
+        raise ValueError(f"qdot_range: power {power:g} needs a range [-a, a], got [{lo:g}, {hi:g}]")
+    s = np.linspace(-1.0, 1.0, int(n))
+    return hi * np.sign(s) * np.abs(s) ** float(power)
+
+
 def arm_training_data(
-    params: ArmParams, database, grid, q_range, qdot_range, sensor_noise, rng: np.random.Generator
+    params: ArmParams,
+    database,
+    grid,
+    q_range,
+    qdot_range,
+    sensor_noise,
+    rng: np.random.Generator,
+    qdot_power: float = 1.0,
 ):
     """Experiment 1's training set: a grid in (q, qdot) for every object D.
 
+    The q values are evenly spaced; the qdot values are :func:`qdot_points` with ``qdot_power``.
     Returns X (N, 2), Theta (N, 1), Y (N, 2) with N = grid[0] grid[1] len(database), observations
     from the plant's force model plus sensor noise.
     """
     qs = np.linspace(q_range[0], q_range[1], int(grid[0]))
-    qds = np.linspace(qdot_range[0], qdot_range[1], int(grid[1]))
+    qds = qdot_points(int(grid[1]), qdot_range, qdot_power)
     Qg, Qdg = np.meshgrid(qs, qds, indexing="ij")
     Xg = np.c_[Qg.ravel(), Qdg.ravel()]
     X, Th, Y = [], [], []

@@ -35,6 +35,16 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "grid": Field("vector", "grid points in (q, qdot)", length=2, low=2),
         "q_range": Field("vector", "q range of the grid (rad)", length=2),
         "qdot_range": Field("vector", "qdot range of the grid (rad/s)", length=2),
+        "qdot_power": Field(
+            "float",
+            "spacing of the grid's qdot points: a sign(s) |s|^p for s evenly spaced in [-1, 1] "
+            "(1: uniform; p > 1 denser near qdot = 0, where f2's sign switches; needs "
+            "qdot_range = [-a, a])",
+            low=1.0,
+            high=4.0,
+            required=False,
+            default=1.0,
+        ),
     },
     "controllers": {
         "target": Field("vector", "x_d of the PD baselines", length=2),
@@ -48,7 +58,8 @@ DIMS = {"__nx__": 2, "__nu__": 1, "__dtheta__": 1}
 
 
 def check(c: dict, source: str) -> None:
-    """The training grid: integers, and no more points than the (sparse) GP handles; ranges ordered."""
+    """The training grid: integers, and no more points than the (sparse) GP handles; ranges
+    ordered; a qdot spacing power other than 1 needs a range symmetric about qdot = 0."""
     grid = c["training"]["grid"]
     if not all(float(g).is_integer() for g in grid):
         raise ConfigError(f"{source}: training.grid: expected integers, got {grid.tolist()}")
@@ -66,3 +77,9 @@ def check(c: dict, source: str) -> None:
             raise ConfigError(
                 f"{source}: training.{k}: expected [low, high] with low < high, got {rng.tolist()}"
             )
+    p, qd = c["training"]["qdot_power"], c["training"]["qdot_range"]
+    if p != 1.0 and qd[0] != -qd[1]:
+        raise ConfigError(
+            f"{source}: training.qdot_power: {p:g} spaces the qdot points about qdot = 0 and needs "
+            f"qdot_range = [-a, a], got {qd.tolist()}"
+        )
