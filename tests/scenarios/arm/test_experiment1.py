@@ -9,12 +9,13 @@ first (about 1-2 min, once).
 Plan vs execution. The plant is not the planning model: it integrates with 10 substeps instead of
 one Euler step, uses the unsmoothed friction, and has a hard end stop at q = +-pi/2 where the plan
 has a state bound; the true D of object "D=3" equals the planner's D_hat (the prior mean, 3), so
-the model error here is the integration and friction, not D. Measured (either solver, the plan's
-feedback policy, any noise seed: the observations do not feed back into the run): the executed
-trajectory's summed MI is 1.06 % below the plan's (max |q - q_plan| 0.063 rad, |qdot - qdot_plan|
-0.55 rad/s), the energy sum u^2 dt 0.09 % below (the feedback changes u by up to 0.94 N m but
-almost symmetrically). Tolerances: 3 % on the MI, 1 % on the energy (about 3x and 10x what was
-measured; the executed cost is 1.3 % above the planned one).
+the model error here is the integration and friction, not D. Measured with the shipped GP (the
+9 x 25 design, ``[training] qdot_power = 2``; the plan's feedback policy, any noise seed: the
+observations do not feed back into the run): the executed trajectory's summed MI is 1.42 % (iLQR)
+and 1.51 % (IPOPT) below the plan's (max |q - q_plan| 0.031-0.033 rad, |qdot - qdot_plan|
+0.31-0.34 rad/s), the energy sum u^2 dt 1.05 % and 1.17 % below (the feedback changes u by up to
+0.54-0.76 N m). With the paper's 15 x 15 grid it was 1.06 % (MI) and 0.09 % (energy). Tolerances:
+3 % on both (about 2x and 2.5x what was measured).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def test_executed_plan_matches_the_predicted_information_and_energy(plans, which
     assert mi_plan.shape == mi_exec.shape == (T + 1,) and mi_plan.sum() > 1.0
     assert mi_exec.sum() == pytest.approx(mi_plan.sum(), rel=0.03)
     e_plan, e_exec = float(np.sum(sol.u**2) * dt), float(np.sum(us**2) * dt)
-    assert e_plan > 1.0 and e_exec == pytest.approx(e_plan, rel=0.01)
+    assert e_plan > 1.0 and e_exec == pytest.approx(e_plan, rel=0.03)
     assert np.all(np.abs(us) <= 10.0)
     assert np.all(np.abs(xs[:, 0]) <= np.pi / 2 + 1e-12)  # the plant's hard end stop
 
