@@ -11,10 +11,10 @@ one Euler step, uses the unsmoothed friction, and has a hard end stop at q = +-p
 has a state bound; the true D of object "D=3" equals the planner's D_hat (the prior mean, 3), so
 the model error here is the integration and friction, not D. Measured with the shipped GP (the
 9 x 25 design, ``[training] qdot_power = 2``; the plan's feedback policy, any noise seed: the
-observations do not feed back into the run): the executed trajectory's summed MI is 1.42 % (iLQR)
+observations do not feed back into the run): the executed trajectory's summed MI is 1.39 % (iLQR)
 and 1.51 % (IPOPT) below the plan's (max |q - q_plan| 0.031-0.033 rad, |qdot - qdot_plan|
-0.31-0.34 rad/s), the energy sum u^2 dt 1.05 % and 1.17 % below (the feedback changes u by up to
-0.54-0.76 N m). With the paper's 15 x 15 grid it was 1.06 % (MI) and 0.09 % (energy). Tolerances:
+0.31-0.34 rad/s), the energy sum u^2 dt 1.00 % and 1.17 % below (the feedback changes u by up to
+0.49-0.76 N m). With the paper's 15 x 15 grid it was 1.06 % (MI) and 0.09 % (energy). Tolerances:
 3 % on both (about 2x and 2.5x what was measured).
 """
 
