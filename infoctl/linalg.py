@@ -5,7 +5,10 @@ imports ``numpy.testing`` and ``numpy.f2py``), for the handful of factorisations
 the GP need. numpy has Cholesky (``np.linalg.cholesky``) and QR but no triangular solve, so
 :func:`solve_triangular` calls LAPACK's ``dtrtrs`` (the routine ``scipy.linalg.solve_triangular``
 calls) in the OpenBLAS bundled with numpy, through ctypes; where numpy has no bundled OpenBLAS
-(another BLAS, another build) it falls back to scipy's, imported only then.
+(another BLAS, another build) it falls back to scipy's, imported only then. :func:`qr` calls
+LAPACK's ``dgeqrt`` the same way (twice as fast as numpy's ``dgeqrf`` on the information model's
+tall stacks, and without holding the GIL, so that a background thread can factorise while the
+control thread runs), numpy's QR where there is no bundled OpenBLAS.
 
 The functions take the subset of scipy's signatures that infoctl uses and raise the same errors:
 ``ValueError`` for infs or NaNs (``check_finite``), ``numpy.linalg.LinAlgError`` (which is
@@ -20,10 +23,21 @@ import os
 
 import numpy as np
 
-__all__ = ["cholesky", "solve_triangular", "cho_solve", "qr", "lapack_trtrs", "bundled_openblas"]
+__all__ = [
+    "cholesky",
+    "solve_triangular",
+    "cho_solve",
+    "qr",
+    "lapack_trtrs",
+    "lapack_geqrt",
+    "bundled_openblas",
+]
 
 _COL_MAJOR = 102
 _TRTRS: list = []  # [the ctypes function or None], looked up once per process
+_GEQRT: list = []  # the same for dgeqrt
+#: block size of :func:`qr`'s ``dgeqrt`` (the fastest of 32-225 on the arm's (2025, 225) stack)
+QR_BLOCK = 32
 
 
 def bundled_openblas(symbols, pattern: str = "lib*openblas*.so*"):
@@ -58,6 +72,24 @@ def lapack_trtrs():
         fn.argtypes = [ctypes.c_int, ctypes.c_char, ctypes.c_char, ctypes.c_char]
         fn.argtypes += [i64, i64, ptr, i64, ptr, i64]
     _TRTRS.append(fn)
+    return fn
+
+
+def lapack_geqrt():
+    """``LAPACKE_dgeqrt_work`` of the OpenBLAS bundled with numpy (64-bit integers), or None when
+    numpy has none (then :func:`qr` uses numpy's)."""
+    if _GEQRT:
+        return _GEQRT[0]
+    fn = None
+    found = bundled_openblas(
+        ("scipy_LAPACKE_dgeqrt_work64_", "LAPACKE_dgeqrt_work64_"), "lib*openblas*64*.so*"
+    )
+    if found is not None:
+        fn = getattr(found[1], found[2])
+        i64, ptr = ctypes.c_int64, ctypes.c_void_p
+        fn.restype = i64
+        fn.argtypes = [ctypes.c_int, i64, i64, i64, ptr, i64, ptr, i64, ptr]
+    _GEQRT.append(fn)
     return fn
 
 
@@ -122,11 +154,29 @@ def cho_solve(c_and_lower, b, check_finite: bool = True) -> np.ndarray:
 
 
 def qr(a, mode: str = "r", check_finite: bool = True) -> tuple[np.ndarray]:
-    """``(R,)``, the triangular factor (min(m, n), n) of ``a = Q R`` (Householder QR, LAPACK
-    ``dgeqrf``), as ``scipy.linalg.qr(a, mode="r")`` (whose extra rows are zeros); only
-    ``mode="r"``."""
+    """``(R,)``, the triangular factor (min(m, n), n) of ``a = Q R`` (Householder QR), as
+    ``scipy.linalg.qr(a, mode="r")`` (whose extra rows are zeros); only ``mode="r"``.
+
+    LAPACK ``dgeqrt`` (the compact-WY QR with recursive panels, block :data:`QR_BLOCK`) of
+    numpy's bundled OpenBLAS through ctypes: about twice as fast as ``dgeqrf`` (numpy's) on the
+    tall (L r, G) stacks of :mod:`infoctl.inference.information` (arm (2025, 225): 12.6 against
+    24 ms), the same Householder reflectors (R equal to round-off), and, being a ctypes call, it
+    releases the GIL (numpy's QR holds it). Falls back to numpy's where there is no bundled
+    OpenBLAS."""
     if mode != "r":
         raise ValueError(f"mode: only 'r' is supported, got {mode!r}")
     a = np.asarray(a, dtype=float)
     _finite(a, check_finite)
-    return (np.linalg.qr(a, mode="r"),)
+    fn = lapack_geqrt() if a.ndim == 2 else None
+    if fn is None or min(a.shape) == 0:
+        return (np.linalg.qr(a, mode="r"),)
+    m, n = a.shape
+    k = min(m, n)
+    nb = min(QR_BLOCK, k)
+    f = np.array(a, order="F", copy=True)  # dgeqrt overwrites it with R and the reflectors
+    T = np.empty((nb, k), order="F")
+    work = np.empty(nb * n)
+    info = fn(_COL_MAJOR, m, n, nb, f.ctypes.data, m, T.ctypes.data, nb, work.ctypes.data)
+    if info != 0:  # an argument LAPACK rejects: a bug here, not bad input
+        raise RuntimeError(f"dgeqrt: illegal value in argument {-info}")
+    return (np.triu(f[:k]),)
