@@ -207,6 +207,14 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default=10,
         ),
+        "background_lag": Field(
+            "int",
+            "info-mpc: 0: the planning-belief refresh and the relinearisation on the control thread; "
+            "L >= 1: by a background thread, each put to use L control steps after it starts",
+            low=0,
+            required=False,
+            default=0,
+        ),
         "window": Field(
             "int",
             "info-mpc: samples the online belief keeps before it re-anchors (infoctl.OnlineBelief)",

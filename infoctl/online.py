@@ -59,6 +59,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -85,6 +86,7 @@ class MPCSettings:
     belief_refresh: int
     relinearize_every: int
     window: int | None
+    background_lag: int = 0
 
 
 def mpc_settings(scenario: Scenario, n_max: int | None = None) -> MPCSettings:
@@ -101,6 +103,13 @@ def mpc_settings(scenario: Scenario, n_max: int | None = None) -> MPCSettings:
         raise ConfigError(
             f"{scenario.path}: mpc.max_time_s: must be >= planning.dt = {dt:g}, got {max_time:g}"
         )
+    lag = int(m.get("background_lag") or 0)
+    for key in ("belief_refresh", "relinearize_every"):
+        # a job is put to use before the next one of its kind starts
+        if lag > m[key]:
+            raise ConfigError(
+                f"{scenario.path}: mpc.background_lag: must be <= mpc.{key} = {m[key]}, got {lag}"
+            )
     return MPCSettings(
         horizon=H,
         replan_every=int(m["replan_every"]),
@@ -109,6 +118,7 @@ def mpc_settings(scenario: Scenario, n_max: int | None = None) -> MPCSettings:
         belief_refresh=int(m["belief_refresh"]),
         relinearize_every=int(m["relinearize_every"]),
         window=None if m["window"] is None else int(m["window"]),
+        background_lag=lag,
     )
 
 
@@ -162,6 +172,9 @@ class OnlineRun:
     stop_reason: str = ""
     reanchors: int = 0
     settings: MPCSettings | None = None
+    #: CPU time of the background thread (``[mpc] background_lag`` >= 1): the refreshes and
+    #: relinearisations it computed, and the samples it gave the relinearised copies
+    background_cpu_s: float = 0.0
 
     @property
     def interaction_time_s(self) -> float:
@@ -196,6 +209,52 @@ def _planning_ocp(
     p = prob.parameters(belief, 0, r, sh.dynamics_parameters(belief))
     p[npi] = rho_of_time(prob, t, touch_s)
     return prob.ocp.with_parameters(p)
+
+
+class Background:
+    """The background thread of info-mpc (``[mpc] background_lag`` >= 1): one worker thread,
+    its jobs run in the order submitted; ``cpu_s`` is their CPU time. Their heavy parts (the QR
+    factorisations of the epistemic factors, :func:`infoctl.linalg.qr`, and the BLAS products)
+    release the GIL, so on a machine with a second core they run beside the control thread."""
+
+    def __init__(self) -> None:
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="info-mpc")
+        self.cpu_s = 0.0
+
+    def submit(self, fn: Callable, *args) -> Future:
+        return self.pool.submit(self._timed, fn, args)
+
+    def _timed(self, fn: Callable, args: tuple):
+        c = time.thread_time()
+        try:
+            return fn(*args)
+        finally:
+            self.cpu_s += time.thread_time() - c  # written by the worker only
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+
+
+class Shadow:
+    """A relinearisation on the background thread: a copy of the online belief, relinearised
+    there, that takes every sample the control thread observes until it is put to use at step
+    ``due``; it is then the online belief the control thread would have had with the
+    relinearisation at step ``start`` on its own thread (the same computations, in order)."""
+
+    def __init__(self, background: Background, online: OnlineBelief, start: int, due: int) -> None:
+        self.background, self.start, self.due = background, start, due
+        self.belief = online.copy()
+        self.jobs = [background.submit(self.belief.relinearize)]
+
+    def observe(self, x, y) -> None:
+        self.jobs.append(self.background.submit(self.belief.observe, np.array(x), np.array(y)))
+
+    def result(self) -> OnlineBelief:
+        """The relinearised belief once every sample given to it is in (waits for them);
+        raises what the first job that failed raised."""
+        for job in self.jobs:
+            job.result()
+        return self.belief
 
 
 def _finite(sol: Solution) -> bool:
@@ -268,92 +327,131 @@ def run_info_mpc(
     first_plan_s = time.perf_counter() - tf
     refresh = None  # (factor pieces, belief, t) of a planning-belief refresh in progress
     rti: ILQRSolver | None = None  # the replans' iLQR, kept across them
+    lag = st.background_lag
+    background = Background() if lag else None
+    pending: tuple[Future, int] | None = None  # background refresh: (its OCP, the step it is used)
+    shadow: Shadow | None = None  # background relinearisation in progress
     k = 0
-    while not stop and k < n_steps:
-        t0, c0 = time.perf_counter(), time.thread_time()
-        # half a period out of phase with the planning-belief refresh (both every 10 steps by
-        # default), so that no control step pays for both
-        if k and k % st.relinearize_every == st.relinearize_every // 2:
+    try:
+        while not stop and k < n_steps:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            if background is None:
+                # half a period out of phase with the planning-belief refresh (both every 10
+                # steps by default), so that no control step pays for both
+                if k and k % st.relinearize_every == st.relinearize_every // 2:
+                    try:
+                        online.relinearize()
+                    except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+                        stop = f"relinearisation at step {k} failed: {e}"
+                        break
+                if k and k % st.belief_refresh == 0:
+                    b = online.belief
+                    refresh = (prob.model.factor_parts(b.mean, b.cov), b, k * dt)
+                    if st.belief_refresh < prob.model.dy:  # more often than it has pieces: at once
+                        for _ in refresh[0]:
+                            pass
+                if refresh is not None:  # one output's factors per step; the OCP when all are done
+                    done = next(refresh[0], None) if st.belief_refresh >= prob.model.dy else True
+                    if done is not None:
+                        ocp_base = _planning_ocp(prob, sh, refresh[1], r, refresh[2], touch_s, npi)
+                        refresh = None
+            else:
+                # what is due first (it was started lag steps ago; the control thread waits
+                # for it here if it is not done), then what starts at this step
+                if shadow is not None and k == shadow.due:
+                    try:
+                        online = shadow.result()
+                    except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+                        stop = f"relinearisation at step {shadow.start} failed: {e}"
+                        shadow = None
+                        break
+                    shadow = None
+                if pending is not None and k == pending[1]:
+                    ocp_base = pending[0].result()
+                    pending = None
+                if k and k % st.relinearize_every == st.relinearize_every // 2:
+                    shadow = Shadow(background, online, k, k + lag)
+                if k and k % st.belief_refresh == 0:
+                    b = online.belief
+                    job = background.submit(_planning_ocp, prob, sh, b, r, k * dt, touch_s, npi)
+                    pending = (job, k + lag)
+            if k % st.replan_every == 0 and not (k == 0 and plan is not None):
+                ocp = ocp_base.with_x0(x)
+                warm = None if plan is None else shift_plan(plan, j)
+                u0 = sh.u_init() if warm is None else warm.u
+                tp = time.perf_counter()
+                status, sol, message = "", None, ""
+                try:
+                    if solver == "ilqr":
+                        if rti is None:  # the replans' options are validated and converted once
+                            rti = ILQRSolver(**opts)
+                        sol = rti.solve(ocp, u0, warm_start=warm)
+                    else:
+                        sol = solve_ipopt(ocp, u_init=u0, x_init=None if warm is None else warm.x, **opts)
+                    status, message = sol.status, sol.message
+                except (ValueError, np.linalg.LinAlgError, RuntimeError) as e:
+                    status, message = "error", str(e)
+                used = sol is not None and status != "failed" and _finite(sol)
+                replans.append(
+                    {
+                        "step": k,
+                        "status": status if used or status == "error" else f"{status} (not used)",
+                        "iterations": 0 if sol is None else int(sol.iterations),
+                        "cost": None if sol is None or not np.isfinite(sol.cost) else float(sol.cost),
+                        "time_s": time.perf_counter() - tp,
+                        "used": bool(used),
+                        "max_abs_gain": float(np.abs(sol.K).max()) if used else None,
+                        "message": message,
+                    }
+                )
+                if used:
+                    plan, j = sol, 0
+            if plan is None:
+                u = u_hold
+            elif j < plan.u.shape[0]:
+                u = plan.policy(j, x)
+            else:
+                u = plan.u[-1]
+            t_ctl, c_ctl = time.perf_counter() - t0, time.thread_time() - c0
+            x, u_applied, y = plant.advance(u, rng)
+            t1, c1 = time.perf_counter(), time.thread_time()
             try:
-                online.relinearize()
+                online.observe(x, y)
+                if shadow is not None:  # the relinearised copy takes the sample too
+                    shadow.observe(x, y)
+            except (BeliefUpdateError, ValueError) as e:
+                stop = f"belief update at step {k + 1} failed: {e}"
+            except np.linalg.LinAlgError as e:
+                stop = f"belief update at step {k + 1} failed: {e}"
+            compute.append(t_ctl + time.perf_counter() - t1)
+            cpu.append(c_ctl + time.thread_time() - c1)
+            xs.append(x)
+            us.append(u_applied)
+            ys.append(y)
+            ts.append((k + 1) * dt)
+            means.append(online.mean)
+            covs.append(online.cov)
+            j += 1
+            k += 1
+            f2 = float(np.sum(online.cov**2))
+            if progress and k % max(1, int(round(0.1 / dt))) == 0:
+                progress(
+                    f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
+                    f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
+                )
+            if not stop and f2 < bcfg["eps"]:
+                stop = f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
+        if shadow is not None:
+            # stopped before a background relinearisation was put to use: the final belief
+            # starts from it, as it would have from the relinearisation on the control thread
+            try:
+                online = shadow.result()
             except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
-                stop = f"relinearisation at step {k} failed: {e}"
-                break
-        if k and k % st.belief_refresh == 0:
-            b = online.belief
-            refresh = (prob.model.factor_parts(b.mean, b.cov), b, k * dt)
-            if st.belief_refresh < prob.model.dy:  # refreshed more often than it has pieces: at once
-                for _ in refresh[0]:
-                    pass
-        if refresh is not None:  # one output's factors per step; the OCP when all are done
-            done = next(refresh[0], None) if st.belief_refresh >= prob.model.dy else True
-            if done is not None:
-                ocp_base = _planning_ocp(prob, sh, refresh[1], r, refresh[2], touch_s, npi)
-                refresh = None
-        if k % st.replan_every == 0 and not (k == 0 and plan is not None):
-            ocp = ocp_base.with_x0(x)
-            warm = None if plan is None else shift_plan(plan, j)
-            u0 = sh.u_init() if warm is None else warm.u
-            tp = time.perf_counter()
-            status, sol, message = "", None, ""
-            try:
-                if solver == "ilqr":
-                    if rti is None:  # the replans' options are validated and converted once
-                        rti = ILQRSolver(**opts)
-                    sol = rti.solve(ocp, u0, warm_start=warm)
-                else:
-                    sol = solve_ipopt(ocp, u_init=u0, x_init=None if warm is None else warm.x, **opts)
-                status, message = sol.status, sol.message
-            except (ValueError, np.linalg.LinAlgError, RuntimeError) as e:
-                status, message = "error", str(e)
-            used = sol is not None and status != "failed" and _finite(sol)
-            replans.append(
-                {
-                    "step": k,
-                    "status": status if used or status == "error" else f"{status} (not used)",
-                    "iterations": 0 if sol is None else int(sol.iterations),
-                    "cost": None if sol is None or not np.isfinite(sol.cost) else float(sol.cost),
-                    "time_s": time.perf_counter() - tp,
-                    "used": bool(used),
-                    "max_abs_gain": float(np.abs(sol.K).max()) if used else None,
-                    "message": message,
-                }
-            )
-            if used:
-                plan, j = sol, 0
-        if plan is None:
-            u = u_hold
-        elif j < plan.u.shape[0]:
-            u = plan.policy(j, x)
-        else:
-            u = plan.u[-1]
-        t_ctl, c_ctl = time.perf_counter() - t0, time.thread_time() - c0
-        x, u_applied, y = plant.advance(u, rng)
-        t1, c1 = time.perf_counter(), time.thread_time()
-        try:
-            online.observe(x, y)
-        except (BeliefUpdateError, ValueError) as e:
-            stop = f"belief update at step {k + 1} failed: {e}"
-        except np.linalg.LinAlgError as e:
-            stop = f"belief update at step {k + 1} failed: {e}"
-        compute.append(t_ctl + time.perf_counter() - t1)
-        cpu.append(c_ctl + time.thread_time() - c1)
-        xs.append(x)
-        us.append(u_applied)
-        ys.append(y)
-        ts.append((k + 1) * dt)
-        means.append(online.mean)
-        covs.append(online.cov)
-        j += 1
-        k += 1
-        f2 = float(np.sum(online.cov**2))
-        if progress and k % max(1, int(round(0.1 / dt))) == 0:
-            progress(
-                f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
-                f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
-            )
-        if not stop and f2 < bcfg["eps"]:
-            stop = f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
+                stop = f"{stop}; relinearisation at step {shadow.start} failed: {e}"
+            shadow = None
+    finally:
+        if background is not None:
+            background.close()
     if not stop:
         stop = f"max_time_s = {st.max_time_s:g} s of motion"
     # After motion: the final belief at the fixed point of the relinearisation (the stop may
@@ -388,4 +486,5 @@ def run_info_mpc(
         stop_reason=stop,
         reanchors=online.reanchors,
         settings=st,
+        background_cpu_s=0.0 if background is None else background.cpu_s,
     )

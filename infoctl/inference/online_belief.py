@@ -165,6 +165,18 @@ class OnlineBelief:
         Ch[: n * dy] = self._Ch[: n * dy]
         self._L, self._r, self._W, self._Ch = L, r, W, Ch
 
+    def copy(self) -> OnlineBelief:
+        """An independent copy (the same GP and model; its own samples and factor): what a
+        background relinearisation works on while this one takes the next samples
+        (:mod:`infoctl.online`)."""
+        new = object.__new__(OnlineBelief)
+        new.__dict__.update(self.__dict__)
+        for name in ("_xs", "_ys", "_K", "_L", "_r", "_W", "_Ch", "_mu", "_Sigma", "_HtH", "_Htz"):
+            setattr(new, name, getattr(self, name).copy())
+        new._F = None if self._F is None else [f.copy() for f in self._F]
+        new._d = [None if d is None else d.copy() for d in self._d]
+        return new
+
     @property
     def mean(self) -> np.ndarray:
         """Posterior mean (dtheta,)."""

@@ -1,0 +1,153 @@
+"""info-mpc with ``[mpc] background_lag``: the refresh and the relinearisation on a background thread.
+
+References: :class:`infoctl.OnlineBelief` replayed on the episode's samples with the schedule the
+controller documents (a copy relinearised at step s, given every later sample, in use from step
+s + lag); the beliefs the planning refreshes were started with; a second run of the same seed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_online_control import cache, monkeypatch_module, scenario_file  # noqa: F401
+
+from infoctl import online
+from infoctl.config import ConfigError
+from infoctl.inference.online_belief import OnlineBelief
+from infoctl.recognition import run_episode
+from infoctl.scenarios import base
+
+LAG, EVERY = 2, 4
+MPC = (
+    f"\n[mpc]\nhorizon = 10\nmax_time_s = 0.4\nrelinearize_every = {EVERY}\n"
+    f"belief_refresh = {EVERY}\nbackground_lag = {LAG}\n"
+)
+
+
+@pytest.fixture(scope="module")
+def background_scenario(tmp_path_factory, cache):  # noqa: F811
+    d = tmp_path_factory.mktemp("bg")
+    # eps tiny: no early stop, so every relinearisation and refresh of the 10 steps happens
+    return base.load(scenario_file(d, "bg.toml", MPC, **{"eps = 1e-4": "eps = 1e-12"}))
+
+
+def replay(sc, run):
+    """The online beliefs after every sample, and the beliefs the refreshes start from, by the
+    documented schedule (relinearisations at EVERY/2 + m EVERY, refreshes at m EVERY)."""
+    pr, mp = sc.prior(), sc.config["mpc"]
+    b = OnlineBelief(sc.gp, pr.mean, pr.cov, sc.config["belief"]["form"], max_samples=mp["window"])
+    b.observe(run.xs[0], run.ys[0])
+    means, covs, refreshed = [b.mean], [b.cov], {}
+    shadow = None
+    for k in range(run.us.shape[0]):
+        if shadow is not None and k == shadow[1]:
+            b, shadow = shadow[0], None
+        if k and k % EVERY == EVERY // 2:
+            c = b.copy()
+            c.relinearize()
+            shadow = (c, k + LAG)
+        if k and k % EVERY == 0:
+            refreshed[k] = b.belief
+        b.observe(run.xs[k + 1], run.ys[k + 1])
+        if shadow is not None:
+            shadow[0].observe(run.xs[k + 1], run.ys[k + 1])
+        means.append(b.mean)
+        covs.append(b.cov)
+    return np.array(means), np.array(covs), refreshed
+
+
+def test_background_schedule_gives_the_documented_beliefs(background_scenario, monkeypatch):
+    sc = background_scenario
+    calls, used, real = [], [], online._planning_ocp
+
+    def planning_ocp(prob, sh, b, r, t, *a):
+        ocp = real(prob, sh, b, r, t, *a)
+        calls.append((round(t / sc.dt), b, ocp.p_value))
+        return ocp
+
+    solve = online.ILQRSolver.solve
+
+    def recording_solve(self, ocp, u0, **kw):
+        used.append(ocp.p_value)
+        return solve(self, ocp, u0, **kw)
+
+    monkeypatch.setattr(online, "_planning_ocp", planning_ocp)
+    monkeypatch.setattr(online.ILQRSolver, "solve", recording_solve)
+    ep = run_episode(sc, "D=3", "info-mpc", seed=0)
+    run = ep.online
+    n = run.us.shape[0]
+    assert n == 10 and run.settings.background_lag == LAG
+    assert run.background_cpu_s > 0
+    means, covs, refreshed = replay(sc, run)
+    # the same computations in the same order on the other thread: equal to round-off (bitwise
+    # on one machine; 1e-12 leaves room for a BLAS that splits work by thread)
+    np.testing.assert_allclose(run.means, means, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(run.covs, covs, rtol=1e-12, atol=1e-16)
+    # refreshes started at k = 4, 8 with the belief of that step (after the relinearisation put
+    # to use at k), the first plan's OCP before them
+    assert [k for k, _, _ in calls] == [0, 4, 8]
+    for k, b, _ in calls[1:]:
+        np.testing.assert_allclose(b.mean, refreshed[k].mean, rtol=1e-12)
+        np.testing.assert_allclose(b.cov, refreshed[k].cov, rtol=1e-12)
+    # and each is planned with from k + LAG on: replans 1 .. 5 with the prior's, 6 .. 9 with the
+    # refresh of step 4 (the refresh of step 8 would be used from step 10)
+    assert len(used) == n - 1  # the first plan is applied at step 0
+    for k, p in enumerate(used, start=1):
+        want = calls[0][2] if k < 4 + LAG else calls[1][2]
+        assert p is want, k
+
+
+def test_background_episode_is_reproducible(background_scenario):
+    a = run_episode(background_scenario, "D=5", "info-mpc", seed=3).online
+    b = run_episode(background_scenario, "D=5", "info-mpc", seed=3).online
+    for name in ("xs", "us", "ys", "means", "covs"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.final_mean, b.final_mean)
+    np.testing.assert_array_equal(a.final_cov, b.final_cov)
+
+
+def test_copy_of_an_online_belief_is_independent(background_scenario):
+    sc = background_scenario
+    pr = sc.prior()
+    rng = np.random.default_rng(0)
+    xs = sc.gp.X[rng.choice(sc.gp.X.shape[0], 6, replace=False)]
+    ys = rng.standard_normal((6, sc.gp.dy))
+    a = OnlineBelief(sc.gp, pr.mean, pr.cov)
+    for x, y in zip(xs[:3], ys[:3], strict=True):
+        a.observe(x, y)
+    mean, cov = a.mean, a.cov
+    c = a.copy()
+    c.relinearize()
+    for x, y in zip(xs[3:], ys[3:], strict=True):
+        c.observe(x, y)
+    np.testing.assert_array_equal(a.mean, mean)  # the original is untouched
+    np.testing.assert_array_equal(a.cov, cov)
+    for x, y in zip(xs[3:], ys[3:], strict=True):
+        a.observe(x, y)
+    d = OnlineBelief(sc.gp, pr.mean, pr.cov)
+    for x, y in zip(xs[:3], ys[:3], strict=True):
+        d.observe(x, y)
+    d.relinearize()
+    for x, y in zip(xs[3:], ys[3:], strict=True):
+        d.observe(x, y)
+    np.testing.assert_array_equal(c.mean, d.mean)  # the copy behaves as the original would
+    np.testing.assert_array_equal(c.cov, d.cov)
+
+
+@pytest.mark.parametrize(
+    "section,message",
+    [
+        ("background_lag = -1", "mpc.background_lag: must be >= 0"),
+        ("background_lag = 1.5", "mpc.background_lag: expected an integer"),
+    ],
+)
+def test_bad_background_lag_names_the_key(tmp_path, section, message):
+    p = scenario_file(tmp_path, "bad.toml", f"\n[mpc]\n{section}\n")
+    with pytest.raises(ConfigError, match=message):
+        base.load_scenario_file(p)
+
+
+def test_background_lag_longer_than_a_period_is_refused(tmp_path, cache):  # noqa: F811
+    sc = base.load(scenario_file(tmp_path, "lag.toml", "\n[mpc]\nbackground_lag = 11\n"))
+    with pytest.raises(ConfigError, match="mpc.background_lag: must be <= mpc.belief_refresh = 10"):
+        run_episode(sc, "D=1", "info-mpc")
