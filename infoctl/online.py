@@ -235,6 +235,14 @@ class Background:
         self.pool.shutdown(wait=True)
 
 
+def observe_both(online: OnlineBelief, shadow: Shadow | None, x, y) -> None:
+    """``online.observe(x, y)`` and, when that succeeded, the same sample for the relinearised
+    copy in progress (one background job, so that both see the samples in order)."""
+    online.observe(x, y)
+    if shadow is not None:
+        shadow.belief.observe(x, y)
+
+
 class Shadow:
     """A relinearisation on the background thread: a copy of the online belief, relinearised
     there, that takes every sample the control thread observes until it is put to use at step
@@ -245,9 +253,6 @@ class Shadow:
         self.background, self.start, self.due = background, start, due
         self.belief = online.copy()
         self.jobs = [background.submit(self.belief.relinearize)]
-
-    def observe(self, x, y) -> None:
-        self.jobs.append(self.background.submit(self.belief.observe, np.array(x), np.array(y)))
 
     def result(self) -> OnlineBelief:
         """The relinearised belief once every sample given to it is in (waits for them);
@@ -331,10 +336,53 @@ def run_info_mpc(
     background = Background() if lag else None
     pending: tuple[Future, int] | None = None  # background refresh: (its OCP, the step it is used)
     shadow: Shadow | None = None  # background relinearisation in progress
+    # background: the online belief's update with the last sample runs beside the next replan
+    # (it does not need that sample); it is waited for before the input of the step is applied
+    update: Future | None = None
+
+    def settle(k: int) -> str:
+        """Wait for the background update with sample k and record it as the control thread
+        would have right after it; returns the reason to stop ("" to go on)."""
+        nonlocal update
+        job, update = update, None
+        why = ""
+        try:
+            job.result()
+        except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+            why = f"belief update at step {k} failed: {e}"
+        certain = record(k)  # recorded also when the update failed (the belief is then unchanged)
+        return why or certain
+
+    def record(k: int) -> str:
+        """Append the online belief after sample k; the stop reason when it is certain."""
+        means.append(online.mean)
+        covs.append(online.cov)
+        f2 = float(np.sum(online.cov**2))
+        if progress and k % max(1, int(round(0.1 / dt))) == 0:
+            progress(
+                f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
+                f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
+            )
+        return (
+            f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
+            if f2 < bcfg["eps"]
+            else ""
+        )
+
     k = 0
     try:
         while not stop and k < n_steps:
             t0, c0 = time.perf_counter(), time.thread_time()
+            if background is not None and update is not None:
+                due = (shadow is not None and k == shadow.due) or (
+                    k % st.relinearize_every == st.relinearize_every // 2 or k % st.belief_refresh == 0
+                )
+                if due:  # what starts or is put to use here reads the belief with sample k
+                    stop = settle(k)
+                    if stop:
+                        compute[-1] += time.perf_counter() - t0
+                        cpu[-1] += time.thread_time() - c0
+                        break
             if background is None:
                 # half a period out of phase with the planning-belief refresh (both every 10
                 # steps by default), so that no control step pays for both
@@ -406,6 +454,14 @@ def run_info_mpc(
                 )
                 if used:
                     plan, j = sol, 0
+            if update is not None:
+                stop = settle(k)
+                if stop:  # the replan of this step is not used: the episode ended with sample k
+                    if replans and replans[-1]["step"] == k:
+                        replans.pop()
+                    compute[-1] += time.perf_counter() - t0
+                    cpu[-1] += time.thread_time() - c0
+                    break
             if plan is None:
                 u = u_hold
             elif j < plan.u.shape[0]:
@@ -415,33 +471,36 @@ def run_info_mpc(
             t_ctl, c_ctl = time.perf_counter() - t0, time.thread_time() - c0
             x, u_applied, y = plant.advance(u, rng)
             t1, c1 = time.perf_counter(), time.thread_time()
-            try:
-                online.observe(x, y)
-                if shadow is not None:  # the relinearised copy takes the sample too
-                    shadow.observe(x, y)
-            except (BeliefUpdateError, ValueError) as e:
-                stop = f"belief update at step {k + 1} failed: {e}"
-            except np.linalg.LinAlgError as e:
-                stop = f"belief update at step {k + 1} failed: {e}"
+            if background is not None:
+                # the online belief and the relinearised copy take it in one job, in order
+                update = background.submit(observe_both, online, shadow, x, y)
+                if shadow is not None:
+                    shadow.jobs.append(update)
+            else:
+                try:
+                    online.observe(x, y)
+                except (BeliefUpdateError, ValueError) as e:
+                    stop = f"belief update at step {k + 1} failed: {e}"
+                except np.linalg.LinAlgError as e:
+                    stop = f"belief update at step {k + 1} failed: {e}"
             compute.append(t_ctl + time.perf_counter() - t1)
             cpu.append(c_ctl + time.thread_time() - c1)
             xs.append(x)
             us.append(u_applied)
             ys.append(y)
             ts.append((k + 1) * dt)
-            means.append(online.mean)
-            covs.append(online.cov)
             j += 1
             k += 1
-            f2 = float(np.sum(online.cov**2))
-            if progress and k % max(1, int(round(0.1 / dt))) == 0:
-                progress(
-                    f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
-                    f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
-                )
-            if not stop and f2 < bcfg["eps"]:
-                stop = f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"
-        if shadow is not None:
+            if background is None:
+                certain = record(k)
+                stop = stop or certain
+        if update is not None:  # the last sample's update: its wait is the last step's
+            t0, c0 = time.perf_counter(), time.thread_time()
+            last = settle(k)
+            stop = stop or last
+            compute[-1] += time.perf_counter() - t0
+            cpu[-1] += time.thread_time() - c0
+        if shadow is not None and not stop.startswith("belief update"):
             # stopped before a background relinearisation was put to use: the final belief
             # starts from it, as it would have from the relinearisation on the control thread
             try:

@@ -151,3 +151,19 @@ def test_background_lag_longer_than_a_period_is_refused(tmp_path, cache):  # noq
     sc = base.load(scenario_file(tmp_path, "lag.toml", "\n[mpc]\nbackground_lag = 11\n"))
     with pytest.raises(ConfigError, match="mpc.background_lag: must be <= mpc.belief_refresh = 10"):
         run_episode(sc, "D=1", "info-mpc")
+
+
+def test_background_episode_stops_at_the_first_certain_belief(tmp_path, cache):  # noqa: F811
+    # the update of a sample runs beside the next replan; the stop is decided before that
+    # step's input is applied, so the episode ends at the same sample as on one thread
+    sc = base.load(scenario_file(tmp_path, "stop.toml", MPC, **{"eps = 1e-4": "eps = 0.05"}))
+    run = run_episode(sc, "D=3", "info-mpc", seed=1).online
+    n = run.us.shape[0]
+    means, covs, _ = replay(sc, run)
+    f2 = np.sum(covs**2, axis=(1, 2))
+    eps = sc.config["belief"]["eps"]
+    assert np.all(f2[:n] >= eps)
+    assert f2[n] < eps and n < 10, (f2, n)  # stopped by the belief, before max_time_s
+    assert "eps" in run.stop_reason
+    assert len(run.replans) == n - 1  # the replan beside the last update is not recorded
+    np.testing.assert_allclose(run.means, means, rtol=1e-12, atol=1e-14)
