@@ -245,8 +245,8 @@ def observe_both(online: OnlineBelief, shadow: Shadow | None, x, y) -> None:
 
 class Shadow:
     """A relinearisation on the background thread: a copy of the online belief, relinearised
-    there, that takes every sample the control thread observes until it is put to use at step
-    ``due``; it is then the online belief the control thread would have had with the
+    there, that takes every sample the control thread observes until it is put to use with
+    sample ``due``; it is then the online belief the control thread would have had with the
     relinearisation at step ``start`` on its own thread (the same computations, in order)."""
 
     def __init__(self, background: Background, online: OnlineBelief, start: int, due: int) -> None:
@@ -341,15 +341,22 @@ def run_info_mpc(
     update: Future | None = None
 
     def settle(k: int) -> str:
-        """Wait for the background update with sample k and record it as the control thread
-        would have right after it; returns the reason to stop ("" to go on)."""
-        nonlocal update
+        """Wait for the background update with sample k (and put a relinearisation due with
+        it to use) and record it as the control thread would have right after it; returns the
+        reason to stop ("" to go on)."""
+        nonlocal update, shadow, online
         job, update = update, None
         why = ""
         try:
             job.result()
         except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
             why = f"belief update at step {k} failed: {e}"
+        if not why and shadow is not None and k == shadow.due:
+            try:
+                online = shadow.result()
+            except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
+                why = f"relinearisation at step {shadow.start} failed: {e}"
+            shadow = None
         certain = record(k)  # recorded also when the update failed (the belief is then unchanged)
         return why or certain
 
@@ -374,10 +381,8 @@ def run_info_mpc(
         while not stop and k < n_steps:
             t0, c0 = time.perf_counter(), time.thread_time()
             if background is not None and update is not None:
-                due = (shadow is not None and k == shadow.due) or (
-                    k % st.relinearize_every == st.relinearize_every // 2 or k % st.belief_refresh == 0
-                )
-                if due:  # what starts or is put to use here reads the belief with sample k
+                due = k % st.relinearize_every == st.relinearize_every // 2 or k % st.belief_refresh == 0
+                if due:  # what starts here reads the belief with sample k
                     stop = settle(k)
                     if stop:
                         compute[-1] += time.perf_counter() - t0
@@ -404,16 +409,9 @@ def run_info_mpc(
                         ocp_base = _planning_ocp(prob, sh, refresh[1], r, refresh[2], touch_s, npi)
                         refresh = None
             else:
-                # what is due first (it was started lag steps ago; the control thread waits
-                # for it here if it is not done), then what starts at this step
-                if shadow is not None and k == shadow.due:
-                    try:
-                        online = shadow.result()
-                    except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
-                        stop = f"relinearisation at step {shadow.start} failed: {e}"
-                        shadow = None
-                        break
-                    shadow = None
+                # a refresh started lag steps ago (the control thread waits for it here if it
+                # is not done), then what starts at this step; a relinearisation started at
+                # step s is put to use with sample s + lag (settle)
                 if pending is not None and k == pending[1]:
                     ocp_base = pending[0].result()
                     pending = None

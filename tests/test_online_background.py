@@ -1,8 +1,9 @@
 """info-mpc with ``[mpc] background_lag``: the refresh and the relinearisation on a background thread.
 
 References: :class:`infoctl.OnlineBelief` replayed on the episode's samples with the schedule the
-controller documents (a copy relinearised at step s, given every later sample, in use from step
-s + lag); the beliefs the planning refreshes were started with; a second run of the same seed.
+controller documents (a copy relinearised at step s, given every later sample, in use from sample
+s + lag); the beliefs the planning refreshes were started with; a second run of the same seed;
+with lag 1, the episode of the control thread alone (``background_lag = 0``), bitwise.
 """
 
 from __future__ import annotations
@@ -33,15 +34,14 @@ def background_scenario(tmp_path_factory, cache):  # noqa: F811
 
 def replay(sc, run):
     """The online beliefs after every sample, and the beliefs the refreshes start from, by the
-    documented schedule (relinearisations at EVERY/2 + m EVERY, refreshes at m EVERY)."""
+    documented schedule (relinearisations at steps EVERY/2 + m EVERY, in use from the sample
+    LAG steps later; refreshes at steps m EVERY)."""
     pr, mp = sc.prior(), sc.config["mpc"]
     b = OnlineBelief(sc.gp, pr.mean, pr.cov, sc.config["belief"]["form"], max_samples=mp["window"])
     b.observe(run.xs[0], run.ys[0])
     means, covs, refreshed = [b.mean], [b.cov], {}
     shadow = None
     for k in range(run.us.shape[0]):
-        if shadow is not None and k == shadow[1]:
-            b, shadow = shadow[0], None
         if k and k % EVERY == EVERY // 2:
             c = b.copy()
             c.relinearize()
@@ -51,6 +51,8 @@ def replay(sc, run):
         b.observe(run.xs[k + 1], run.ys[k + 1])
         if shadow is not None:
             shadow[0].observe(run.xs[k + 1], run.ys[k + 1])
+            if k + 1 == shadow[1]:  # in use from this sample on
+                b, shadow = shadow[0], None
         means.append(b.mean)
         covs.append(b.cov)
     return np.array(means), np.array(covs), refreshed
@@ -167,3 +169,19 @@ def test_background_episode_stops_at_the_first_certain_belief(tmp_path, cache): 
     assert "eps" in run.stop_reason
     assert len(run.replans) == n - 1  # the replan beside the last update is not recorded
     np.testing.assert_allclose(run.means, means, rtol=1e-12, atol=1e-14)
+
+
+def test_background_lag_1_is_the_control_threads_episode(tmp_path, cache):  # noqa: F811
+    # on the arm (dy = 2) lag 1 is the schedule of the control thread: the relinearisation of
+    # step s is in use from sample s + 1, the refresh of step k from step k + dy - 1 = k + 1
+    runs = []
+    for lag in (0, 1):
+        mpc = MPC.replace(f"background_lag = {LAG}", f"background_lag = {lag}")
+        sc = base.load(scenario_file(tmp_path, f"lag{lag}.toml", mpc, **{"eps = 1e-4": "eps = 1e-12"}))
+        assert sc.gp.dy == 2
+        runs.append(run_episode(sc, "D=1", "info-mpc", seed=2).online)
+    a, b = runs
+    assert b.background_cpu_s > 0 and a.background_cpu_s == 0
+    for name in ("xs", "us", "ys", "means", "covs", "final_mean", "final_cov"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert [r["cost"] for r in a.replans] == [r["cost"] for r in b.replans]
