@@ -58,7 +58,7 @@ def _provenance(sc, seed=None, extra=None) -> dict:
 def _timing_free(a, obj):
     """With ``--no-timings``: the result without its wall-clock fields (``timings``, ``*time_s``,
     ``*time_s_mean``, info-mpc's ``step_compute_s``, ``step_cpu_s``, ``first_plan_s``,
-    ``final_relinearize_s``; not ``interaction_time_s*``, simulated time), the only ones that differ
+    ``final_relinearize_s``, ``background_cpu_s``; not ``interaction_time_s*``, simulated time), the only ones that differ
     between two runs of the same scenario and seed."""
     if not getattr(a, "no_timings", False):
         return obj
@@ -67,7 +67,15 @@ def _timing_free(a, obj):
             k: _timing_free(a, v)
             for k, v in obj.items()
             if not (
-                k in ("timings", "step_compute_s", "step_cpu_s", "first_plan_s", "final_relinearize_s")
+                k
+                in (
+                    "timings",
+                    "step_compute_s",
+                    "step_cpu_s",
+                    "first_plan_s",
+                    "final_relinearize_s",
+                    "background_cpu_s",
+                )
                 or k.endswith("time_s")
                 or k.endswith("time_s_mean")
             )

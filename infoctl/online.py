@@ -26,6 +26,17 @@ Between replans the plan's inputs are applied with its feedback gains,
   epistemic factor per step (:meth:`~infoctl.inference.information.InformationModel.factor_parts`;
   at once when ``belief_refresh`` < dy): the belief of step k is planned with from step
   k + dy - 1 on, with rho(k dt), and no step pays for the whole refresh.
+- **Background thread** (``[mpc] background_lag`` = L >= 1; 0: everything on the control
+  thread, as above): one worker thread (:class:`Background`) computes, in order, the refresh
+  started at step k (planned with from step k + L, not k + dy - 1), the relinearisation started at
+  step s (on a copy of the online belief that takes every later sample, :class:`Shadow`; the
+  online belief from sample s + L on) and the online belief's update with each sample, which runs
+  beside the next replan (a replan does not read the online belief) and is waited for before that
+  step's input is applied, so the stop is decided on the same sample. Where a job is not done
+  when it is due, the control thread waits for it: the results are those of the same jobs on the
+  control thread at the same steps, whatever the timing. On the arm (dy = 2) L = 1 is the control
+  thread's schedule itself; a larger L gives the jobs L steps and changes the episode (later
+  relinearisations, a staler planning belief; docs/method.md).
 - **rho of elapsed time**: ``rho(t) = rho0 exp(-rho_decay (t / (T dt))^2)`` at the refresh time
   t = k dt. At t = n T dt (the start of batch touch n) it equals the batch loop's
   ``rho(n) = rho0 exp(-rho_decay n^2)``, so the online controller trades information against
@@ -49,8 +60,8 @@ Between replans the plan's inputs are applied with its feedback gains,
   (``relinearize(FIXED_POINT_ITERATIONS, FIXED_POINT_TOL)``), timed as ``final_relinearize_s``.
 
 ``step_compute_s`` is the wall time of each control step's computation: the relinearisation
-and the planning-belief refresh (when due), the replan (when due) and the belief update, not the
-plant's simulation; ``step_cpu_s`` is the same step's CPU time of the control thread (what it
+and the planning-belief refresh (when due), the replan (when due) and the belief update (with a
+background thread: the waits for them), not the plant's simulation; ``step_cpu_s`` is the same step's CPU time of the control thread (what it
 takes on a core of its own: wall time minus the waiting on a machine shared with other jobs).
 """
 

@@ -415,6 +415,8 @@ def online_json(run: OnlineRun, sc: Scenario) -> dict:
             "median": float(np.median(run.step_cpu_s)) if run.step_cpu_s.size else None,
             "max": float(np.max(run.step_cpu_s)) if run.step_cpu_s.size else None,
         },
+        # CPU time of info-mpc's background thread ([mpc] background_lag >= 1; infoctl.online)
+        "background_cpu_s": run.background_cpu_s,
         # the plan made before motion (not a control step; infoctl.online)
         "first_plan_s": run.first_plan_s,
         "first_plan_status": run.first_plan_status,
