@@ -138,6 +138,12 @@ class OnlineBelief:
         self._Ch = np.empty((cap * dy, self.dtheta))  # Ch^T = C^T Ls^{-T}, whitened cross-covariance
         self._HtH = np.zeros((self.dtheta, self.dtheta))
         self._Htz = np.zeros(self.dtheta)
+        # the parts of the posterior (_posterior) fixed by the prior and the anchor
+        La, L0 = self._fac.Ls, self._L0
+        T0 = solve_triangular(L0, La, lower=True, check_finite=False)  # L0^{-1} La (I if equal)
+        self._T0tT0 = T0.T @ T0
+        self._w0 = T0.T @ solve_triangular(L0, self.prior.mean, lower=True, check_finite=False)
+        self._La_mu = solve_triangular(La, self.anchor.mean, lower=True, check_finite=False)
 
     def _grow(self, need: int) -> None:
         cap = self._xs.shape[0]
@@ -356,14 +362,13 @@ class OnlineBelief:
         A = C^T Sigma_a^{-1}, b = M - A mu_a (the anchor's joint Gaussian); with the anchor's
         factor La and Mt = La^T Sigma_0^{-1} La + H^T H (= I + H^T H when the prior is the anchor):
         ``Sigma_n = La Mt^{-1} La^T``, ``mu_n = La Mt^{-1} (La^T Sigma_0^{-1} mu_0 + H^T z + H^T H La^{-1} mu_a)``."""
-        La, L0 = self._fac.Ls, self._L0
-        T0 = solve_triangular(L0, La, lower=True, check_finite=False)  # L0^{-1} La (I if equal)
-        Mt = T0.T @ T0 + 0.5 * (self._HtH + self._HtH.T)
+        La = self._fac.Ls
+        # T0 = L0^{-1} La, w0 and La^{-1} mu_a are fixed per anchor (_anchor_at)
+        Mt = self._T0tT0 + 0.5 * (self._HtH + self._HtH.T)
         Lp = cholesky(0.5 * (Mt + Mt.T), lower=True, check_finite=False)
-        w0 = T0.T @ solve_triangular(L0, self.prior.mean, lower=True, check_finite=False)
-        wa = self._HtH @ solve_triangular(La, self.anchor.mean, lower=True, check_finite=False)
+        wa = self._HtH @ self._La_mu
         G = solve_triangular(Lp, La.T, lower=True, check_finite=False)  # Lp^{-1} La^T
-        self._mu = G.T @ solve_triangular(Lp, w0 + self._Htz + wa, lower=True, check_finite=False)
+        self._mu = G.T @ solve_triangular(Lp, self._w0 + self._Htz + wa, lower=True, check_finite=False)
         S = G.T @ G
         self._Sigma = 0.5 * (S + S.T)
 
