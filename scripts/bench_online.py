@@ -32,7 +32,9 @@ def with_horizon(sc, H: int, lag: int | None = None):
     cfg["mpc"] = dict(cfg["mpc"], horizon=H)
     if lag is not None:
         cfg["mpc"]["background_lag"] = lag
-    return dataclasses.replace(sc, config=cfg, extras={})
+    # the kind's extras (e.g. the finger's NARX model) kept, not the horizon scenarios of the old [mpc]
+    extras = {k: v for k, v in sc.extras.items() if k != "mpc_horizon_scenarios"}
+    return dataclasses.replace(sc, config=cfg, extras=extras)
 
 
 def main() -> None:
