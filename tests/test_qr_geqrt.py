@@ -1,5 +1,6 @@
 """infoctl.linalg.qr by LAPACK dgeqrt against numpy's dgeqrf QR, and that it lets other threads run."""
 
+import sys
 import threading
 import time
 
@@ -47,11 +48,18 @@ def main_thread_progress_during(factorise) -> int:
 
     th = threading.Thread(target=work)
     n = 0
-    th.start()
-    while not done.is_set():
-        if inside.is_set():
-            n += 1
-    th.join()
+    # a short switch interval: with a factorisation that holds the GIL, the main thread then
+    # gets it only for moments between the worker's calls, not for 5 ms at a time
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    try:
+        th.start()
+        while not done.is_set():
+            if inside.is_set():
+                n += 1
+        th.join()
+    finally:
+        sys.setswitchinterval(interval)
     return n
 
 
@@ -61,6 +69,6 @@ def test_qr_releases_the_gil():
     through a whole factorisation: the reference count, measured in the same run)."""
     released = main_thread_progress_during(lambda A: linalg.qr(A))
     held = main_thread_progress_during(lambda A: np.linalg.qr(A, mode="r"))
-    # measured: 6-19 times as far (load 10); the held count is the main thread running on
-    # between setting the flag and entering the factorisation
-    assert released > 3 * max(held, 1000), (released, held)
+    # the held count is the main thread running on between setting the flag and entering the
+    # factorisation
+    assert released > 5 * max(held, 1000), (released, held)
