@@ -25,6 +25,7 @@ import numpy as np
 
 from . import blas
 from .blas_external import blas_identity, externalize, libraries
+from .content import source_digest
 from .function_cache import cache_enabled, compiled, content_hash, function_bytes, persistent
 from .numpy_call import NumpyCall
 
@@ -231,6 +232,11 @@ class OCP:
             :meth:`content_key`; seconds once per problem, then several times faster per call
             on small models). Functions with BLAS products (:mod:`infoctl.blas_external`) or other
             Python callbacks are not compiled (the products already are).
+        content: bytes that determine every expression of this problem (dynamics, costs, the
+            trajectory cost row), given by a builder that can name them more cheaply than
+            CasADi can serialise the expressions (:class:`~infoctl.problem.InfoEnergyProblem`:
+            its inputs and the source of the modules that build it); :meth:`content_key` then
+            hashes them. The builder must guarantee that equal content means equal expressions.
 
     Example (a pendulum, solved by both solvers)::
 
@@ -258,6 +264,7 @@ class OCP:
         name: str = "ocp",
         stage_cost_batch=None,
         compile: bool = False,
+        content: bytes | None = None,
     ) -> None:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
@@ -316,6 +323,9 @@ class OCP:
         self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
         self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
         self.compile = bool(compile)
+        if content is not None and not isinstance(content, bytes):
+            raise TypeError(f"content: expected bytes, got {type(content).__name__}")
+        self._content = content
         self._cache: dict = {}
         if stage_cost_batch is not None:
             self.set_stage_cost_batch(stage_cost_batch)
@@ -344,7 +354,7 @@ class OCP:
         for k in (
             "stage_cost_batch", "derivative_functions", "derivative_calls", "lmap", "costs_call",
             "batch_functions", "shooting", "ilqr_iteration", "ilqr_forward_call", "ilqr_trial_call",
-            "ilqr_data_call", "cost_function",
+            "ilqr_data_call", "cost_function", "problem_functions",
             "content_key",
         ):  # fmt: skip
             self._cache.pop(k, None)
@@ -550,19 +560,18 @@ class OCP:
     def cost_function(self) -> ca.Function:
         """``J(X (nx, T+1), U (nu, T), p)`` as one Function (the trajectory path when there is
         one), for solvers that fuse it into their rollouts."""
+        return self.cached("cost_function", lambda: self._problem_functions()[3])
 
-        def make() -> ca.Function:
-            T = self.horizon
-            if self.stage_cost_batch is not None:
-                L = self._batch_functions()[0]
-            else:
-                L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
-            X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
-            # h inlined: a nested Function with callbacks could not be externalised (serialised)
-            hT = self.h.call([X[:, T], P], True, False)[0]
-            return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
-
-        return self.cached_function("cost_function", make)
+    def _make_cost_function(self) -> ca.Function:
+        T = self.horizon
+        if self.stage_cost_batch is not None:
+            L = self._batch_functions()[0]
+        else:
+            L = self.cached("lmap", lambda: map_shared_p(self.l, T, 2))
+        X, U, P = ca.MX.sym("X", self.nx, T + 1), ca.MX.sym("U", self.nu, T), ca.MX.sym("p", self.np)
+        # h inlined: a nested Function with callbacks could not be externalised (serialised)
+        hT = self.h.call([X[:, T], P], True, False)[0]
+        return ca.Function("J", [X, U, P], [ca.sum2(L(X[:, :T], U, P)) + hT])
 
     def cost(self, xs, us) -> float:
         """J = h(x_T) + sum_t l(x_t, u_t)."""
@@ -589,6 +598,8 @@ class OCP:
         :func:`infoctl.function_cache.persistent`)."""
 
         def make():
+            if self._content is not None:
+                return content_hash("content key 3 (given by the builder)", self._content, self.horizon)
             x, u, p, dyn, lc, tc = self._sym
             outs = [dyn, lc, tc]
             if self.stage_cost_batch is not None:
@@ -614,8 +625,11 @@ class OCP:
             if ck is None:
                 return make()
             if cache_enabled():
-                # the BLAS library the external products load is part of what an entry depends on
-                key_ = content_hash(ck, key, blas_identity())
+                # the BLAS library the external products load is part of what an entry depends on,
+                # and so is the code that builds it (this module, the product rewrite, the maker's)
+                maker = getattr(getattr(make, "__code__", None), "co_filename", "")
+                code = source_digest(("ocp.py", "blas_external.py", maker))
+                key_ = content_hash(ck, key, blas_identity(), code)
                 value = persistent(key_, lambda: serialisable(make()), files=libraries)
             else:
                 value = make()
@@ -642,28 +656,36 @@ class OCP:
         ``cost_hess(X, U, p) -> (l, lx, lu, lxx, luu, lux)`` stacked the same way;
         ``term_hess(x, p) -> (h, hx, hxx)``.
         """
+        return self.cached("derivative_functions", lambda: self._problem_functions()[:3])
 
-        def make():
-            x, u, p, dyn, lc, tc = self._sym
-            fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
-            nx = self.nx
-            fj = ca.Function("fjac", [x, u, p], [fx, fu])
-            if self.stage_cost_batch is None:
-                z = ca.vertcat(x, u)
-                H, g = _hessian(lc, z)
-                lh = ca.Function(
-                    "lhess",
-                    [x, u, p],
-                    [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
-                )
-            Hh, gh = _hessian(tc, x)
-            th = ca.Function("thess", [x, p], [tc, gh, Hh])
-            T = self.horizon
-            if self.stage_cost_batch is not None:
-                return map_used_p(fj, T), self._batch_functions()[1], th
-            return map_used_p(fj, T), map_shared_p(lh, T, 2), th
+    def _make_derivative_functions(self):
+        x, u, p, dyn, lc, tc = self._sym
+        fx, fu = ca.jacobian(dyn, x), ca.jacobian(dyn, u)
+        nx = self.nx
+        fj = ca.Function("fjac", [x, u, p], [fx, fu])
+        if self.stage_cost_batch is None:
+            z = ca.vertcat(x, u)
+            H, g = _hessian(lc, z)
+            lh = ca.Function(
+                "lhess",
+                [x, u, p],
+                [lc, g[:nx], g[nx:], H[:nx, :nx], H[nx:, nx:], H[nx:, :nx]],
+            )
+        Hh, gh = _hessian(tc, x)
+        th = ca.Function("thess", [x, p], [tc, gh, Hh])
+        T = self.horizon
+        if self.stage_cost_batch is not None:
+            return map_used_p(fj, T), self._batch_functions()[1], th
+        return map_used_p(fj, T), map_shared_p(lh, T, 2), th
 
-        return self.cached_function("derivative_functions", make)
+    def _problem_functions(self):
+        """(dyn_jac, cost_hess, term_hess, J): :meth:`derivative_functions` and
+        :meth:`cost_function` built, and cached across processes, as one entry, so that what
+        they share (the parameter's dense sparsity pattern, the patterns of its blocks, the
+        constants) is stored and deserialised once; asked for by either, it builds both."""
+        return self.cached_function(
+            "problem_functions", lambda: (*self._make_derivative_functions(), self._make_cost_function())
+        )
 
     def derivative_calls(self) -> tuple[NumpyCall, NumpyCall, NumpyCall]:
         """:meth:`derivative_functions` called on numpy arrays without conversion."""

@@ -259,6 +259,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 
     expanded, expand_error = False, ""
     solver = None
+    fatrop_callbacks: dict = {}
     if opts["expand"]:
         try:
             solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_stage(), {**base, "expand": True})
@@ -269,7 +270,8 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         # fatrop takes no assembled Hessian (nlpsol's hess_lag), and CasADi's own Hessian of an
         # MX graph with big parameters is the build of minutes the assembled one avoids: the
         # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
-        nlp_cb = {"x": w, "p": P, "f": _cost_callbacks(ocp)(w), "g": gaps}
+        j_cb, fatrop_callbacks = _cost_callbacks(ocp)
+        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps}
         solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
@@ -286,6 +288,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "gaps": gap_fun,
         "expanded": expanded,
         "expand_error": expand_error,
+        "fatrop_callbacks": fatrop_callbacks,
     }
 
 
@@ -419,18 +422,18 @@ def _check_guess(ocp: OCP, xs: np.ndarray, us: np.ndarray, keep: dict | None = N
     F = _dynamics_map(ocp)
     with np.errstate(all="ignore"):
         fx = np.asarray(F(xs[:T].T, us.T, ocp.p_dm)).T
-        costs = ocp.costs(xs, us)
+        # the derivative Functions give the stage costs too (l, h): no separate cost evaluation
+        d = ocp.derivatives(xs, us)
     bad = np.argwhere(~np.isfinite(fx))
     if bad.size:
         return f"initial guess: dynamics f(x_t, u_t) is not finite at t={int(bad[0, 0])}"
-    bad = np.nonzero(~np.isfinite(costs[:T]))[0]
+    bad = np.nonzero(~np.isfinite(d.l))[0]
     if bad.size:
         return f"initial guess: running cost l(x_t, u_t) is not finite at t={int(bad[0])}"
-    if not np.isfinite(costs[T]):
+    if not np.isfinite(d.h):
         return "initial guess: terminal cost h(x_T) is not finite"
     # sqrt or norm at 0 give finite values but NaN derivatives: IPOPT would stop at once with
     # Invalid_Number_Detected, so name the culprit here instead.
-    d = ocp.derivatives(xs, us)
     if keep is not None:
         keep["d"] = d
     for name in ("fx", "fu", "lx", "lu", "lxx", "luu", "lux", "hx", "hxx"):
@@ -651,7 +654,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
 
     solver, callback = entry["solver"], entry["callback"]
     callback.reset()
-    fatrop_cb = ocp.cached("fatrop_callbacks", dict)
+    fatrop_cb = entry["fatrop_callbacks"]
     memo = fatrop_cb.get("memo")
     for cb in fatrop_cb.get("keep", ()):
         cb.problem = ocp
@@ -659,6 +662,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         # the cost callbacks' first stage derivatives are the guess check's (same w and p)
         memo.clear()
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
+        fatrop_cb["last_cost"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -720,6 +724,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         status = "failed" if status == "converged" else status
     if memo is not None:
         memo.clear()  # nothing of this solve is reused by the next one
+        fatrop_cb["last_cost"].clear()
     return result(xs, us, status, message, iterations, history, timings, extra)
 
 
@@ -847,9 +852,10 @@ class _Numeric(ca.Callback):
         return ca.Function(name, [w, out], [self.jac(w)], inames, onames)
 
 
-def _cost_callbacks(ocp: OCP) -> ca.Callback:
+def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
     """J(w, p) as a :class:`_Numeric` chain: J -> gradient -> block-diagonal Hessian, each by the
-    OCP's own numeric Functions (the trajectory cost row and derivative Functions)."""
+    OCP's own numeric Functions (the trajectory cost row and derivative Functions); and what the
+    solver's entry keeps (the callbacks and their memo of stage derivatives)."""
     T, nx, nu, npar = ocp.horizon, ocp.nx, ocp.nu, ocp.np
     nz, nw = nx + nu, nx * (T + 1) + nu * T
     ix, iu = stage_layout(T, nx, nu)
@@ -877,9 +883,19 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
             memo.update(w=w.copy(), p=problem.p_value, xs=xs, d=problem.derivatives(xs, us))
         return memo["xs"], memo["d"]
 
+    # CasADi's jacobian of a callback takes the callback's output as an input, so every
+    # gradient and Hessian evaluation also asks for J at its w, where fatrop has just evaluated
+    # it (the accepted trial point): the last value is kept (3.7 ms of a 20 ms iteration on the arm)
+    last_cost: dict = {}
+
     def cost(w, problem):
+        if last_cost.get("p") is problem.p_value and np.array_equal(last_cost["w"], w):
+            return last_cost["J"]
         xs, us = split(w)
-        return J(xs, us, problem.p_value)[0]
+        value = np.array(J(xs, us, problem.p_value)[0], dtype=float)  # a copy: the call reuses its buffer
+        last_cost.clear()
+        last_cost.update(w=w.copy(), p=problem.p_value, J=value)
+        return value
 
     def grad(w, problem):
         xs, d = stage_derivatives(w, problem)
@@ -903,7 +919,6 @@ def _cost_callbacks(ocp: OCP) -> ca.Callback:
     j_cb = _Numeric(
         "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
     )
-    keep = ocp.cached("fatrop_callbacks", dict)
-    keep["keep"] = (h_cb, g_cb, j_cb)  # CasADi holds weak refs
-    keep["memo"] = memo
-    return j_cb
+    # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
+    # a second solver of the same problem, with other options, leaves the first one's alive)
+    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost}
