@@ -35,6 +35,8 @@ from pathlib import Path
 import casadi as ca
 
 __all__ = [
+    "checked_bytes",
+    "read_checked",
     "cache_root",
     "cache_dir",
     "persistent",
@@ -108,18 +110,30 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
-def _read_entry(path: Path) -> bytes | None:
-    """The payload of a cache entry, or None when it is missing, truncated or corrupt, or when a
-    file it depends on (its manifest: path and SHA-256 of each) is missing or changed."""
+def checked_bytes(magic: bytes, body: bytes) -> bytes:
+    """A cache file: ``magic``, the SHA-256 (hex) of ``body``, a newline, ``body``."""
+    return magic + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+
+
+def read_checked(path: Path, magic: bytes) -> bytes | None:
+    """The body of a :func:`checked_bytes` file, or None when it is missing, of another format
+    (``magic``), truncated or corrupt (its SHA-256)."""
     try:
         raw = path.read_bytes()
     except OSError:
         return None
-    head = len(_MAGIC) + 65
-    if len(raw) < head or not raw.startswith(_MAGIC):
+    head = len(magic) + 65
+    if len(raw) < head or not raw.startswith(magic):
         return None
-    digest, body = raw[len(_MAGIC) : head - 1].decode("ascii", "replace"), raw[head:]
-    if hashlib.sha256(body).hexdigest() != digest:
+    digest, body = raw[len(magic) : head - 1].decode("ascii", "replace"), raw[head:]
+    return body if hashlib.sha256(body).hexdigest() == digest else None
+
+
+def _read_entry(path: Path) -> bytes | None:
+    """The payload of a cache entry, or None when it is missing, truncated or corrupt, or when a
+    file it depends on (its manifest: path and SHA-256 of each) is missing or changed."""
+    body = read_checked(path, _MAGIC)
+    if body is None:
         return None
     manifest, sep, payload = body.partition(b"\n")
     if not sep:
@@ -137,8 +151,7 @@ def _read_entry(path: Path) -> bytes | None:
 def _entry(payload: bytes, files=()) -> bytes:
     """A cache entry: the payload and the manifest of the files it depends on, with a SHA-256."""
     manifest = json.dumps([[str(f), _file_sha(Path(f))] for f in files]).encode()
-    body = manifest + b"\n" + payload
-    return _MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body
+    return checked_bytes(_MAGIC, manifest + b"\n" + payload)
 
 
 def cache_enabled() -> bool:

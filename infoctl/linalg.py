@@ -56,41 +56,37 @@ def bundled_openblas(symbols, pattern: str = "lib*openblas*.so*"):
     return None
 
 
-def lapack_trtrs():
-    """``LAPACKE_dtrtrs_work`` of the OpenBLAS bundled with numpy (64-bit integers), or None when
-    numpy has none (then :func:`solve_triangular` uses scipy's)."""
-    if _TRTRS:
-        return _TRTRS[0]
+def _lapacke(name: str, memo: list, args: list):
+    """``LAPACKE_<name>_work`` (64-bit integers) of the OpenBLAS bundled with numpy with the
+    ctypes ``args`` after its layout argument, looked up once per process (``memo``); None when
+    numpy has none."""
+    if memo:
+        return memo[0]
     fn = None
     found = bundled_openblas(
-        ("scipy_LAPACKE_dtrtrs_work64_", "LAPACKE_dtrtrs_work64_"), "lib*openblas*64*.so*"
+        (f"scipy_LAPACKE_{name}_work64_", f"LAPACKE_{name}_work64_"), "lib*openblas*64*.so*"
     )
     if found is not None:
         fn = getattr(found[1], found[2])
-        i64, ptr = ctypes.c_int64, ctypes.c_void_p
-        fn.restype = i64
-        fn.argtypes = [ctypes.c_int, ctypes.c_char, ctypes.c_char, ctypes.c_char]
-        fn.argtypes += [i64, i64, ptr, i64, ptr, i64]
-    _TRTRS.append(fn)
+        fn.restype = ctypes.c_int64
+        fn.argtypes = [ctypes.c_int, *args]
+    memo.append(fn)
     return fn
+
+
+_I64, _PTR, _CHR = ctypes.c_int64, ctypes.c_void_p, ctypes.c_char
+
+
+def lapack_trtrs():
+    """``LAPACKE_dtrtrs_work`` of the OpenBLAS bundled with numpy (64-bit integers), or None when
+    numpy has none (then :func:`solve_triangular` uses scipy's)."""
+    return _lapacke("dtrtrs", _TRTRS, [_CHR, _CHR, _CHR, _I64, _I64, _PTR, _I64, _PTR, _I64])
 
 
 def lapack_geqrt():
     """``LAPACKE_dgeqrt_work`` of the OpenBLAS bundled with numpy (64-bit integers), or None when
     numpy has none (then :func:`qr` uses numpy's)."""
-    if _GEQRT:
-        return _GEQRT[0]
-    fn = None
-    found = bundled_openblas(
-        ("scipy_LAPACKE_dgeqrt_work64_", "LAPACKE_dgeqrt_work64_"), "lib*openblas*64*.so*"
-    )
-    if found is not None:
-        fn = getattr(found[1], found[2])
-        i64, ptr = ctypes.c_int64, ctypes.c_void_p
-        fn.restype = i64
-        fn.argtypes = [ctypes.c_int, i64, i64, i64, ptr, i64, ptr, i64, ptr]
-    _GEQRT.append(fn)
-    return fn
+    return _lapacke("dgeqrt", _GEQRT, [_I64, _I64, _I64, _PTR, _I64, _PTR, _I64, _PTR])
 
 
 def _finite(a: np.ndarray, check_finite: bool) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .content import array_digest, gp_digest, source_digest
-from .function_cache import cache_enabled, cache_root, write_atomic
+from .function_cache import cache_enabled, cache_root, checked_bytes, read_checked, write_atomic
 
 __all__ = ["parameters_key", "prior_parameters", "parameters_dir", "SOURCES"]
 
@@ -60,15 +60,8 @@ def parameters_key(problem, mu, Sigma, n: int, r: float, p_dyn) -> str:
 
 
 def _read(path: Path, size: int) -> np.ndarray | None:
-    try:
-        raw = path.read_bytes()
-    except OSError:
-        return None
-    head = len(_MAGIC) + 65
-    if len(raw) < head or not raw.startswith(_MAGIC):
-        return None
-    digest, body = raw[len(_MAGIC) : head - 1].decode("ascii", "replace"), raw[head:]
-    if hashlib.sha256(body).hexdigest() != digest or len(body) != 8 * size:
+    body = read_checked(path, _MAGIC)
+    if body is None or len(body) != 8 * size:
         return None
     a = np.frombuffer(body, dtype="<f8").astype(float)
     return a if np.all(np.isfinite(a)) else None
@@ -90,7 +83,7 @@ def prior_parameters(problem, mu, Sigma, n: int, r: float, p_dyn) -> np.ndarray:
     p = np.asarray(compute(), dtype=float)
     body = p.astype("<f8").tobytes()
     try:
-        write_atomic(path, _MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
+        write_atomic(path, checked_bytes(_MAGIC, body))
     except OSError:
         pass
     return p
