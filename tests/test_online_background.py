@@ -136,19 +136,6 @@ def test_copy_of_an_online_belief_is_independent(background_scenario):
     np.testing.assert_array_equal(c.cov, d.cov)
 
 
-@pytest.mark.parametrize(
-    "section,message",
-    [
-        ("background_lag = -1", "mpc.background_lag: must be >= 0"),
-        ("background_lag = 1.5", "mpc.background_lag: expected an integer"),
-    ],
-)
-def test_bad_background_lag_names_the_key(tmp_path, section, message):
-    p = scenario_file(tmp_path, "bad.toml", f"\n[mpc]\n{section}\n")
-    with pytest.raises(ConfigError, match=message):
-        base.load_scenario_file(p)
-
-
 def test_background_lag_longer_than_a_period_is_refused(tmp_path, cache):  # noqa: F811
     sc = base.load(scenario_file(tmp_path, "lag.toml", "\n[mpc]\nbackground_lag = 11\n"))
     with pytest.raises(ConfigError, match="mpc.background_lag: must be <= mpc.belief_refresh = 10"):

@@ -249,6 +249,8 @@ def test_history_all_conditions_the_prior_on_every_touch(tmp_path, cache):
         ("belief_refresh = 0", "mpc.belief_refresh: must be >= 1"),
         ("relinearize_every = 0", "mpc.relinearize_every: must be >= 1"),
         ("speed = 3", "mpc.speed: unknown key"),
+        ("background_lag = -1", "mpc.background_lag: must be >= 0"),
+        ("background_lag = 1.5", "mpc.background_lag: expected an integer"),
     ],
 )
 def test_bad_mpc_options_name_the_key(tmp_path, section, message):
