@@ -488,9 +488,7 @@ def run_info_mpc(
             else:
                 try:
                     online.observe(x, y)
-                except (BeliefUpdateError, ValueError) as e:
-                    stop = f"belief update at step {k + 1} failed: {e}"
-                except np.linalg.LinAlgError as e:
+                except (BeliefUpdateError, ValueError, np.linalg.LinAlgError) as e:
                     stop = f"belief update at step {k + 1} failed: {e}"
             compute.append(t_ctl + time.perf_counter() - t1)
             cpu.append(c_ctl + time.thread_time() - c1)
