@@ -4,6 +4,7 @@
 Usage::
 
     .venv/bin/python scripts/build_finger.py --out models/finger_data.npz --seed 0
+    .venv/bin/python scripts/build_finger.py --check .   # every shipped artefact against a rebuild
 """
 
 from infoctl.scenarios.finger.build import main

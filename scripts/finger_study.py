@@ -14,6 +14,12 @@ the energies and the outcome; ``--summary`` prints the per-object and per-contro
 Wilson 95 % intervals, the calibration and the gains (:mod:`infoctl.scenarios.finger.study`),
 with ``--plot FILE`` the confusion matrices, and with ``--stop-rules 2:200 ...`` the decision-based
 stopping rule (``[belief] stop = "decision"``, stop_stable:stop_margin) replayed on the episodes.
+``--budget [OBJECT ...]`` adds the recognition rate against the touch budget k = 1 .. n_max
+(:mod:`infoctl.scenarios.finger.budget`; pooled over the objects and for the objects named), and
+``--budget-plot FILE`` its figure::
+
+    .venv/bin/python scripts/finger_study.py models/finger.toml --summary results/study4 \\
+        --budget bumpycup tumbler --budget-plot budget4.png
 """
 
 from __future__ import annotations
@@ -52,6 +58,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar="STABLE:MARGIN",
         help='with --summary and a scenario: replay [belief] stop = "decision" with these settings',
     )
+    ap.add_argument(
+        "--budget",
+        nargs="*",
+        default=None,
+        metavar="OBJECT",
+        help="with --summary and a scenario: the rate against the touch budget, pooled and for these objects",
+    )
+    ap.add_argument("--budget-plot", type=Path, help="with --budget: write the rate-vs-budget figure (PNG)")
     a = ap.parse_args(argv)
 
     from infoctl.blas import limit_threads
@@ -71,8 +85,19 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--stop-rules: STABLE must be >= 1 and MARGIN a number >= 0")
         if rules and a.scenario is None:
             ap.error("--stop-rules: needs the scenario (its GP scores the touches)")
+        if a.budget is not None and a.scenario is None:
+            ap.error("--budget: needs the scenario (its GP scores the touches)")
+        if a.budget_plot is not None and a.budget is None:
+            ap.error("--budget-plot: needs --budget")
         sc = base.load(a.scenario) if a.scenario else None
-        out = summarise(a.summary, sc, rules)
+        if a.budget is not None:
+            unknown = [o for o in a.budget if o not in sc.names]
+            if unknown:
+                ap.error(
+                    f"--budget: unknown object(s) {' '.join(unknown)}; the scenario has {' '.join(sc.names)}"
+                )
+        scopes = None if a.budget is None else ["all", *a.budget]
+        out = summarise(a.summary, sc, rules, scopes)
         print(out["text"])
         if a.json:
             a.json.write_text(json.dumps({k: v for k, v in out.items() if k != "text"}, indent=1))
@@ -80,6 +105,10 @@ def main(argv: list[str] | None = None) -> int:
             from infoctl.scenarios.finger.figures import confusion_figure
 
             confusion_figure(out["confusion"], out["names"], a.plot)
+        if a.budget_plot:
+            from infoctl.scenarios.finger.figures import budget_figure
+
+            budget_figure(out["budget"], scopes, a.budget_plot)
         return 0
     if a.scenario is None or a.out is None:
         ap.error("scenario and --out are required (or --summary DIR)")

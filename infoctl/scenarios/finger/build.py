@@ -3,6 +3,8 @@
 Usage::
 
     .venv/bin/python scripts/build_finger.py --out models/finger_data.npz --seed 0
+    .venv/bin/python scripts/build_finger.py --all .     # every shipped artefact, in place
+    .venv/bin/python scripts/build_finger.py --check .   # rebuild in memory and compare (exit 1: differs)
 
 Steps (every random draw from ``--seed``): write the MJCF; run random exploratory trajectories
 (piecewise-constant inputs, ``T = 100`` from ``x0``) free and on each object; record limit-to-limit excitation (free
@@ -36,7 +38,16 @@ from infoctl.scenarios.finger.plant import (
 )
 from infoctl.scenarios.finger.sysid import evaluate_fit, record_excitation, select_finger_narx, split_record
 
-__all__ = ["KEYS", "SHIPPED", "build", "main", "mirror_training_set", "separation"]
+__all__ = [
+    "KEYS",
+    "SHIPPED",
+    "CHECK_ATOL",
+    "build",
+    "compare_artefacts",
+    "main",
+    "mirror_training_set",
+    "separation",
+]
 
 #: Every shipped artefact: its object set and build settings (``--all`` rebuilds each from seed 0).
 #: finger10 uses fewer trajectories and less excitation per object and 60 GP samples per object
@@ -228,6 +239,60 @@ def build(
     return out
 
 
+#: ``--check``'s tolerance on floating-point arrays. MuJoCo is deterministic for one build on one
+#: platform (the last full rebuilds were byte-identical); across MuJoCo versions or platforms its
+#: contact solver may differ at round-off level, which the NARX fit and the manifold amplify.
+CHECK_ATOL = 1e-9
+
+
+def compare_artefacts(shipped: dict, rebuilt: dict, atol: float = CHECK_ATOL) -> list[str]:
+    """The keys of the shipped artefact whose rebuilt arrays differ: floating-point arrays by more
+    than ``atol`` (absolute), the others (integers, names, JSON strings) at all; an empty list
+    when they agree. Keys only the rebuild has (``build_args`` and ``separation`` are absent in
+    the first artefact) are not compared."""
+    bad = []
+    for k in sorted(shipped):
+        a = np.asarray(shipped[k])
+        if k not in rebuilt:
+            bad.append(f"{k}: missing in the rebuild")
+            continue
+        b = np.asarray(rebuilt[k])
+        if a.shape != b.shape:
+            bad.append(f"{k}: shape {a.shape} shipped, {b.shape} rebuilt")
+        elif a.dtype.kind == "f":
+            err = float(np.max(np.abs(a - b))) if a.size else 0.0
+            if not err <= atol:
+                bad.append(f"{k}: max |shipped - rebuilt| = {err:.3g} > {atol:g}")
+        elif k == "fit_report" or k == "separation" or k == "feature_stats":
+            if not _json_close(json.loads(str(a)), json.loads(str(b)), atol):
+                bad.append(f"{k}: differs")
+        elif not np.array_equal(a, b):
+            bad.append(f"{k}: differs")
+    return bad
+
+
+def _json_close(a, b, atol: float) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_json_close(a[k], b[k], atol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_json_close(x, y, atol) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float | int) and isinstance(b, float | int) and not isinstance(a, bool):
+        return a == b or abs(a - b) <= atol
+    return a == b
+
+
+def _build_shipped(kw: dict) -> dict:
+    return build(
+        kw["seed"],
+        kw["free_s"],
+        kw["contact_s"],
+        kw["n_traj"],
+        kw["n_per_obj"],
+        objects=kw["objects"],
+        dtheta=kw.get("dtheta", 2),
+    )
+
+
 def _write(out_path: Path, out: dict) -> None:
     np.savez_compressed(out_path, **out)
     rep = json.loads(str(out["fit_report"]))
@@ -269,24 +334,35 @@ def main(argv: list[str] | None = None) -> None:
         help="rebuild every shipped artefact (SHIPPED) with its own settings into DIR (the repository "
         "root to regenerate them in place); the other options are ignored",
     )
+    ap.add_argument(
+        "--check",
+        type=Path,
+        metavar="ROOT",
+        help="rebuild every shipped artefact (SHIPPED) in memory and compare it with the one under "
+        f"ROOT (the repository root), floats to {CHECK_ATOL:g} (CHECK_ATOL), and the MJCF text; "
+        "exit 1 when one differs; nothing is written",
+    )
     args = ap.parse_args(argv)
+    if args.check is not None:
+        bad = (
+            []
+            if (args.check / "models" / "finger.xml").read_text() == finger_xml()
+            else ["models/finger.xml"]
+        )
+        for rel, kw in SHIPPED.items():
+            with np.load(args.check / rel, allow_pickle=False) as z:
+                shipped = {k: z[k] for k in z.files}
+            diff = compare_artefacts(shipped, _build_shipped(kw))
+            print(f"{rel}: {'agrees with the rebuild' if not diff else 'DIFFERS: ' + '; '.join(diff)}")
+            bad += diff
+        print("finger.xml:", "differs" if "models/finger.xml" in bad else "agrees")
+        raise SystemExit(1 if bad else 0)
     args.xml.write_text(finger_xml())
     if args.all is not None:
         for rel, kw in SHIPPED.items():
             dest = args.all / rel
             dest.parent.mkdir(parents=True, exist_ok=True)
-            _write(
-                dest,
-                build(
-                    kw["seed"],
-                    kw["free_s"],
-                    kw["contact_s"],
-                    kw["n_traj"],
-                    kw["n_per_obj"],
-                    objects=kw["objects"],
-                    dtheta=kw.get("dtheta", 2),
-                ),
-            )
+            _write(dest, _build_shipped(kw))
         return
     out = build(
         args.seed,

@@ -15,7 +15,7 @@ from ...results import to_jsonable, write_json
 from ...scenarios.base import Scenario
 from .plant import KNUCKLE_HEIGHT, TIP_RADIUS, Z_TOP, plan_motion, tip_positions
 
-__all__ = ["finger_figures", "confusion_figure"]
+__all__ = ["finger_figures", "confusion_figure", "budget_figure"]
 
 
 def _fig7(rec, sc: Scenario, path: Path):
@@ -254,5 +254,41 @@ def confusion_figure(
         ax.set_title(lab, fontsize=8)
         ax.set_xlabel("recognised", fontsize=8)
     axes[0][0].set_ylabel("true object", fontsize=8)
+    fig.tight_layout()
+    return plots.save(fig, path, pdf)
+
+
+def budget_figure(table: dict, scopes: list[str], path, pdf: bool = False) -> list[Path]:
+    """The recognition rate against the touch budget k, one panel per scope ("all" and objects),
+    one line per controller label with its Wilson 95 % interval as a band: the answer after
+    ``min(k, n_stop)`` touches solid, settled by the stopping rule within k touches dashed
+    (``table`` as :func:`~infoctl.scenarios.finger.budget.budget_table` returns it)."""
+    import matplotlib.pyplot as plt
+
+    scopes = [s for s in scopes if s in table["rates"]]
+    fig, axes = plt.subplots(1, len(scopes), figsize=(4.2 * len(scopes), 3.6), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, scope in zip(axes[0], scopes, strict=True):
+        for i, (lab, r) in enumerate(table["rates"][scope].items()):
+            c = colours[i % len(colours)]
+            for outcome, ls in (("answer", "-"), ("settled", "--")):
+                k = [v["k"] for v in r[outcome]]
+                rate = [v["rate"] for v in r[outcome]]
+                lo = [v["ci95"][0] for v in r[outcome]]
+                hi = [v["ci95"][1] for v in r[outcome]]
+                ax.plot(k, rate, ls=ls, color=c, marker="o", ms=3, label=f"{lab} ({outcome})")
+                ax.fill_between(k, lo, hi, color=c, alpha=0.12 if outcome == "answer" else 0.06)
+        n = next(iter(table["rates"][scope].values()))["answer"][0]["n"]
+        ax.set_title(f"{'all objects' if scope == 'all' else scope} (n = {n} per controller)", fontsize=9)
+        ax.set_xlabel("touch budget k")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xticks(range(1, table["n_max"] + 1))
+    axes[0][0].set_ylabel("recognised within k touches")
+    axes[0][0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(
+        f"Recognition against the touch budget (stop = decision, stable {table['stable']}, "
+        f"margin {table['margin']:g} nats); bands: Wilson 95 %",
+        fontsize=9,
+    )
     fig.tight_layout()
     return plots.save(fig, path, pdf)

@@ -21,6 +21,7 @@ from scipy.stats import chi2
 
 from ...evaluation.statistics import mcnemar_exact, wilson_interval
 from ...inference.database import RunningDecision, decide_by_likelihood, settled
+from .budget import budget_table, budget_text
 
 __all__ = [
     "margins",
@@ -202,11 +203,13 @@ def stop_rules(eps: list[dict], sc, rules) -> list[dict]:
     return out
 
 
-def summarise(d: Path, sc=None, stop_settings=()) -> dict:
+def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
     """Rates, intervals, calibration, gains and energy per (object, controller label) of the
     episodes in directory ``d``; the confusion matrix per label; exact McNemar tests of info
     against every other label per object (paired by seed) and pooled over the objects (paired by
-    object and seed)."""
+    object and seed). With ``budget_scopes`` (a list of "all" and object names; needs ``sc``) also
+    the recognition rate against the touch budget (:mod:`infoctl.scenarios.finger.budget`) under
+    the scenario's ``[belief]`` stop_stable, stop_margin and n_max, printed for those scopes."""
     eps = load_episodes(d)
     if not eps:
         raise ValueError(f"{d}: no episodes")
@@ -383,9 +386,24 @@ def summarise(d: Path, sc=None, stop_settings=()) -> dict:
             f"[{lo:.2f}, {hi:.2f}] in {r['touches']:.2f} touches on average; every touch: {r['correct_all_touches']} "
             f"of {r['n']} in {r['touches_all']:.2f}; decision changed: {r['changed'] or 'none'}"
         )
+    budget = None
+    if budget_scopes is not None:
+        if sc is None:
+            raise ValueError("the touch-budget table needs the scenario (its GP scores the touches)")
+        for e in eps:
+            if "trace" not in e:
+                e["trace"] = decision_trace(e, sc)
+        bel = sc.config["belief"]
+        b = sc.prior()
+        prior_decision = RunningDecision(sc.gp, eps[0]["thetas"], b.mean, b.cov).decision
+        budget = budget_table(
+            eps, prior_decision, int(bel["stop_stable"]), float(bel["stop_margin"]), int(bel["n_max"])
+        )
+        lines.append(budget_text(budget, list(budget_scopes)))
     return {
         "rows": rows,
         "stop_rules": stops,
+        "budget": budget,
         "confusion": confusion,
         "names": names,
         "tests": tests,
