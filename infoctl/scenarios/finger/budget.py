@@ -11,7 +11,9 @@ an episode stops after ``n_stop`` touches, and a stopped episode is the prefix o
   after ``min(k, n_stop)`` touches is the true object: the decision the robot reports when it has
   to answer after at most k touches, settled or not;
 - **settled**: the stopping rule has fired by touch k (``n_stop <= k``, its test true there) and
-  the decision it stopped on is the true object: recognised *and* known to be, within k touches.
+  the decision it stopped on is the true object: recognised *and* known to be, within k touches;
+- **mean**: the paper's rule on the same touches, the object nearest to the belief mean after
+  ``min(k, n_stop)`` updates (needs the episode's ``means`` and ``thetas``).
 
 ``n_stop`` is replayed from the decision trace (:func:`~infoctl.inference.database.settled`,
 the live rule's own test), so episodes run to n_max and episodes run with the rule give the same
@@ -27,7 +29,10 @@ import numpy as np
 from ...evaluation.statistics import mcnemar_exact, wilson_interval
 from ...inference.database import settled
 
-__all__ = ["budget_outcomes", "budget_table", "budget_text"]
+__all__ = ["OUTCOMES", "budget_outcomes", "budget_table", "budget_text"]
+
+#: The outcomes per budget (module docstring).
+OUTCOMES = ("answer", "settled", "mean")
 
 
 def budget_outcomes(
@@ -86,24 +91,30 @@ def budget_table(eps: list[dict], prior_decision: int, stable: int, margin: floa
         true = e["names"].index(e["object"])
         ans, sett, n_stop = budget_outcomes(e["trace"], true, stable, margin, n_max, prior_decision)
         key = (e["object"], int(e["seed"]))
+        mean = None
+        if "means" in e:
+            near = np.argmin(np.linalg.norm(e["means"][:, None, :] - e["thetas"][None], axis=-1), axis=1)
+            mean = [bool(near[min(k, n_stop)] == true) for k in range(1, n_max + 1)]
         for scope in ("all", e["object"]):
-            d = per.setdefault(scope, {}).setdefault(e["label"], {"answer": {}, "settled": {}, "n_stop": []})
+            d = per.setdefault(scope, {}).setdefault(
+                e["label"], {"answer": {}, "settled": {}, "mean": {}, "n_stop": []}
+            )
             d["answer"][key], d["settled"][key] = ans, sett
+            if mean is not None:
+                d["mean"][key] = mean
             d["n_stop"].append(n_stop)
     rates: dict = {}
     tests: list[dict] = []
     for scope, by_label in per.items():
         for lab, d in sorted(by_label.items()):
             rates.setdefault(scope, {})[lab] = {
-                "answer": _rates(list(d["answer"].values()), n_max),
-                "settled": _rates(list(d["settled"].values()), n_max),
-                "touches_to_stop": float(np.mean(d["n_stop"])),
-            }
+                o: _rates(list(d[o].values()), n_max) for o in OUTCOMES if d[o]
+            } | {"touches_to_stop": float(np.mean(d["n_stop"]))}
         for il in (lab for lab in sorted(by_label) if lab.startswith("info")):
             for lab in sorted(by_label):
                 if lab == il:
                     continue
-                for outcome in ("answer", "settled"):
+                for outcome in OUTCOMES:
                     a, b = by_label[il][outcome], by_label[lab][outcome]
                     if set(a) & set(b):
                         tests.append(
@@ -125,14 +136,17 @@ def budget_text(table: dict, scopes: list[str]) -> str:
     lines = [
         f"recognition against the touch budget k (stop = decision, stable {table['stable']}, "
         f"margin {table['margin']:g}; answer: the decision after min(k, n_stop) touches; settled: "
-        "the rule fired by touch k on the true object); rate [Wilson 95 %] per k = 1 .. "
+        "the rule fired by touch k on the true object; mean: the nearest object to the belief mean "
+        "after min(k, n_stop) updates); rate [Wilson 95 %] per k = 1 .. "
         f"{n_max}; McNemar exact p against info per k, paired by (object, seed) / seed"
     ]
     for scope in scopes:
         if scope not in table["rates"]:
             continue
-        for outcome in ("answer", "settled"):
+        for outcome in OUTCOMES:
             for lab, r in table["rates"][scope].items():
+                if outcome not in r:
+                    continue
                 cells = "  ".join(
                     f"{v['k']}: {v['correct']}/{v['n']} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
                     for v in r[outcome]

@@ -71,3 +71,16 @@ def test_table_rates_and_mcnemar():
     assert mp["per_k"][2]["p"] == 1.0
     text = budget_text(t, ["all", "a", "missing"])
     assert "budget a settled open-loop: 1: 0/8" in text and "missing" not in text
+
+
+def test_mean_rule_outcome_follows_the_stop():
+    # thetas a = 0, b = 1 (1-D); means after updates 0..4: prior 0.6 (b), then 0.4 (a), 0.7 (b),
+    # 0.2 (a), 0.9 (b). The likelihood rule settles at touch 3, so budgets >= 3 keep update 3's mean.
+    e = _ep("a", 0, "info", [(0, 200.0), (0, 50.0), (0, 300.0), (1, 900.0)])
+    e["means"] = np.array([[0.6], [0.4], [0.7], [0.2], [0.9]])
+    e["thetas"] = np.array([[0.0], [1.0]])
+    t = budget_table([e], prior_decision=0, stable=2, margin=100.0, n_max=5)
+    r = t["rates"]["a"]["info"]
+    assert [v["correct"] for v in r["mean"]] == [1, 0, 1, 1, 1]
+    assert [v["correct"] for v in r["answer"]] == [1, 1, 1, 1, 1]
+    assert [v["correct"] for v in r["settled"]] == [0, 0, 1, 1, 1]
