@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import chi2
 
-from ...evaluation.statistics import mcnemar_exact, wilson_interval
+from ...evaluation.statistics import mcnemar_exact, sign_flip_test, wilson_interval
 from ...inference.database import RunningDecision, decide_by_likelihood, settled
 from .budget import budget_table, budget_text
 
@@ -313,6 +313,23 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
                     | {"b_rate": float(np.mean([b[s] for s in common]))}
                     | {"a_only": mc["only_first"], "b_only": mc["only_second"], "p": mc["p_value"]}
                 )
+    # energy per episode, paired by (object, seed), of every label against each info label
+    energy_tests = []
+    for il in info_labels:
+        ea = {(e["object"], int(e["seed"])): float(e["energy"].sum()) for e in eps if e["label"] == il}
+        for lab in labels:
+            if lab == il:
+                continue
+            eb = {(e["object"], int(e["seed"])): float(e["energy"].sum()) for e in eps if e["label"] == lab}
+            common = sorted(set(ea) & set(eb))
+            if len(common) < 2:
+                continue
+            xa, xb = [ea[s] for s in common], [eb[s] for s in common]
+            energy_tests.append(
+                {"a": il, "b": lab, "pairs": len(common), "a_mean": float(np.mean(xa))}
+                | {"b_mean": float(np.mean(xb)), "b_lower": int(np.sum(np.array(xb) < np.array(xa)))}
+                | {"p": sign_flip_test(xa, xb)["p_value"]}
+            )
     if sc is not None:
         for lab in labels:
             C = np.zeros((len(names), len(names)), int)
@@ -350,7 +367,9 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
         lines.append(
             f"all        {lab:<22}{len(es):>3}{k / len(es):>6.2f}  [{lo:.2f}, {hi:.2f}]  "
             f"calibration {np.mean([_in_region(e) for e in es]):.2f}, energy {np.mean([e['energy'].sum() for e in es]):.3f}, "
-            f"gain per plan median {np.median(pg):.1f} (executed {np.median(xg):.1f})"
+            f"gain per plan median {np.median(pg):.1f} max {pg.max():.0f} (executed median {np.median(xg):.1f} "
+            f"max {xg.max():.1f}), {np.mean([len(e['energy']) for e in es]):.2f} touches, "
+            f"{int(sum(bool(e.get('lik_correct', False)) for e in es))} by the likelihood rule"
         )
     for t in tests:
         if t["a_only"] + t["b_only"]:
@@ -363,6 +382,12 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
             f"McNemar ({t['rule']}) pooled over objects: {t['a']} {t['a_rate']:.2f} vs {t['b']} {t['b_rate']:.2f} "
             f"on {t['pairs']} (object, seed) pairs, {t['a_only']} only {t['a']}, {t['b_only']} only {t['b']}, "
             f"p = {t['p']:.3g}"
+        )
+    for t in energy_tests:
+        lines.append(
+            f"energy per episode, paired by (object, seed): {t['a']} {t['a_mean']:.3f} vs {t['b']} {t['b_mean']:.3f} "
+            f"({t['b_mean'] / t['a_mean']:.2f}x) on {t['pairs']} pairs, {t['b']} lower in {t['b_lower']}, "
+            f"sign-flip p = {t['p']:.3g}"
         )
     for r in rows:
         lines.append(
@@ -408,6 +433,7 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
         "names": names,
         "tests": tests,
         "pooled_tests": pooled,
+        "energy_tests": energy_tests,
         "subsets": subsets,
         "subsets_likelihood": subsets_lik,
         "text": "\n".join(lines),
