@@ -125,8 +125,9 @@ COMMON: dict[str, dict[str, Field]] = {
         "stop": Field(
             "str",
             "when an episode stops before n_max: ||Sigma||_F^2 < eps (sigma, the paper's) or when the "
-            "likelihood decision is settled (decision, the batch loop; info-mpc keeps eps: the same object after "
-            "stop_stable touches in a row and a margin >= stop_margin nats; infoctl.inference.database.RunningDecision)",
+            "likelihood decision is settled (decision: the same object after stop_stable touches in a row, "
+            "info-mpc: windows of T samples, and a margin >= stop_margin nats; "
+            "infoctl.inference.database.RunningDecision)",
             choices=("sigma", "decision"),
             required=False,
             default="sigma",

@@ -45,7 +45,12 @@ Between replans the plan's inputs are applied with its feedback gains,
   (the MI term already falls as the belief narrows); elapsed time is deterministic and gives the
   same schedule in every episode.
 - **Stop**: when ``||Sigma||_F^2 < eps`` (``[belief] eps``) after a sample, or after
-  ``[mpc] max_time_s`` seconds of motion (default: ``n_max`` touches, ``n_max T dt``).
+  ``[mpc] max_time_s`` seconds of motion (default: ``n_max`` touches, ``n_max T dt``). With
+  ``[belief] stop = "decision"`` the eps test is replaced by the batch loop's decision rule
+  (:class:`~infoctl.inference.database.RunningDecision`) on windows of T samples (T the
+  scenario's planning horizon, a batch touch's length; samples 0..T-1, T..2T-1, ..., each
+  scored once): after each window, stop when the last ``stop_stable`` windows gave the same
+  object and the margin is ``>= stop_margin`` nats.
 - **A failed replan** (an exception of the solver, status ``failed``, or a plan that is not
   finite) keeps the previous plan's remaining inputs and gains; its status is recorded and the
   episode goes on. Past the end of the previous plan its last input is held without feedback;
@@ -77,6 +82,7 @@ import numpy as np
 
 from .config import ConfigError
 from .inference.belief import BeliefUpdateError, GaussianBelief
+from .inference.database import RunningDecision
 from .inference.online_belief import FIXED_POINT_ITERATIONS, FIXED_POINT_TOL, OnlineBelief
 from .ocp import Solution
 from .scenarios.base import PlanningProblem, Scenario
@@ -314,6 +320,13 @@ def run_info_mpc(
     means, covs, compute, cpu = [], [], [], []
     replans: list[dict] = []
     stop = ""
+    # stop = "decision": the likelihood decision on windows of one batch touch's length
+    running = (
+        RunningDecision(scenario.gp, scenario.thetas, prior.mean, prior.cov)
+        if bcfg["stop"] == "decision"
+        else None
+    )
+    window = scenario.horizon
     try:
         online.observe(x, y)
     except (BeliefUpdateError, ValueError) as e:
@@ -380,6 +393,17 @@ def run_info_mpc(
             progress(
                 f"t = {k * dt:.2f} s: mean {np.array2string(online.mean, precision=3)}, "
                 f"||Sigma||_F^2 {f2:.3g}, step {1e3 * compute[-1]:.1f} ms ({replans[-1]['status'] if replans else 'first plan'})"
+            )
+        if running is not None:
+            if (k + 1) % window:
+                return ""
+            running.add(np.array(xs[k + 1 - window : k + 1]), np.array(ys[k + 1 - window : k + 1]))
+            if not running.settled(bcfg["stop_stable"], bcfg["stop_margin"]):
+                return ""
+            return (
+                f"decision settled: {scenario.names[running.decision]} after {bcfg['stop_stable']} "
+                f"windows of {window} samples in a row, margin {running.margin:.4g} >= "
+                f"{bcfg['stop_margin']:g} nats at t = {k * dt:.2f} s"
             )
         return (
             f"||Sigma||_F^2 = {f2:.3g} < eps = {bcfg['eps']:g} at t = {k * dt:.2f} s"

@@ -322,3 +322,44 @@ def test_planning_belief_refresh_is_spread_over_dy_steps(tmp_path, cache, monkey
         k = round(t / sc.dt)
         np.testing.assert_array_equal(b.mean, run.means[k])
         np.testing.assert_array_equal(b.cov, run.covs[k])
+
+
+def test_decision_stop_ends_info_mpc_after_the_window_where_the_rule_holds(tmp_path, cache):
+    # reference: the episode run to max_time_s; the likelihood scores of its windows of T samples
+    # recomputed with numpy from the GP's predict; the stopped episode must be its prefix
+    mpc = "\n[mpc]\nhorizon = 10\nmax_time_s = 2.4\nrelinearize_every = 1000\nbelief_refresh = 1000\n"
+    lik = 'nearest = "euclidean"\ndecide = "likelihood"'
+    full_sc = base.load(scenario_file(tmp_path, "full.toml", mpc, **{'nearest = "euclidean"': lik}))
+    full = run_episode(full_sc, "D=3", "info-mpc", seed=0)
+    W = full_sc.horizon
+    run = full.online
+    assert run.us.shape[0] == 60 and run.stop_reason.startswith("max_time_s")
+    prior = full_sc.prior()
+    d = full_sc.thetas - prior.mean
+    ell = -0.5 * np.sum(d * np.linalg.solve(prior.cov, d.T).T, 1)
+    scores = []
+    for w in range(3):
+        xs, ys = run.xs[w * W : (w + 1) * W], run.ys[w * W : (w + 1) * W]
+        for i, th in enumerate(full_sc.thetas):
+            m, v = full_sc.gp.predict(xs, np.tile(th, (W, 1)))
+            s2 = v + np.asarray(full_sc.gp.noise_std) ** 2
+            ell[i] -= 0.5 * np.sum((ys - m) ** 2 / s2 + np.log(2 * np.pi * s2))
+        scores.append(ell.copy())
+    margin = [float(np.diff(np.sort(s)[-2:])[0]) for s in scores]
+    # the first later window whose margin exceeds every earlier one's: the stop is due there
+    first = next((i for i in (1, 2) if margin[i] > max(margin[:i])), 0)
+    thr = margin[first] * (1 - 1e-12)
+    stop = f'{lik}\nstop = "decision"\nstop_stable = 1\nstop_margin = {thr!r}'
+    sc = base.load(scenario_file(tmp_path, "stop.toml", mpc, **{'nearest = "euclidean"': stop}))
+    ep = run_episode(sc, "D=3", "info-mpc", seed=0)
+    n = W * (first + 1) - 1  # steps: samples 0 .. W (first + 1) - 1
+    assert ep.online.us.shape[0] == n, (ep.stop_reason, margin, thr)
+    name = sc.names[int(np.argmax(scores[first]))]
+    assert ep.stop_reason.startswith(f"decision settled: {name} after 1 windows of {W} samples")
+    np.testing.assert_array_equal(ep.online.xs, run.xs[: n + 1])
+    np.testing.assert_array_equal(ep.online.ys, run.ys[: n + 1])
+    assert ep.recognized == name
+    # a margin no window reaches: the whole episode
+    never = f'{lik}\nstop = "decision"\nstop_margin = {10 * max(margin) + 1.0!r}'
+    sc = base.load(scenario_file(tmp_path, "never.toml", mpc, **{'nearest = "euclidean"': never}))
+    assert run_episode(sc, "D=3", "info-mpc", seed=0).online.us.shape[0] == 60
