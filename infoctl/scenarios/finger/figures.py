@@ -269,10 +269,12 @@ def budget_figure(table: dict, scopes: list[str], path, pdf: bool = False) -> li
     fig, axes = plt.subplots(1, len(scopes), figsize=(4.2 * len(scopes), 3.6), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, scope in zip(axes[0], scopes, strict=True):
+        labs = list(table["rates"][scope])
         for i, (lab, r) in enumerate(table["rates"][scope].items()):
             c = colours[i % len(colours)]
+            dx = 0.07 * (i - (len(labs) - 1) / 2)  # side by side, so equal rates stay visible
             for outcome, ls in (("answer", "-"), ("settled", "--")):
-                k = [v["k"] for v in r[outcome]]
+                k = [v["k"] + dx for v in r[outcome]]
                 rate = [v["rate"] for v in r[outcome]]
                 lo = [v["ci95"][0] for v in r[outcome]]
                 hi = [v["ci95"][1] for v in r[outcome]]
