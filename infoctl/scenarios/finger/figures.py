@@ -266,9 +266,13 @@ def budget_figure(table: dict, scopes: list[str], path, pdf: bool = False) -> li
     import matplotlib.pyplot as plt
 
     scopes = [s for s in scopes if s in table["rates"]]
-    fig, axes = plt.subplots(1, len(scopes), figsize=(4.2 * len(scopes), 3.6), squeeze=False)
+    ncol = min(4, len(scopes))
+    nrow = -(-len(scopes) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.4 * nrow), squeeze=False)
+    for ax in axes.flat[len(scopes) :]:
+        ax.set_visible(False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for ax, scope in zip(axes[0], scopes, strict=True):
+    for ax, scope in zip(axes.flat, scopes, strict=False):
         labs = list(table["rates"][scope])
         for i, (lab, r) in enumerate(table["rates"][scope].items()):
             c = colours[i % len(colours)]
@@ -285,8 +289,9 @@ def budget_figure(table: dict, scopes: list[str], path, pdf: bool = False) -> li
         ax.set_xlabel("touch budget k")
         ax.set_ylim(-0.03, 1.03)
         ax.set_xticks(range(1, table["n_max"] + 1))
-    axes[0][0].set_ylabel("recognised within k touches")
-    axes[0][0].legend(fontsize=7, loc="lower right")
+    for row in axes:
+        row[0].set_ylabel("recognised within k touches")
+    axes[0][0].legend(fontsize=6, loc="lower right")
     fig.suptitle(
         f"Recognition against the touch budget (stop = decision, stable {table['stable']}, "
         f"margin {table['margin']:g} nats); bands: Wilson 95 %",
