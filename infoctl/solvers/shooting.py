@@ -663,6 +663,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         memo.clear()
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
         fatrop_cb["last_cost"].clear()
+        fatrop_cb["history"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -674,6 +675,8 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         return_status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", len(callback.objs)))
         history = [float(v) for v in stats.get("iterations", {}).get("obj", callback.objs)]
+        if not history and fatrop_cb:
+            history = [c for _, c in fatrop_cb["history"]]
     except RuntimeError as e:  # CasADi errors (e.g. an exception in an evaluation) -> "failed"
         error = f"CasADi error: {str(e).strip().splitlines()[-1]}"
         w = callback.w if callback.w is not None else w0
@@ -725,6 +728,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
     if memo is not None:
         memo.clear()  # nothing of this solve is reused by the next one
         fatrop_cb["last_cost"].clear()
+        fatrop_cb["history"].clear()
     return result(xs, us, status, message, iterations, history, timings, extra)
 
 
@@ -779,7 +783,10 @@ def solve_fatrop(
     fatrop options; keys without a dot get the ``fatrop.`` prefix). ``warm_start``: a previous
     Solution of this problem whose multipliers ``info["lam_x"]``, ``info["lam_g"]`` are passed
     to fatrop as its initial multipliers. fatrop's ``return_status`` maps by ``FATROP_STATUS``;
-    its failures (and CasADi's) are statuses, never exceptions.
+    its failures (and CasADi's) are statuses, never exceptions. ``cost_history``: fatrop calls
+    no iteration callback, so it is the objective at every point where fatrop asks for the
+    gradient (its accepted iterates, iterate 0 first) when the cost enters as callbacks (the
+    info-energy problems), and empty for an expanded problem.
     """
     o = options if options is not None else FatropOptions.from_options(kw)
     opts = {
@@ -897,8 +904,15 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
         last_cost.update(w=w.copy(), p=problem.p_value, J=value)
         return value
 
+    # fatrop calls no iteration callback and reports no per-iteration objective, but it asks
+    # for the gradient once at every iterate it accepts (its iterate 0 first): the objective
+    # there, from the stage costs the derivatives carry, is the solve's cost history
+    history: list = []
+
     def grad(w, problem):
         xs, d = stage_derivatives(w, problem)
+        if not history or not np.array_equal(history[-1][0], w):
+            history.append((w.copy(), float(np.sum(d.l) + d.h)))
         g = np.zeros(nw)
         g[ix[:T]] = d.lx
         g[iu] = d.lu
@@ -921,4 +935,4 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
     )
     # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
     # a second solver of the same problem, with other options, leaves the first one's alive)
-    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost}
+    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost, "history": history}
