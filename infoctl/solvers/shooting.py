@@ -198,7 +198,9 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 
     # Without expansion: the objective from the trajectory-level cost row (matrix-matrix
     # products) and the exact Hessian of the Lagrangian assembled from per-stage blocks.
-    nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
+    # ... and the gaps as one SX Function of w and the few entries of p the dynamics read
+    gaps_mx = _sx_gaps(ocp, w, P)
+    nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps_mx}
 
     callback = _LastIterate(w.numel(), gaps.numel(), npar)
     verbose = opts["verbose"]
@@ -271,7 +273,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         # MX graph with big parameters is the build of minutes the assembled one avoids: the
         # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
         j_cb, fatrop_callbacks = _cost_callbacks(ocp)
-        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps}
+        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps_mx}
         solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
@@ -290,6 +292,27 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "expand_error": expand_error,
         "fatrop_callbacks": fatrop_callbacks,
     }
+
+
+def _sx_gaps(ocp: OCP, w: ca.MX, P: ca.MX) -> ca.MX:
+    """The gaps ``x_{t+1} - f(x_t, u_t)`` of the stage-wise ``w`` as a call of one SX Function
+    of ``(w, p[dynamics_p_entries])``, so that CasADi's jacobian and Hessian of the constraints
+    are SX Functions of few inputs (one evaluation each per iteration) rather than MX graphs over
+    the map; the same expression as the MX map where the dynamics do not expand."""
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    nz = nx + nu
+    step = ocp.dynamics_step()
+    if not step.is_a("SXFunction"):
+        Z = ca.reshape(w[: nz * T], nz, T)
+        X = ca.horzcat(Z[:nx, :], w[nz * T :])
+        return ca.vec(X[:, 1:] - _dynamics_map(ocp)(X[:, :T], Z[nx:, :], P))
+    dep = ocp.dynamics_p_entries()
+    ws, pf = ca.SX.sym("w", w.numel()), ca.SX.sym("p_f", len(dep))
+    Z = ca.reshape(ws[: nz * T], nz, T)
+    X = ca.horzcat(Z[:nx, :], ws[nz * T :])
+    nxt = step.map("f_gaps", "serial", T, [2], [])(X[:, :T], Z[nx:, :], pf)
+    gaps = ca.Function("gaps_sx", [ws, pf], [ca.vec(X[:, 1:] - nxt)])
+    return gaps(w, P[dep] if dep else ca.MX(0, 1))
 
 
 def _dynamics_map(ocp: OCP) -> ca.Function:
