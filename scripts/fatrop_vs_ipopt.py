@@ -63,8 +63,50 @@ def _compare(
         "ipopt_s": t_ip,
         "fatrop_s": t_fa,
         "ratio": t_fa / t_ip if reps else float("nan"),
+        # time per iteration: what the solvers' derivatives and linear algebra cost, whichever
+        # local minimum each ends in
+        "ratio_per_iteration": (t_fa / max(fa.iterations, 1)) / (t_ip / max(ip.iterations, 1))
+        if reps
+        else float("nan"),
     }
     return row, ip, fa
+
+
+def _check_hessian(ocp, sols: dict) -> dict:
+    """What each solver receives as the Hessian of the Lagrangian, at each solver's optimum with
+    its multipliers: fatrop's (CasADi's, from the cost callbacks' stage blocks and the gaps) against
+    IPOPT's (``hess_lag``), and IPOPT's against central differences of the Lagrangian's gradient
+    (IPOPT's ``nlp_grad``) in 10 seeded random directions."""
+    entries = list(ocp.cached("shooting", dict).values())
+    e_fa = next(e for e in entries if e["fatrop_callbacks"])
+    e_ip = next(e for e in entries if not e["fatrop_callbacks"])
+    for cb in e_fa["fatrop_callbacks"]["keep"]:
+        cb.problem = ocp
+    h_fa, h_ip = (e["solver"].get_function("nlp_hess_l") for e in (e_fa, e_ip))
+    grad = e_ip["solver"].get_function("nlp_grad")
+    out = {}
+    for name, sol in sols.items():
+        w, lam_g = sol.info["w"], sol.info["lam_g"]
+        args = {"x": w, "p": ocp.p_dm, "lam_f": 1.0, "lam_g": lam_g}
+        hf = h_fa(**args)["hess_gamma_x_x"].full()
+        hi = h_ip(**args)["hess_gamma_x_x"].full()
+        hi = np.triu(hi) + np.triu(hi, 1).T  # IPOPT gets the upper triangle
+
+        def gl(v, lam_g=lam_g):
+            return grad(x=v, p=ocp.p_dm, lam_f=1.0, lam_g=lam_g)["grad_gamma_x"].full().ravel()
+
+        rng, h, fd_err = np.random.default_rng(0), 1e-5, 0.0
+        for _ in range(10):
+            d = rng.standard_normal(w.size)
+            d /= np.linalg.norm(d)
+            fd = (gl(w + h * d) - gl(w - h * d)) / (2 * h)
+            fd_err = max(fd_err, float(np.abs(fd - hi @ d).max() / max(1.0, np.abs(fd).max())))
+        out[name] = {
+            "max_abs_H": float(np.abs(hi).max()),
+            "fatrop_minus_ipopt": float(np.abs(hf - hi).max()),
+            "ipopt_vs_central_differences": fd_err,
+        }
+    return out
 
 
 def _line(label: str, r: dict) -> str:
@@ -72,6 +114,7 @@ def _line(label: str, r: dict) -> str:
         f"{label:28s} J ipopt {r['ipopt_cost']:.9g} fatrop {r['fatrop_cost']:.9g} ({r['rel']:+.1e})"
         f" it {r['ipopt_iterations']:3d}/{r['fatrop_iterations']:3d}"
         f" {r['ipopt_status'][:4]}/{r['fatrop_status'][:4]} ratio {r['ratio']:.2f}"
+        f" per it {r['ratio_per_iteration']:.2f}"
     )
 
 
@@ -84,6 +127,7 @@ def _summary(rows: list[dict]) -> dict:
         "fatrop_lower": int(sum(r["rel"] < 0 and not r["same"] for r in rows)),
         "fatrop_higher": int(sum(r["rel"] > 0 and not r["same"] for r in rows)),
         "median_ratio": float(np.median([r["ratio"] for r in rows])),
+        "median_ratio_per_iteration": float(np.median([r["ratio_per_iteration"] for r in rows])),
         "median_ratio_same": float(np.median([r["ratio"] for r in rows if r["same"]]))
         if any(r["same"] for r in rows)
         else float("nan"),
@@ -141,9 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     prior = sc.prior()
     ocp0 = sc.plan_ocp(prior, 0)
     u0 = sc.u_init()
-    first, _, _ = _compare(ocp0, a.reps, a.tol, ip_opts | {"u_init": u0}, fa_opts | {"u_init": u0})
+    first, ip0, fa0 = _compare(ocp0, a.reps, a.tol, ip_opts | {"u_init": u0}, fa_opts | {"u_init": u0})
     out["first"] = first
     print(_line("first plan (u_init)", first), flush=True)
+    out["hessian_check"] = _check_hessian(ocp0, {"ipopt optimum": ip0, "fatrop optimum": fa0})
+    for k, v in out["hessian_check"].items():
+        print(
+            f"Hessian of the Lagrangian at the {k}: max |H| {v['max_abs_H']:.4g}, fatrop's - IPOPT's"
+            f" {v['fatrop_minus_ipopt']:.1e}, IPOPT's against central differences {v['ipopt_vs_central_differences']:.1e}"
+        )
     rng = np.random.default_rng(a.perturb_seed)
     for k in range(a.perturb):
         uk = np.clip(u0 + a.perturb_scale * rng.standard_normal(u0.shape), ocp0.u_min, ocp0.u_max)
