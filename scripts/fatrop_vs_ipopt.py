@@ -13,7 +13,10 @@ Per plan: both costs, fatrop's relative to IPOPT's, iterations, statuses and the
 fatrop / IPOPT (medians of ``--reps`` solves after a first one, alternating the solvers, one BLAS
 thread). ``--perturb K`` adds K seeded perturbations of the first plan's guess
 (``u_init + scale * N(0, 1)`` per step, clipped to the input bounds; seed ``--perturb-seed``).
-Agreement is ``|J_fatrop - J_ipopt| <= tol |J_ipopt|`` (``--tol``, default 1e-6).
+Agreement is ``|J_fatrop - J_ipopt| <= tol |J_ipopt|`` (``--tol``, default 1e-6). Where they
+differ, each solver is warm-started at the other's point (plan and multipliers): a point it
+keeps (to ``tol``) is a local minimum of the common NLP for both solvers. The Hessian of the
+Lagrangian each solver receives is compared at both first-plan optima.
 
     python scripts/fatrop_vs_ipopt.py models/arm.toml --seeds 0 1 --reps 5 --perturb 10 --json out.json
 """
@@ -69,6 +72,20 @@ def _compare(
         if reps
         else float("nan"),
     }
+    if not row["same"]:
+        # is each end point a local minimum of the common NLP, for the other solver as well?
+        # each solver warm-started at the other's point (its plan and multipliers)
+        for name, solve, at, kw in (
+            ("ipopt_at_fatrop", infoctl.solve_ipopt, fa, ip_kw),
+            ("fatrop_at_ipopt", infoctl.solve_fatrop, ip, fa_kw),
+        ):
+            opts = {k: v for k, v in kw.items() if k not in ("u_init", "x_init", "warm_start")}
+            s = solve(ocp, u_init=at.u, x_init=at.x, warm_start=at, **opts)
+            row[name] = float((s.cost - at.cost) / abs(at.cost))
+            row[name + "_iterations"] = s.iterations
+        row["both_confirmed"] = bool(
+            abs(row["ipopt_at_fatrop"]) <= tol and abs(row["fatrop_at_ipopt"]) <= tol
+        )
     return row, ip, fa
 
 
@@ -115,6 +132,11 @@ def _line(label: str, r: dict) -> str:
         f" it {r['ipopt_iterations']:3d}/{r['fatrop_iterations']:3d}"
         f" {r['ipopt_status'][:4]}/{r['fatrop_status'][:4]} ratio {r['ratio']:.2f}"
         f" per it {r['ratio_per_iteration']:.2f}"
+        + (
+            ""
+            if r["same"]
+            else f" | warm at the other's point: ipopt {r['ipopt_at_fatrop']:+.0e}, fatrop {r['fatrop_at_ipopt']:+.0e}"
+        )
     )
 
 
@@ -126,6 +148,8 @@ def _summary(rows: list[dict]) -> dict:
         "same": int(sum(r["same"] for r in rows)),
         "fatrop_lower": int(sum(r["rel"] < 0 and not r["same"] for r in rows)),
         "fatrop_higher": int(sum(r["rel"] > 0 and not r["same"] for r in rows)),
+        # different points, each kept by the other solver started there: two local minima
+        "different_both_confirmed": int(sum(r.get("both_confirmed", False) for r in rows)),
         "median_ratio": float(np.median([r["ratio"] for r in rows])),
         "median_ratio_per_iteration": float(np.median([r["ratio_per_iteration"] for r in rows])),
         "median_ratio_same": float(np.median([r["ratio"] for r in rows if r["same"]]))

@@ -225,6 +225,12 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
                 "fatrop.tol": float(opts["tol"]),
             }
         )
+        if opts["warm"]:
+            # casadi's fatrop interface passes the primal start only (lam_x0, lam_g0 are not
+            # read), and from mu_init = 0.1 the barrier pushes a converged plan away again (on the
+            # arm to another local minimum): the same small barrier and bound push as IPOPT's
+            # warm start, so that a plan at a minimum stays there
+            base.update({"fatrop.mu_init": 1e-6, "fatrop.bound_push": 1e-9})
         prefix = "fatrop"
     else:
         base.update(
@@ -804,9 +810,12 @@ def solve_fatrop(
     result as :func:`solve_ipopt` (``solver="fatrop"``, the gains from the shared backward pass),
     with options ``expand``, ``max_iter``, ``tol``, ``verbose`` and ``fatrop_options`` (further
     fatrop options; keys without a dot get the ``fatrop.`` prefix). ``warm_start``: a previous
-    Solution of this problem whose multipliers ``info["lam_x"]``, ``info["lam_g"]`` are passed
-    to fatrop as its initial multipliers. fatrop's ``return_status`` maps by ``FATROP_STATUS``;
-    its failures (and CasADi's) are statuses, never exceptions. ``cost_history``: fatrop calls
+    Solution of this problem (give its plan as ``u_init``/``x_init``); casadi's fatrop interface
+    takes no initial multipliers, so a warm start is the plan with IPOPT's warm-start barrier
+    (``mu_init`` 1e-6, bound push 1e-9) instead of fatrop's 0.1, which moves a converged plan
+    away (its multipliers are checked for shape and passed, and casadi ignores them). fatrop's
+    ``return_status`` maps by ``FATROP_STATUS``; its failures (and CasADi's) are statuses, never
+    exceptions. ``cost_history``: fatrop calls
     no iteration callback, so it is the objective at every point where fatrop asks for the
     gradient (its accepted iterates, iterate 0 first) when the cost enters as callbacks (the
     info-energy problems), and empty for an expanded problem.
