@@ -149,6 +149,14 @@ def _hessian(expr, z):
     return ca.jtimes(g, z, ca.DM.eye(n)), g
 
 
+def _check_costs(x, u, running_cost, terminal_cost) -> None:
+    for nm, e in (("running_cost", running_cost), ("terminal_cost", terminal_cost)):
+        if isinstance(e, ca.SX | ca.MX) and e.numel() != 1:
+            raise ValueError(f"{nm}: expected a scalar expression, got shape {e.shape}")
+    if isinstance(terminal_cost, ca.SX | ca.MX) and _depends_on(terminal_cost, u):
+        raise ValueError("terminal_cost: must depend on x (and p) only, not on u")
+
+
 def _is_symbol_vector(s) -> bool:
     return isinstance(s, ca.SX | ca.MX) and s.is_column() and s.is_valid_input()
 
@@ -237,6 +245,11 @@ class OCP:
             CasADi can serialise the expressions (:class:`~infoctl.problem.InfoEnergyProblem`:
             its inputs and the source of the modules that build it); :meth:`content_key` then
             hashes them. The builder must guarantee that equal content means equal expressions.
+        costs: instead of ``running_cost`` and ``terminal_cost`` (then both None), a callable
+            ``() -> (running_cost, terminal_cost)`` called the first time the costs' expressions
+            or Functions (``l``, ``h``, :attr:`symbols`, a Function not in the cache) are needed:
+            with ``content`` given, a process whose Functions all come from the cache
+            (:meth:`cached_function`) never builds them (checked as the given ones, then).
 
     Example (a pendulum, solved by both solvers)::
 
@@ -265,6 +278,7 @@ class OCP:
         stage_cost_batch=None,
         compile: bool = False,
         content: bytes | None = None,
+        costs=None,
     ) -> None:
         for arg, s in (("x", x), ("u", u)):
             if not _is_symbol_vector(s):
@@ -275,8 +289,7 @@ class OCP:
             )
         for nm, e in (
             ("dynamics", dynamics),
-            ("running_cost", running_cost),
-            ("terminal_cost", terminal_cost),
+            *((("running_cost", running_cost), ("terminal_cost", terminal_cost)) if costs is None else ()),
         ):
             if not isinstance(e, ca.SX | ca.MX | ca.DM | int | float | np.ndarray | list):
                 raise TypeError(f"{nm}: expected a CasADi expression in x and u, got {type(e).__name__}")
@@ -295,11 +308,12 @@ class OCP:
         dynamics = type(x)(dynamics) if not isinstance(dynamics, ca.SX | ca.MX) else dynamics
         if dynamics.shape != (self.nx, 1):
             raise ValueError(f"dynamics: expected shape ({self.nx}, 1), got {dynamics.shape}")
-        for nm, e in (("running_cost", running_cost), ("terminal_cost", terminal_cost)):
-            if isinstance(e, ca.SX | ca.MX) and e.numel() != 1:
-                raise ValueError(f"{nm}: expected a scalar expression, got shape {e.shape}")
-        if isinstance(terminal_cost, ca.SX | ca.MX) and _depends_on(terminal_cost, u):
-            raise ValueError("terminal_cost: must depend on x (and p) only, not on u")
+        if costs is None:
+            _check_costs(x, u, running_cost, terminal_cost)
+        elif not callable(costs) or running_cost is not None or terminal_cost is not None:
+            raise TypeError(
+                "costs: expected a callable () -> (running_cost, terminal_cost), with both given as None"
+            )
         self.x0 = _as_bound(x0, self.nx, "x0", 0.0)
         if not np.all(np.isfinite(self.x0)):
             raise ValueError(f"x0: must be finite, got {self.x0}")
@@ -319,9 +333,12 @@ class OCP:
         self._p_dm: list = [None]  # shared by the with_x0 copies
         self.name = name
         self.f = ca.Function("f", [x, u, p], [dynamics], ["x", "u", "p"], ["xnext"])
-        self.l = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
-        self.h = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
-        self._sym = (x, u, p, dynamics, running_cost, terminal_cost)
+        self._dynamics_sym = (x, u, p, dynamics)
+        # l, h and the symbols with the costs: built now, or by ``costs()`` on first use (shared
+        # by the with_parameters / with_x0 copies); a full hit of the Function cache never needs them
+        self._costs: dict = {"make": costs}
+        if costs is None:
+            self._build_costs(running_cost, terminal_cost)
         self.compile = bool(compile)
         if content is not None and not isinstance(content, bytes):
             raise TypeError(f"content: expected bytes, got {type(content).__name__}")
@@ -387,7 +404,7 @@ class OCP:
         """(cost row Function, cost derivative Function) of the trajectory path, built once."""
 
         def make():
-            x, u, p = self._sym[:3]
+            x, u, p = self._dynamics_sym[:3]
             T, nx, nu = self.horizon, self.nx, self.nu
             nz = nx + nu
             Zs = type(x).sym("Z", nz, T)
@@ -461,6 +478,37 @@ class OCP:
         """(x, u, p, dynamics, running_cost, terminal_cost) as given (for transcriptions)."""
         return self._sym
 
+    def _build_costs(self, running_cost, terminal_cost) -> None:
+        x, u, p, dynamics = self._dynamics_sym
+        c = self._costs
+        c["l"] = ca.Function("l", [x, u, p], [running_cost], ["x", "u", "p"], ["l"])
+        c["h"] = ca.Function("h", [x, p], [terminal_cost], ["x", "p"], ["h"])
+        c["sym"] = (x, u, p, dynamics, running_cost, terminal_cost)
+
+    def _built_costs(self) -> dict:
+        c = self._costs
+        if "sym" not in c:
+            x, u = self._dynamics_sym[:2]
+            lc, tc = c["make"]()
+            lc, tc = (e if isinstance(e, ca.SX | ca.MX) else type(x)(e) for e in (lc, tc))
+            _check_costs(x, u, lc, tc)
+            self._build_costs(lc, tc)
+        return c
+
+    @property
+    def l(self) -> ca.Function:  # noqa: E743 (the paper's l)
+        """``l(x, u, p)``, the running cost."""
+        return self._built_costs()["l"]
+
+    @property
+    def h(self) -> ca.Function:
+        """``h(x, p)``, the terminal cost."""
+        return self._built_costs()["h"]
+
+    @property
+    def _sym(self):
+        return self._built_costs()["sym"]
+
     # ------------------------------------------------------------------ numerics
     def check_inputs(self, us, name: str = "u_init") -> np.ndarray:
         """Validate an input trajectory: returns (T, nu) float array or raises ValueError."""
@@ -496,7 +544,7 @@ class OCP:
         p costs a copy of it)."""
 
         def make() -> list[int]:
-            p, dyn = self._sym[2], self._sym[3]
+            p, dyn = self._dynamics_sym[2], self._dynamics_sym[3]
             if isinstance(dyn, ca.MX) and not any(ca.is_equal(v, p) for v in ca.symvar(dyn)):
                 return []  # p is not in the graph: no sparsity analysis over ~1e5 entries
             if isinstance(dyn, ca.MX) and self.np > MAPACCUM_MAX_P:

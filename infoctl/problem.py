@@ -213,8 +213,8 @@ class InfoEnergyProblem:
             x,
             u,
             f,
-            cost_row(x, u, p),
-            cost_row(x, ca.MX.zeros(nu), p),  # h(x) = l(x, 0)
+            None,
+            None,
             x0=x0,
             horizon=horizon,
             u_min=u_min,
@@ -226,6 +226,8 @@ class InfoEnergyProblem:
             name=name,
             stage_cost_batch=cost_row,
             content=content,
+            # the MI expressions are built only when a Function is not in the cache; h(x) = l(x, 0)
+            costs=lambda: (cost_row(x, u, p), cost_row(x, ca.MX.zeros(nu), p)),
         )
         self._mi_fns: dict[int, ca.Function] = {}
 

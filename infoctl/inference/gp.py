@@ -158,23 +158,47 @@ class GaussianProcess:
     Attributes:
         X, Theta, Y, Z: the training data; lengthscales, signal_std, noise_std: hyper-parameters;
         N, dx, dtheta, dy: sizes; L: (dy, N, N) Cholesky factors of ``K_a + sigma_a^2 I``;
-        beta: (dy, N).
+        beta: (dy, N) (both computed at construction; for a loaded GP on first use, see
+        :meth:`load`).
     """
 
     def __init__(self, X, Theta, Y, lengthscales, signal_std, noise_std) -> None:
         set_data(self, X, Theta, Y, lengthscales, signal_std, noise_std)
+        self._factors = self.factors()
+
+    @property
+    def L(self) -> np.ndarray:
+        """(dy, N, N) Cholesky factors of ``K_a + sigma_a^2 I`` (:meth:`factors`)."""
+        return self._loaded_factors()[0]
+
+    @property
+    def beta(self) -> np.ndarray:
+        """(dy, N) weights ``(K_a + sigma_a^2 I)^{-1} y_a`` (:meth:`factors`)."""
+        return self._loaded_factors()[1]
+
+    def _loaded_factors(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._factors is None:  # a loaded GP: from the factor cache on first use
+            from .gp_factors import cached_factors  # (it imports casadi's cache helpers)
+
+            self._factors = cached_factors(self, self.factors)
+        return self._factors
+
+    def factors(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(L (dy, N, N), beta (dy, N))`` computed from the data and hyper-parameters:
+        ``L_a = chol(K_a + sigma_a^2 I)``, ``beta_a = L_a^{-T} L_a^{-1} y_a`` (Cholesky solves)."""
         sn = self.noise_std
-        self.L = np.empty((self.dy, self.N, self.N))
-        self.beta = np.empty((self.dy, self.N))
+        L = np.empty((self.dy, self.N, self.N))
+        beta = np.empty((self.dy, self.N))
         for a in range(self.dy):
             Ka = self.kernel(a, self.Z, self.Z) + sn[a] ** 2 * np.eye(self.N)
             try:
-                self.L[a] = cholesky(Ka, lower=True)
+                L[a] = cholesky(Ka, lower=True)
             except np.linalg.LinAlgError as e:
                 raise ValueError(
                     f"K + noise_std^2 I of output {a} is not positive definite (noise_std {sn[a]:g})"
                 ) from e
-            self.beta[a] = cho_solve((self.L[a], True), self.Y[:, a])
+            beta[a] = cho_solve((L[a], True), self.Y[:, a])
+        return L, beta
 
     # ------------------------------------------------------------------ kernel
     def kernel(self, a: int, Z1: np.ndarray, Z2: np.ndarray) -> np.ndarray:
@@ -305,10 +329,17 @@ class GaussianProcess:
 
     @classmethod
     def load(cls, path) -> GaussianProcess:
-        """Read a file written by :meth:`save`; ValueError on another version or a corrupt file."""
+        """Read a file written by :meth:`save`; ValueError on another version or a corrupt file.
+        The factors (:meth:`factors`) come from the cache of :mod:`infoctl.inference.gp_factors`
+        when it holds them for this data (computed and stored otherwise), on first use of
+        :attr:`L` or :attr:`beta`: a plan whose Functions and parameters come from their caches
+        never needs them."""
         keys = DATA_KEYS
         arrays = read_versioned_npz(path, "infoctl.GaussianProcess", GP_FILE_VERSION, keys, "GP")
-        return cls(**arrays)
+        gp = cls.__new__(cls)
+        set_data(gp, **arrays)
+        gp._factors = None
+        return gp
 
 
 def read_versioned_npz(path, kind: str, version: int, keys, label: str) -> dict[str, np.ndarray]:

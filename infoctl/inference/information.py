@@ -58,6 +58,7 @@ s = t) behind ``form="paper"``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -183,6 +184,12 @@ class BeliefFactors:
     Qf: dict = field(default_factory=dict)
 
 
+def _moment_points(gp) -> tuple[np.ndarray, np.ndarray]:
+    """``(X, Theta)`` of :func:`_moment_inputs` (without the weights: no factor is computed)."""
+    provide = getattr(gp, "moment_inputs", None)
+    return provide()[:2] if provide is not None else (gp.X, gp.Theta)
+
+
 def _moment_inputs(gp) -> tuple[np.ndarray, np.ndarray, np.ndarray, Callable]:
     """The inputs, weights and a square root of the trace matrices the moments are built on:
     ``(X (N, dx), Theta (N, dtheta), beta (dy, N), trace_factor)``.
@@ -223,7 +230,7 @@ class InformationModel:
     def __init__(self, gp: GaussianProcess, lowrank: bool | None = None) -> None:
         self.gp = gp
         self.dx, self.dtheta, self.dy = gp.dx, gp.dtheta, gp.dy
-        X, Theta, self.beta, self.trace_factor = _moment_inputs(gp)
+        X, Theta = _moment_points(gp)
         self.Xu, self.xi = np.unique(X, axis=0, return_inverse=True)
         self.Tu, self.ti = np.unique(Theta, axis=0, return_inverse=True)
         self.xi, self.ti = self.xi.reshape(-1), self.ti.reshape(-1)
@@ -245,7 +252,6 @@ class InformationModel:
         E = np.zeros((N, self.L))
         E[np.arange(N), self.ti] = 1.0
         self._E = E
-        self._B = np.stack([self._P.T @ (self.beta[a][:, None] * E) for a in range(dy)])
         self._sizes = [("Ep", dy * G * G)]
         if self.lowrank:
             self._sizes += [("U", len(self.pairs) * G * self.rank), ("R", dy * G * self.rank)]
@@ -253,14 +259,51 @@ class InformationModel:
             self._sizes += [("W", len(self.pairs) * G * G)]
         self._sizes += [("v", n), ("Vh", n * dt), ("Ls", dt * dt)]
         self.n_params = sum(s for _, s in self._sizes)
-        x = ca.MX.sym("x", self.dx)
-        p = ca.MX.sym("p", self.n_params)
-        m, Phi, C, I = self.moments_expr(x, p)
-        self.moments_fn = ca.Function("moments", [x, p], [m, Phi, C, I], ["x", "p"], ["m", "Phi", "C", "I"])
-        self.mi_fn = ca.Function("mi", [x, p], [I], ["x", "p"], ["I"])
         self._traj_fns: dict = {}
         self._factor_cache: dict = {}
         self._bases: dict = {}  # (kind, a) -> belief-independent epistemic bases, built lazily
+
+    @functools.cached_property
+    def _gp_moment_inputs(self) -> tuple:
+        # the weights and trace factors on first use: a loaded GP's factors are then read only
+        # when a plan needs more than the cached Functions and parameters (inference.gp_factors)
+        return _moment_inputs(self.gp)
+
+    @property
+    def beta(self) -> np.ndarray:
+        """(dy, N) weights of the GP."""
+        return self._gp_moment_inputs[2]
+
+    @property
+    def trace_factor(self) -> Callable:
+        """Square roots of the trace matrices (``_moment_inputs``)."""
+        return self._gp_moment_inputs[3]
+
+    @functools.cached_property
+    def _B(self) -> np.ndarray:
+        # B_a = P^T diag(beta_a) E (G, L): does not depend on the belief
+        return np.stack([self._P.T @ (self.beta[a][:, None] * self._E) for a in range(self.dy)])
+
+    @functools.cached_property
+    def _moment_functions(self) -> tuple[ca.Function, ca.Function]:
+        # built on first use: a plan whose Functions all come from the cache never needs them
+        x = ca.MX.sym("x", self.dx)
+        p = ca.MX.sym("p", self.n_params)
+        m, Phi, C, I = self.moments_expr(x, p)
+        return (
+            ca.Function("moments", [x, p], [m, Phi, C, I], ["x", "p"], ["m", "Phi", "C", "I"]),
+            ca.Function("mi", [x, p], [I], ["x", "p"], ["I"]),
+        )
+
+    @property
+    def moments_fn(self) -> ca.Function:
+        """``(x (dx, 1), p) -> (m, Phi, C, I)`` (built on first use)."""
+        return self._moment_functions[0]
+
+    @property
+    def mi_fn(self) -> ca.Function:
+        """``(x (dx, 1), p) -> I`` (built on first use)."""
+        return self._moment_functions[1]
 
     # ------------------------------------------------------------------ belief factors
     def factors(self, mu, Sigma, epistemic: bool = True) -> BeliefFactors:
