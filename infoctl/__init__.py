@@ -5,21 +5,25 @@ theta and the touch's observations (GP observation model) while spending little 
 them, update a Gaussian belief, repeat. See README.md and docs/method.md.
 """
 
-from .gain_bound import bounded_policy
-from .inference.belief import GaussianBelief, update
-from .inference.database import RunningDecision, decide_by_likelihood
-from .inference.gp import GaussianProcess, HyperparameterBoundWarning
-from .inference.information import (
-    InformationModel,
-    cross_covariance,
-    moments,
-    mutual_information,
-    trajectory_moments,
-)
-from .inference.online_belief import OnlineBelief
-from .ocp import OCP, Solution
-from .problem import InfoEnergyProblem
+from typing import TYPE_CHECKING
+
 from .version import __version__
+
+if TYPE_CHECKING:  # the names of _HOMES, for type checkers (imported on first use at run time)
+    from .gain_bound import bounded_policy
+    from .inference.belief import GaussianBelief, update
+    from .inference.database import RunningDecision, decide_by_likelihood
+    from .inference.gp import GaussianProcess, HyperparameterBoundWarning
+    from .inference.information import (
+        InformationModel,
+        cross_covariance,
+        moments,
+        mutual_information,
+        trajectory_moments,
+    )
+    from .inference.online_belief import OnlineBelief
+    from .ocp import OCP, Solution
+    from .problem import InfoEnergyProblem
 
 __all__ = [
     "__version__",
@@ -52,9 +56,37 @@ __all__ = [
 ]
 
 
+#: Where each public name is defined (``from .<module> import <name>`` on first use).
+_HOMES = {
+    "bounded_policy": "gain_bound",
+    "GaussianBelief": "inference.belief",
+    "update": "inference.belief",
+    "RunningDecision": "inference.database",
+    "decide_by_likelihood": "inference.database",
+    "GaussianProcess": "inference.gp",
+    "HyperparameterBoundWarning": "inference.gp",
+    "InformationModel": "inference.information",
+    "cross_covariance": "inference.information",
+    "moments": "inference.information",
+    "mutual_information": "inference.information",
+    "trajectory_moments": "inference.information",
+    "OnlineBelief": "inference.online_belief",
+    "OCP": "ocp",
+    "Solution": "ocp",
+    "InfoEnergyProblem": "problem",
+}
+
+
 def __getattr__(name):
-    # Solvers, scenarios and the loop are imported on first use: they pull in more of casadi's
-    # machinery (and mujoco for the finger) than the core needs.
+    # Every public name is imported on first use: a command imports the modules it runs and no
+    # other (``import infoctl`` alone costs no numpy, casadi or solver module).
+    home = _HOMES.get(name)
+    if home is not None:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{home}", __name__), name)
+        globals()[name] = value
+        return value
     if name == "solve_ilqr":
         from .solvers.ilqr import solve_ilqr
 

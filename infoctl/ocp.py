@@ -676,9 +676,12 @@ class OCP:
                 # the BLAS library the external products load is part of what an entry depends on,
                 # and so is the code that builds it (this module, the product rewrite, the maker's)
                 maker = getattr(getattr(make, "__code__", None), "co_filename", "")
-                code = source_digest(("ocp.py", "blas_external.py", maker))
+                code = source_digest(("ocp.py", "blas_external.py", "function_cache.py", maker))
                 key_ = content_hash(ck, key, blas_identity(), code)
-                value = persistent(key_, lambda: serialisable(make()), files=libraries)
+                # native: a large entry loads as a compiled library (OCP(compile=True) has its own)
+                value = persistent(
+                    key_, lambda: serialisable(make()), files=libraries, native=not self.compile
+                )
             else:
                 value = make()
             fns = [value] if isinstance(value, ca.Function) else list(value)

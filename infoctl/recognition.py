@@ -22,6 +22,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,11 +31,13 @@ from .inference.belief import BeliefUpdateError, GaussianBelief, update
 from .inference.database import RunningDecision, decide_by_likelihood
 from .inference.online_belief import OnlineBelief
 from .ocp import Solution
-from .online import OnlineRun, run_info_mpc
 from .results import versions
 from .scenarios.base import Scenario
 from .solvers.ilqr import ILQROptions, solve_ilqr
 from .solvers.shooting import FatropOptions, IpoptOptions, solve_fatrop, solve_ipopt
+
+if TYPE_CHECKING:  # imported where info-mpc or the joint belief runs, not by a plan
+    from .online import OnlineRun
 
 __all__ = [
     "CONTROLLERS",
@@ -358,6 +361,8 @@ def run_episode(
 def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, progress) -> Episode:
     """Run info-mpc (:func:`infoctl.online.run_info_mpc`) and record it as an Episode with one
     record (the whole motion; its plan is the first replan) and beliefs [prior, final]."""
+    from .online import run_info_mpc
+
     run = run_info_mpc(
         scenario,
         plant,
