@@ -26,8 +26,8 @@ import numpy as np
 
 from . import blas
 from .content import array_digest, gp_digest, source_digest
-from .function_cache import function_bytes
 from .inference.information import information_model
+from .numpy_call import NumpyCall
 from .ocp import OCP
 
 __all__ = ["InfoEnergyProblem", "expression_content", "SOURCES"]
@@ -59,7 +59,8 @@ def expression_content(gp, dynamics: Callable, nx: int, nu: int, n_dyn: int, set
     x, u, pd = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p_dyn", n_dyn)
     f = dynamics(x, u, pd) if n_dyn else dynamics(x, u)
     f = ca.vertcat(*f) if isinstance(f, list | tuple) else ca.MX(f)
-    h.update(function_bytes(ca.Function("dynamics", [x, u, pd], [f])))
+    # the text serialisation: for a Function this small it costs less than function_bytes's file
+    h.update(ca.Function("dynamics", [x, u, pd], [f]).serialize().encode())
     return h.digest()
 
 
@@ -229,7 +230,7 @@ class InfoEnergyProblem:
             # the MI expressions are built only when a Function is not in the cache; h(x) = l(x, 0)
             costs=lambda: (cost_row(x, u, p), cost_row(x, ca.MX.zeros(nu), p)),
         )
-        self._mi_fns: dict[int, ca.Function] = {}
+        self._mi_fns: dict[int, NumpyCall] = {}
 
     # ------------------------------------------------------------------ parameters
     def rho(self, n: int) -> float:
@@ -263,10 +264,11 @@ class InfoEnergyProblem:
         if fn is None:
             Xs = ca.MX.sym("X", self.nx, k)
             pi = ca.MX.sym("p", self.model.n_params)
-            fn = self._mi_fns[k] = ca.Function(
-                "mi_traj", [Xs, pi], [self.model.mi_expr(self._states(Xs), pi)]
+            # on numpy buffers: no conversion of the ~1e5 belief factors to a DM per call
+            fn = self._mi_fns[k] = NumpyCall(
+                ca.Function("mi_traj", [Xs, pi], [self.model.mi_expr(self._states(Xs), pi)])
             )
-        return np.asarray(fn(xs.T, ca.DM(np.asarray(p, float)[: self.model.n_params]))).reshape(-1)
+        return fn(np.ascontiguousarray(xs), np.asarray(p, float)[: self.model.n_params])[0].reshape(-1)
 
     def mutual_information(self, xs, mu, Sigma) -> np.ndarray:
         """I[theta, y | x_t] (nats) along xs (T+1, nx) under the belief N(mu, Sigma): (T+1,)."""
