@@ -1,7 +1,7 @@
 """`infoctl plan SCENARIO` as a process (cache warm) against the same plan warm in one process, and
 fatrop against IPOPT on the same plan, each a median, in one run.
 
-    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop] [--bytecode]
+    python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop] [--bytecode] [--split]
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches);
 the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
@@ -11,6 +11,9 @@ infoctl's source tree holds ``__pycache__`` files, which such runs would read); 
 times them a second time with ``.pyc`` files for every module (``PYTHONDONTWRITEBYTECODE``
 unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``). The floor is a
 process that imports numpy and casadi only, plus the warm plan: no plan process can be faster.
+``--split`` also prints where one process's time goes (wall and CPU per phase, in the order of
+``infoctl plan``: imports, scenario and GP, problem, parameters, the cached Functions, the
+first plan, the MI along it), median of ``--runs`` processes.
 """
 
 from __future__ import annotations
@@ -72,6 +75,58 @@ def floor_runs(runs: int) -> tuple[list[float], list[float]]:
     return walls, cpus
 
 
+#: One process's phases (run as ``python -c``; prints ``phase wall cpu`` lines).
+SPLIT = """
+import sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+out = []
+def mark(name):
+    out.append((name, time.perf_counter() - t0, time.process_time() - c0))
+import numpy, casadi
+mark("numpy + casadi")
+import infoctl.cli
+from infoctl.blas import limit_threads
+from infoctl.recognition import plan, provenance
+from infoctl.scenarios.base import load
+from infoctl.solvers.ilqr_iteration import IterationCalls
+limit_threads()
+mark("infoctl imports (the plan path)")
+sc = load(sys.argv[1])
+mark("scenario and GP")
+prob = sc.problem
+mark("problem")
+ocp = sc.plan_ocp(sc.prior(), 0)
+mark("parameters")
+ocp.derivative_functions()
+IterationCalls(ocp)
+mark("cached Functions and the iteration's calls")
+sol = plan(sc, sc.prior(), 0, "ilqr")
+mark("first plan")
+prob.mutual_information(sol.x, ocp.p_value)
+provenance(sc, None, None)
+mark("MI along the plan, provenance")
+for name, w, c in out:
+    print(f"{name}\t{w}\t{c}")
+"""
+
+
+def split_runs(scenario: str, runs: int, env: dict | None = None) -> list[tuple[str, float, float]]:
+    """(phase, median wall, median CPU) of :data:`SPLIT` over ``runs`` processes (after a warm-up)."""
+    rows: dict[str, list[tuple[float, float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-c", SPLIT, os.path.abspath(scenario)]
+        subprocess.run(cmd, check=True, capture_output=True, cwd=tmp, env=env)
+        for _ in range(runs):
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp, env=env).stdout
+            prev_w = prev_c = 0.0
+            for line in out.strip().splitlines():
+                name, w, c = line.split("\t")
+                rows.setdefault(name, []).append((float(w) - prev_w, float(c) - prev_c))
+                prev_w, prev_c = float(w), float(c)
+    med = statistics.median
+    return [(n, med(v[0] for v in r), med(v[1] for v in r)) for n, r in rows.items()]
+
+
 def warm_plans(scenario: str, solvers, reps: int) -> dict:
     from infoctl.blas import limit_threads
     from infoctl.recognition import plan
@@ -107,6 +162,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--no-fatrop", action="store_true")
     ap.add_argument("--bytecode", action="store_true", help="also time the processes with .pyc files")
+    ap.add_argument("--split", action="store_true", help="also print one process's phases")
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
     print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
@@ -141,6 +197,10 @@ def main(argv=None) -> int:
         f"floor (python + numpy + casadi: {med(floor_w):.3f} s, CPU {med(floor_c):.3f} s; plus the warm plan): "
         f"{fw / med(ilqr['wall']):.2f} (wall), {fc / med(ilqr['cpu']):.2f} (CPU) x the warm plan"
     )
+    if a.split:
+        print(f"one process's phases (median of {a.runs}; wall, CPU):")
+        for name, w, c in split_runs(a.scenario, a.runs):
+            print(f"  {name:<45} {w:.3f} s  {c:.3f} s")
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(
