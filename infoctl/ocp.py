@@ -490,6 +490,11 @@ class OCP:
         if "sym" not in c:
             x, u = self._dynamics_sym[:2]
             lc, tc = c["make"]()
+            for nm, e in (("running_cost", lc), ("terminal_cost", tc)):
+                if isinstance(e, ca.SX | ca.MX) and type(e) is not type(x):
+                    raise TypeError(
+                        f"{nm}: expected a {type(x).__name__} expression like x, got {type(e).__name__}"
+                    )
             lc, tc = (e if isinstance(e, ca.SX | ca.MX) else type(x)(e) for e in (lc, tc))
             _check_costs(x, u, lc, tc)
             self._build_costs(lc, tc)

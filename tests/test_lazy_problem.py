@@ -118,5 +118,8 @@ def test_deferred_costs_are_checked_when_built():
     ocp = infoctl.OCP(x, u, f, None, None, x0=[0, 0], horizon=5, costs=lambda: (u**2, x[0] * u))
     with pytest.raises(ValueError, match="terminal_cost: must depend on x"):
         ocp.h  # noqa: B018
+    ocp = infoctl.OCP(x, u, f, None, None, x0=[0, 0], horizon=5, costs=lambda: (ca.MX.sym("v") ** 2, x[0]))
+    with pytest.raises(TypeError, match="running_cost: expected a SX expression like x, got MX"):
+        ocp.l  # noqa: B018
     with pytest.raises(TypeError, match="costs: expected a callable"):
         infoctl.OCP(x, u, f, u**2, None, x0=[0, 0], horizon=5, costs=lambda: (u**2, x[0]))
