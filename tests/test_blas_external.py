@@ -213,12 +213,12 @@ def test_info_energy_problem_loads_its_functions_from_the_cache(tmp_path, monkey
     seen = []
     real = function_cache.persistent
 
-    def spy(key, make, enabled=True, files=None):
+    def spy(key, make, enabled=True, files=None, **options):
         def wrapped():
             seen.append(key)
             return make()
 
-        return real(key, wrapped, enabled, files)
+        return real(key, wrapped, enabled, files, **options)
 
     monkeypatch.setattr(infoctl.ocp, "persistent", spy)
     again = problem()
