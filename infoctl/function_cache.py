@@ -71,8 +71,9 @@ NATIVE_FLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 #: Entries (stored bytes) from which ``persistent(..., native=True)`` compiles a library: below
 #: it deserialising costs less than the compiler's seconds are worth.
 NATIVE_MIN_BYTES = 4_000_000
-#: At most this many instructions (all the entry's Functions) are compiled (the compiler's time
-#: and memory grow with the generated code).
+#: At most this many instructions (the entry's Functions' own, not those of the Functions they
+#: call) are compiled: the compiler's time and memory grow with the generated code (the arm's
+#: derivatives: 1,861; the finger's: 6,631, not compiled).
 NATIVE_MAX_INSTRUCTIONS = 4000
 _NATIVE_MAGIC = "infoctl-native 1"
 _building = threading.local()  # depth of persistent() makes running in this thread
