@@ -35,6 +35,7 @@ def _natives(tmp_path):
 
 def _native_cache(tmp_path, monkeypatch, min_bytes: int):
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
+    monkeypatch.setenv("INFOCTL_NATIVE", "1")
     monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", min_bytes)
     # -O0: a quicker compile for the tests (no contraction either: the same rounding as -O2 here)
     monkeypatch.setattr(function_cache, "NATIVE_FLAGS", ("-O0", "-ffp-contract=off", "-fPIC", "-shared"))
@@ -136,5 +137,15 @@ def test_no_compiler_or_a_failed_compile_keeps_the_deserialised_entry(problem_na
 
 def test_small_entries_are_not_compiled(tmp_path, monkeypatch):
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
+    monkeypatch.setenv("INFOCTL_NATIVE", "1")
     _plan(small_gp(4))
     assert _natives(tmp_path) == []
+
+
+def test_native_entries_are_opt_in(tmp_path, monkeypatch):
+    # every entry large enough, but INFOCTL_NATIVE not set: CasADi's deserialised entries only
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
+    monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
+    monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", 0)
+    ocp, _ = _plan(small_gp(4))
+    assert _natives(tmp_path) == [] and not ocp.derivative_functions()[0].is_a("External")
