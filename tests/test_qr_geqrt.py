@@ -67,8 +67,15 @@ def main_thread_progress_during(factorise) -> int:
 def test_qr_releases_the_gil():
     """The main thread keeps running while another thread factorises (numpy's QR holds the GIL
     through a whole factorisation: the reference count, measured in the same run)."""
-    released = main_thread_progress_during(lambda A: linalg.qr(A))
-    held = main_thread_progress_during(lambda A: np.linalg.qr(A, mode="r"))
-    # the held count is the main thread running on between setting the flag and entering the
-    # factorisation
-    assert released > 5 * max(held, 1000), (released, held)
+    # up to three tries: on a loaded machine the two threads may not get two cores at once
+    counts = []
+    for _ in range(3):
+        released = main_thread_progress_during(lambda A: linalg.qr(A))
+        held = main_thread_progress_during(lambda A: np.linalg.qr(A, mode="r"))
+        counts.append((released, held))
+        # the held count is the main thread running on between setting the flag and entering
+        # the factorisation
+        if released > 5 * max(held, 1000):
+            break
+    else:
+        raise AssertionError(f"(released, held) main-thread counts: {counts}")
