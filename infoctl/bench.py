@@ -130,7 +130,7 @@ def _sparse_scaling(s, s2, T: int, reps: int, plan675_s: float, n_inducing: int 
         ss = _with_horizon(s, T, gp=sp)
         attach_trajectory_path(ss, check=False)
         row = {"N": sp.N, "T": T, "gp": f"FITC M={sp.M}", **_derivs_time(ss, reps)}
-        row["ilqr_plan_s"] = _plan(ss, "ilqr", 1)["plan_s"]
+        row["ilqr_plan_s"] = time_plan(ss, "ilqr", 1)["plan_s"]
         row["plan_vs_full_675"] = row["ilqr_plan_s"] / plan675_s
         if grid == 26:
             xs = plan(s2, b, 0).x
@@ -220,7 +220,7 @@ def _bench_mi(scenario, T: int, reps: int, naive_reps: int, naive_states: int) -
 
 
 # ---------------------------------------------------------------------- plans
-def _plan(scenario, solver: str, reps: int, **overrides) -> dict:
+def time_plan(scenario, solver: str, reps: int, **overrides) -> dict:
     from .recognition import solver_options
     from .solvers.ilqr import solve_ilqr
     from .solvers.shooting import solve_fatrop, solve_ipopt
@@ -318,14 +318,14 @@ def _finger_bench(path, reps: int, n_inducing: int = 150) -> dict:
     f = load(path)  # its planning OCP has the whole-trajectory cost already
     out = {"scenario": str(f.path), "N": f.gp.N, "T": f.horizon, "dt": f.dt}
     out.update(_derivs_time(f, reps))
-    out["ilqr"] = _plan(f, "ilqr", reps)
+    out["ilqr"] = time_plan(f, "ilqr", reps)
     out["update"] = _update_time(f, reps)
     g = f.gp
     sp = SparseGaussianProcess.from_hyperparameters(
         g.X, g.Theta, g.Y, g.lengthscales, g.signal_std, g.noise_std, n_inducing, seed=0
     )
     fs = dataclasses.replace(f, _problem=None, gp=sp)
-    sparse = {"gp": f"FITC M={sp.M}", **_derivs_time(fs, reps), "ilqr": _plan(fs, "ilqr", reps)}
+    sparse = {"gp": f"FITC M={sp.M}", **_derivs_time(fs, reps), "ilqr": time_plan(fs, "ilqr", reps)}
     b = fs.prior()
     xs = plan(fs, b, 0).x
     If = f.problem.mutual_information(xs, f.plan_ocp(b, 0).p_value)
@@ -368,13 +368,13 @@ def run_bench(
 
     plans = {}
     for solver in ("ilqr", "ipopt", "fatrop"):
-        plans[solver] = {"fast": _plan(s, solver, 3 if quick else 5)}
+        plans[solver] = {"fast": time_plan(s, solver, 3 if quick else 5)}
     plans["ipopt_vs_ilqr"] = plans["ipopt"]["fast"]["plan_s"] / plans["ilqr"]["fast"]["plan_s"]
     plans["fatrop_vs_ipopt"] = plans["fatrop"]["fast"]["plan_s"] / plans["ipopt"]["fast"]["plan_s"]
     if not quick:
         _detach(s)
         for solver in ("ilqr",):
-            plans[solver]["per_stage"] = _plan(s, solver, 1)
+            plans[solver]["per_stage"] = time_plan(s, solver, 1)
             plans[solver]["speedup"] = plans[solver]["per_stage"]["plan_s"] / plans[solver]["fast"]["plan_s"]
         attach_trajectory_path(s)
     out["plans"] = plans
@@ -400,7 +400,7 @@ def run_bench(
                 if not quick:
                     runs += [("ilqr_state", "ilqr", {"regularization": "state"}), ("ipopt", "ipopt", {})]
                 for prefix, solver, overrides in runs:
-                    pl = _plan(sT, solver, plan_reps, **overrides)
+                    pl = time_plan(sT, solver, plan_reps, **overrides)
                     row.update({f"{prefix}_{k}": pl[k] for k in ("iterations", "status", "cost")})
                     row[f"{prefix}_plan_s"] = pl["plan_s"]
                 rows_by_key[key] = row
@@ -418,7 +418,7 @@ def run_bench(
         s2 = _with_horizon(s, T, gp=gp2)
         attach_trajectory_path(s2, check=False)
         row = {"N": gp2.N, "T": T, **_derivs_time(s2, reps)}
-        row["ilqr_plan_s"] = _plan(s2, "ilqr", 1)["plan_s"]
+        row["ilqr_plan_s"] = time_plan(s2, "ilqr", 1)["plan_s"]
         row["mi"] = _bench_mi(s2, T, reps, 1, 1)
         scal.append(row)
         scal += _sparse_scaling(s, s2, T, reps, plans["ilqr"]["fast"]["plan_s"])

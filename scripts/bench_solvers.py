@@ -11,11 +11,13 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from infoctl.bench import _plan
+from infoctl.bench import time_plan
 from infoctl.blas import limit_threads
+from infoctl.config import ConfigError
 from infoctl.numpy_call import NumpyCall
 from infoctl.recognition import solver_options
 from infoctl.scenarios.base import load
@@ -62,13 +64,22 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
+    if a.reps < 1:
+        print(f"error: --reps: must be >= 1, got {a.reps}", file=sys.stderr)
+        return 2
+    try:
+        scenarios = [load(path) for path in a.scenarios]
+    except (ConfigError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     limit_threads()  # one BLAS thread, as `infoctl bench` and every CLI command run
     res = run_solvers(quick=False)
     plans, rows = {}, {}
-    for path in a.scenarios:
-        s = load(path)
-        name = s.kind
-        rows[name] = {solver: _plan(s, solver, a.reps) for solver in solvers}
+    kinds = [s.kind for s in scenarios]
+    for path, s in zip(a.scenarios, scenarios, strict=True):
+        # the kind names a row, or the file's stem where two files are of one kind
+        name = s.kind if kinds.count(s.kind) == 1 else Path(path).stem
+        rows[name] = {solver: time_plan(s, solver, a.reps) for solver in solvers}
         if "ilqr" in rows[name]:
             plans[name] = rows[name]["ilqr"]
             plans[name]["trial_rollouts_s"] = _trial_rollouts(s, a.reps)
