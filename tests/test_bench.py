@@ -112,7 +112,7 @@ def test_plan_reports_the_median_solve_with_its_own_timings(monkeypatch):
         dt=0.1,
         config={"solver": solver},
     )
-    out = bench._plan(scenario, "ilqr", reps=3)
+    out = bench.time_plan(scenario, "ilqr", reps=3)
     assert out["plan_s"] == 2.0 and out["cost"] == 2.0  # the median of 2.0, 1.0, 3.0, not the last
     assert out["timings"]["backward"] == 1.0  # that solve's own split
     assert out["plan_min_s"] == 1.0 and out["first_call_s"] >= 0.0
