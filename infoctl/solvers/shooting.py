@@ -198,7 +198,9 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
 
     # Without expansion: the objective from the trajectory-level cost row (matrix-matrix
     # products) and the exact Hessian of the Lagrangian assembled from per-stage blocks.
-    nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps}
+    # ... and the gaps as one SX Function of w and the few entries of p the dynamics read
+    gaps_mx = _sx_gaps(ocp, w, P)
+    nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps_mx}
 
     callback = _LastIterate(w.numel(), gaps.numel(), npar)
     verbose = opts["verbose"]
@@ -223,6 +225,12 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
                 "fatrop.tol": float(opts["tol"]),
             }
         )
+        if opts["warm"]:
+            # casadi's fatrop interface passes the primal start only (lam_x0, lam_g0 are not
+            # read), and from mu_init = 0.1 the barrier pushes a converged plan away again (on the
+            # arm to another local minimum): the same small barrier and bound push as IPOPT's
+            # warm start, so that a plan at a minimum stays there
+            base.update({"fatrop.mu_init": 1e-6, "fatrop.bound_push": 1e-9})
         prefix = "fatrop"
     else:
         base.update(
@@ -271,7 +279,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         # MX graph with big parameters is the build of minutes the assembled one avoids: the
         # cost enters as a callback whose jacobians are the OCP's gradient and stage Hessians.
         j_cb, fatrop_callbacks = _cost_callbacks(ocp)
-        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps}
+        nlp_cb = {"x": w, "p": P, "f": j_cb(w), "g": gaps_mx}
         solver = ca.nlpsol(f"{ocp.name}_ms", plugin, nlp_cb, {**base, "expand": False})
     if solver is None:
         extra: dict[str, Any] = {"expand": False}
@@ -290,6 +298,27 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
         "expand_error": expand_error,
         "fatrop_callbacks": fatrop_callbacks,
     }
+
+
+def _sx_gaps(ocp: OCP, w: ca.MX, P: ca.MX) -> ca.MX:
+    """The gaps ``x_{t+1} - f(x_t, u_t)`` of the stage-wise ``w`` as a call of one SX Function
+    of ``(w, p[dynamics_p_entries])``, so that CasADi's jacobian and Hessian of the constraints
+    are SX Functions of few inputs (one evaluation each per iteration) rather than MX graphs over
+    the map; the same expression as the MX map where the dynamics do not expand."""
+    T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
+    nz = nx + nu
+    step = ocp.dynamics_step()
+    if not step.is_a("SXFunction"):
+        Z = ca.reshape(w[: nz * T], nz, T)
+        X = ca.horzcat(Z[:nx, :], w[nz * T :])
+        return ca.vec(X[:, 1:] - _dynamics_map(ocp)(X[:, :T], Z[nx:, :], P))
+    dep = ocp.dynamics_p_entries()
+    ws, pf = ca.SX.sym("w", w.numel()), ca.SX.sym("p_f", len(dep))
+    Z = ca.reshape(ws[: nz * T], nz, T)
+    X = ca.horzcat(Z[:nx, :], ws[nz * T :])
+    nxt = step.map("f_gaps", "serial", T, [2], [])(X[:, :T], Z[nx:, :], pf)
+    gaps = ca.Function("gaps_sx", [ws, pf], [ca.vec(X[:, 1:] - nxt)])
+    return gaps(w, P[dep] if dep else ca.MX(0, 1))
 
 
 def _dynamics_map(ocp: OCP) -> ca.Function:
@@ -663,6 +692,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         memo.clear()
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
         fatrop_cb["last_cost"].clear()
+        fatrop_cb["history"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -674,6 +704,8 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         return_status = str(stats.get("return_status", "unknown"))
         iterations = int(stats.get("iter_count", len(callback.objs)))
         history = [float(v) for v in stats.get("iterations", {}).get("obj", callback.objs)]
+        if not history and fatrop_cb:
+            history = [c for _, c in fatrop_cb["history"]]
     except RuntimeError as e:  # CasADi errors (e.g. an exception in an evaluation) -> "failed"
         error = f"CasADi error: {str(e).strip().splitlines()[-1]}"
         w = callback.w if callback.w is not None else w0
@@ -725,6 +757,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
     if memo is not None:
         memo.clear()  # nothing of this solve is reused by the next one
         fatrop_cb["last_cost"].clear()
+        fatrop_cb["history"].clear()
     return result(xs, us, status, message, iterations, history, timings, extra)
 
 
@@ -777,9 +810,15 @@ def solve_fatrop(
     result as :func:`solve_ipopt` (``solver="fatrop"``, the gains from the shared backward pass),
     with options ``expand``, ``max_iter``, ``tol``, ``verbose`` and ``fatrop_options`` (further
     fatrop options; keys without a dot get the ``fatrop.`` prefix). ``warm_start``: a previous
-    Solution of this problem whose multipliers ``info["lam_x"]``, ``info["lam_g"]`` are passed
-    to fatrop as its initial multipliers. fatrop's ``return_status`` maps by ``FATROP_STATUS``;
-    its failures (and CasADi's) are statuses, never exceptions.
+    Solution of this problem (give its plan as ``u_init``/``x_init``); casadi's fatrop interface
+    takes no initial multipliers, so a warm start is the plan with IPOPT's warm-start barrier
+    (``mu_init`` 1e-6, bound push 1e-9) instead of fatrop's 0.1, which moves a converged plan
+    away (its multipliers are checked for shape and passed, and casadi ignores them). fatrop's
+    ``return_status`` maps by ``FATROP_STATUS``; its failures (and CasADi's) are statuses, never
+    exceptions. ``cost_history``: fatrop calls
+    no iteration callback, so it is the objective at every point where fatrop asks for the
+    gradient (its accepted iterates, iterate 0 first) when the cost enters as callbacks (the
+    info-energy problems), and empty for an expanded problem.
     """
     o = options if options is not None else FatropOptions.from_options(kw)
     opts = {
@@ -897,8 +936,15 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
         last_cost.update(w=w.copy(), p=problem.p_value, J=value)
         return value
 
+    # fatrop calls no iteration callback and reports no per-iteration objective, but it asks
+    # for the gradient once at every iterate it accepts (its iterate 0 first): the objective
+    # there, from the stage costs the derivatives carry, is the solve's cost history
+    history: list = []
+
     def grad(w, problem):
         xs, d = stage_derivatives(w, problem)
+        if not history or not np.array_equal(history[-1][0], w):
+            history.append((w.copy(), float(np.sum(d.l) + d.h)))
         g = np.zeros(nw)
         g[ix[:T]] = d.lx
         g[iu] = d.lu
@@ -921,4 +967,4 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
     )
     # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
     # a second solver of the same problem, with other options, leaves the first one's alive)
-    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost}
+    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost, "history": history}
