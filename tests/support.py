@@ -41,8 +41,21 @@ def small_text(**extra: str) -> str:
     return text
 
 
+def subprocess_env(cache, home=None, **extra: str) -> dict:
+    """The environment of a CLI subprocess: its own cache and home, this interpreter's PATH, and
+    no .pyc files written into the source tree (they would turn later timings of processes
+    without them into timings with them)."""
+    return {
+        "INFOCTL_CACHE": str(cache),
+        "PATH": str(Path(sys.executable).parent),
+        "HOME": str(cache if home is None else home),
+        "PYTHONDONTWRITEBYTECODE": "1",
+        **extra,
+    }
+
+
 def run(args, cache, cwd=None):
-    env = {"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)}
+    env = subprocess_env(cache)
     return subprocess.run(
         [sys.executable, "-m", "infoctl.cli", *map(str, args)],
         capture_output=True,

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import subprocess_env
 
 import infoctl
 from infoctl import online
@@ -289,7 +290,7 @@ def test_cli_reports_bad_mpc_option_with_exit_2(tmp_path, cache):
         ],
         capture_output=True,
         text=True,
-        env={"INFOCTL_CACHE": str(cache), "PATH": str(Path(sys.executable).parent), "HOME": str(cache)},
+        env=subprocess_env(cache),
     )
     assert out.returncode == 2 and out.stderr.startswith("error: ") and "mpc.replan_every" in out.stderr
     assert "Traceback" not in out.stderr

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from support import ROOT, main, small_text
+from support import ROOT, main, small_text, subprocess_env
 
 # 2 objects x (info r = 0.01, pd-high) x 3 seeds = 12 episodes of about 0.3 s each.
 JOBS = ["--objects", "D=1", "D=5", "--controllers", "info", "pd-high", "--r", "0.01", "--trials", "3"]
@@ -27,12 +27,11 @@ N_EPISODES = 12
 
 
 def _env(cache):
-    return {
-        "INFOCTL_CACHE": str(cache),
-        "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""),
-        "HOME": str(cache),
-        "PYTHONPATH": str(ROOT),
-    }
+    return subprocess_env(
+        cache,
+        PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""),
+        PYTHONPATH=str(ROOT),
+    )
 
 
 def run(args, cache, timeout=300):

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import subprocess_env
 
 from infoctl.cli import main
 from infoctl.scenarios.base import load
@@ -164,11 +165,7 @@ def test_an_error_mid_episode_is_clean_in_a_fresh_process(tmp_path):
         [sys.executable, "-m", "infoctl.cli", "recognize", str(f), "--object", "soft", "--quiet"],
         capture_output=True,
         text=True,
-        env={
-            "INFOCTL_CACHE": str(tmp_path / "cache"),
-            "PATH": str(Path(sys.executable).parent),
-            "HOME": str(tmp_path),
-        },
+        env=subprocess_env(tmp_path / "cache", home=tmp_path),
     )
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr
