@@ -33,8 +33,8 @@ from infoctl.scenarios.finger.plant import DT, OBJECT_SETS, X0, FingerPlant, ran
 ROOT = Path(__file__).resolve().parents[3]
 
 
-@pytest.mark.parametrize("rel", sorted(SHIPPED))
-def test_shipped_artefact_reproduces_from_its_seed(rel):
+def _shipped(rel: str) -> dict:
+    """The shipped artefact's arrays; skips when it is not built or was built with another MuJoCo."""
     f = ROOT / rel
     if not f.exists():
         pytest.skip(f"{rel} not built")
@@ -42,6 +42,12 @@ def test_shipped_artefact_reproduces_from_its_seed(rel):
         d = {k: z[k] for k in z.files}
     if str(d["mujoco_version"]) != mujoco.__version__:
         pytest.skip(f"{rel} was built with MuJoCo {d['mujoco_version']}, this is {mujoco.__version__}")
+    return d
+
+
+@pytest.mark.parametrize("rel", sorted(SHIPPED))
+def test_shipped_artefact_reproduces_from_its_seed(rel):
+    d = _shipped(rel)
     kw = SHIPPED[rel]
     names = [str(n) for n in d["names"]]
     assert names == list(OBJECT_SETS[kw["objects"]])
@@ -118,13 +124,7 @@ def test_shipped_training_set_and_embeddings_rebuild(rel):
     GP draw), and for every object the first trajectory that holds a drawn sample, and the
     first held-out one, are simulated; every drawn sample on them (mirrored where the build
     mirrors it) and the held-out trajectory's embedding must match the artefact to 1e-9."""
-    f = ROOT / rel
-    if not f.exists():
-        pytest.skip(f"{rel} not built")
-    with np.load(f, allow_pickle=False) as z:
-        d = {k: z[k] for k in z.files}
-    if str(d["mujoco_version"]) != mujoco.__version__:
-        pytest.skip(f"{rel} was built with MuJoCo {d['mujoco_version']}, this is {mujoco.__version__}")
+    d = _shipped(rel)
     kw = SHIPPED[rel]
     names = [str(n) for n in d["names"]]
     T1 = 101
