@@ -46,10 +46,12 @@ import threading
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 __all__ = [
     "checked_bytes",
     "read_checked",
+    "cached_array",
     "cache_root",
     "cache_dir",
     "persistent",
@@ -152,6 +154,24 @@ def read_checked(path: Path, magic: bytes) -> bytes | None:
         return None
     digest, body = raw[len(magic) : head - 1].decode("ascii", "replace"), raw[head:]
     return body if hashlib.sha256(body).hexdigest() == digest else None
+
+
+def cached_array(path: Path, magic: bytes, size: int, compute, valid=None) -> np.ndarray:
+    """A float vector of ``size`` entries from the :func:`checked_bytes` file ``path`` (format
+    ``magic``, little-endian float64), or ``compute()`` (flattened) stored there when the file is
+    missing, corrupt, of another length, not finite, or fails ``valid(vector)``: never trusted
+    otherwise. An unwritable cache directory only costs the computation."""
+    body = read_checked(path, magic)
+    if body is not None and len(body) == 8 * size:
+        a = np.frombuffer(body, dtype="<f8").astype(float)
+        if np.all(np.isfinite(a)) and (valid is None or valid(a)):
+            return a
+    a = np.asarray(compute(), dtype=float).reshape(-1)
+    try:
+        write_atomic(path, checked_bytes(magic, a.astype("<f8").tobytes()))
+    except OSError:
+        pass
+    return a
 
 
 def _read_entry(path: Path) -> bytes | None:
@@ -278,21 +298,12 @@ def _compile_native(key: str, value, links):
         )
         return None
     lib, man = _native_paths(key)
+    # linked by absolute path: the library records where the product libraries are
+    data, why = _build_library(cc, "native", fns, NATIVE_FLAGS, links)
+    if data is None:
+        _notice(f"native-{names[0]}", f"compiling {names[0]} failed ({why}); it is deserialised")
+        return None
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            cg = ca.CodeGenerator("native.c", {"with_header": False})
-            for f in fns:
-                cg.add(f)
-            cg.generate(tmp + os.sep)
-            out = Path(tmp, "native.so")
-            # linked by absolute path: the library records where the product libraries are
-            cmd = [cc, *NATIVE_FLAGS, str(Path(tmp, "native.c")), "-o", str(out), *map(str, links), "-lm"]
-            r = subprocess.run(cmd, capture_output=True, text=True)
-            if r.returncode != 0:
-                last = (r.stderr.strip().splitlines() or ["?"])[-1]
-                _notice(f"native-{names[0]}", f"compiling {names[0]} failed ({last}); it is deserialised")
-                return None
-            data = out.read_bytes()
         meta = {
             "magic": _NATIVE_MAGIC,
             "key": key,
@@ -390,22 +401,11 @@ def compiled(make, key: str) -> ca.Function:
             pass  # unloadable: rebuilt below
     fn = make()
     name = fn.name()
+    data, why = _build_library(cc, name, [fn], COMPILE_FLAGS)
+    if data is None:
+        _notice(f"cc-{name}", f"compiling {name} failed ({why}); it runs uncompiled")
+        return fn
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-            cg.add(fn)
-            cg.generate(tmp + os.sep)
-            out = Path(tmp, "out.so")
-            r = subprocess.run(
-                [cc, *COMPILE_FLAGS, str(Path(tmp, f"{name}.c")), "-o", str(out), "-lm"],
-                capture_output=True,
-                text=True,
-            )
-            if r.returncode != 0:
-                last = (r.stderr.strip().splitlines() or ["?"])[-1]
-                _notice(f"cc-{name}", f"compiling {name} failed ({last}); it runs uncompiled")
-                return fn
-            data = out.read_bytes()
         write_atomic(lib, data)
         write_atomic(meta, name.encode())
         write_atomic(sig, hashlib.sha256(data).hexdigest().encode())
@@ -415,6 +415,25 @@ def compiled(make, key: str) -> ca.Function:
             f"cc-{name}", f"compiling {name} failed ({str(e).strip().splitlines()[-1]}); it runs uncompiled"
         )
         return fn
+
+
+def _build_library(cc: str, stem: str, fns, flags, links=()) -> tuple[bytes | None, str]:
+    """The shared library (its bytes) of CasADi's C code for ``fns``, compiled by ``cc`` with
+    ``flags`` and linked against ``links``; ``(None, reason)`` when generating or compiling fails."""
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            cg = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+            for f in fns:
+                cg.add(f)
+            cg.generate(tmp + os.sep)
+            out = Path(tmp, "out.so")
+            cmd = [cc, *flags, str(Path(tmp, f"{stem}.c")), "-o", str(out), *map(str, links), "-lm"]
+            r = subprocess.run(cmd, capture_output=True, text=True)
+            if r.returncode != 0:
+                return None, (r.stderr.strip().splitlines() or ["?"])[-1]
+            return out.read_bytes(), ""
+    except (OSError, RuntimeError) as e:
+        return None, (str(e).strip().splitlines() or ["?"])[-1]
 
 
 def _file_sha(path: Path) -> str:

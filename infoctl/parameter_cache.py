@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .content import array_digest, gp_digest, source_digest
-from .function_cache import cache_enabled, cache_root, checked_bytes, read_checked, write_atomic
+from .function_cache import cache_enabled, cache_root, cached_array
 
 __all__ = ["parameters_key", "prior_parameters", "parameters_dir", "SOURCES"]
 
@@ -59,14 +59,6 @@ def parameters_key(problem, mu, Sigma, n: int, r: float, p_dyn) -> str:
     return h.hexdigest()
 
 
-def _read(path: Path, size: int) -> np.ndarray | None:
-    body = read_checked(path, _MAGIC)
-    if body is None or len(body) != 8 * size:
-        return None
-    a = np.frombuffer(body, dtype="<f8").astype(float)
-    return a if np.all(np.isfinite(a)) else None
-
-
 def prior_parameters(problem, mu, Sigma, n: int, r: float, p_dyn) -> np.ndarray:
     """``problem.parameters(mu, Sigma, n, r, p_dyn)``, from the cache when an intact entry for
     :func:`parameters_key` exists, else computed and stored (``INFOCTL_FUNCTION_CACHE=0``
@@ -77,13 +69,4 @@ def prior_parameters(problem, mu, Sigma, n: int, r: float, p_dyn) -> np.ndarray:
     if not cache_enabled():
         return compute()
     path = parameters_dir() / f"{parameters_key(problem, mu, Sigma, n, r, p_dyn)}.f8"
-    hit = _read(path, problem.template.np)
-    if hit is not None:
-        return hit
-    p = np.asarray(compute(), dtype=float)
-    body = p.astype("<f8").tobytes()
-    try:
-        write_atomic(path, checked_bytes(_MAGIC, body))
-    except OSError:
-        pass
-    return p
+    return cached_array(path, _MAGIC, problem.template.np, compute)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..content import gp_digest, source_digest
-from ..function_cache import cache_enabled, cache_root, checked_bytes, read_checked, write_atomic
+from ..function_cache import cache_enabled, cache_root, cached_array
 
 __all__ = ["cached_factors", "factors_key", "factors_dir", "SOURCES"]
 
@@ -45,34 +45,21 @@ def factors_key(gp) -> str:
     return h.hexdigest()
 
 
-def _read(path: Path, dy: int, n: int) -> tuple[np.ndarray, np.ndarray] | None:
-    body = read_checked(path, _MAGIC)
-    if body is None or len(body) != 8 * dy * n * (n + 1):
-        return None
-    a = np.frombuffer(body, dtype="<f8")
-    L = a[: dy * n * n].reshape(dy, n, n).astype(float)
-    beta = a[dy * n * n :].reshape(dy, n).astype(float)
-    if not (np.all(np.isfinite(L)) and np.all(np.isfinite(beta))):
-        return None
-    if not np.all(np.diagonal(L, axis1=1, axis2=2) > 0):
-        return None
-    return L, beta
-
-
 def cached_factors(gp, compute: Callable[[], tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """``compute()`` -> (L (dy, N, N), beta (dy, N)) of ``gp``, from the cache when an intact entry
-    for :func:`factors_key` exists, else computed and stored (an unwritable cache directory only
-    costs the computation)."""
+    for :func:`factors_key` exists (finite, ``L``'s diagonal positive), else computed and stored
+    (an unwritable cache directory only costs the computation)."""
     if not cache_enabled():
         return compute()
+    dy, n = gp.dy, gp.N
+
+    def flat():
+        L, beta = compute()
+        return np.concatenate([np.ravel(L), np.ravel(beta)])
+
+    def positive_diagonal(a: np.ndarray) -> bool:
+        return bool(np.all(np.diagonal(a[: dy * n * n].reshape(dy, n, n), axis1=1, axis2=2) > 0))
+
     path = factors_dir() / f"{factors_key(gp)}.f8"
-    hit = _read(path, gp.dy, gp.N)
-    if hit is not None:
-        return hit
-    L, beta = compute()
-    body = np.ascontiguousarray(L, dtype="<f8").tobytes() + np.ascontiguousarray(beta, dtype="<f8").tobytes()
-    try:
-        write_atomic(path, checked_bytes(_MAGIC, body))
-    except OSError:
-        pass
-    return L, beta
+    a = cached_array(path, _MAGIC, dy * n * (n + 1), flat, positive_diagonal)
+    return a[: dy * n * n].reshape(dy, n, n), a[dy * n * n :].reshape(dy, n)

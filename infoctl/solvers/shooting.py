@@ -199,7 +199,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     # Without expansion: the objective from the trajectory-level cost row (matrix-matrix
     # products) and the exact Hessian of the Lagrangian assembled from per-stage blocks.
     # ... and the gaps as one SX Function of w and the few entries of p the dynamics read
-    gaps_mx = _sx_gaps(ocp, w, P)
+    gaps_mx = _sx_gaps(ocp, w, P, gaps)
     nlp_traj = {"x": w, "p": P, "f": ocp.stage_cost_sum(X[:, :T], U, P) + ocp.h(X[:, T], P), "g": gaps_mx}
 
     callback = _LastIterate(w.numel(), gaps.numel(), npar)
@@ -300,18 +300,16 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _sx_gaps(ocp: OCP, w: ca.MX, P: ca.MX) -> ca.MX:
+def _sx_gaps(ocp: OCP, w: ca.MX, P: ca.MX, gaps: ca.MX) -> ca.MX:
     """The gaps ``x_{t+1} - f(x_t, u_t)`` of the stage-wise ``w`` as a call of one SX Function
     of ``(w, p[dynamics_p_entries])``, so that CasADi's jacobian and Hessian of the constraints
     are SX Functions of few inputs (one evaluation each per iteration) rather than MX graphs over
-    the map; the same expression as the MX map where the dynamics do not expand."""
+    the map; ``gaps`` (the MX map's) where the dynamics do not expand."""
     T, nx, nu = ocp.horizon, ocp.nx, ocp.nu
     nz = nx + nu
     step = ocp.dynamics_step()
     if not step.is_a("SXFunction"):
-        Z = ca.reshape(w[: nz * T], nz, T)
-        X = ca.horzcat(Z[:nx, :], w[nz * T :])
-        return ca.vec(X[:, 1:] - _dynamics_map(ocp)(X[:, :T], Z[nx:, :], P))
+        return gaps
     dep = ocp.dynamics_p_entries()
     ws, pf = ca.SX.sym("w", w.numel()), ca.SX.sym("p_f", len(dep))
     Z = ca.reshape(ws[: nz * T], nz, T)
