@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -344,14 +345,18 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = ap.parse_args(argv)
     if args.check is not None:
-        bad = (
-            []
-            if (args.check / "models" / "finger.xml").read_text() == finger_xml()
-            else ["models/finger.xml"]
-        )
+        try:
+            xml = (args.check / "models" / "finger.xml").read_text()
+            shipped_all = {}
+            for rel in SHIPPED:
+                with np.load(args.check / rel, allow_pickle=False) as z:
+                    shipped_all[rel] = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            print(f"error: --check {args.check}: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+        bad = [] if xml == finger_xml() else ["models/finger.xml"]
         for rel, kw in SHIPPED.items():
-            with np.load(args.check / rel, allow_pickle=False) as z:
-                shipped = {k: z[k] for k in z.files}
+            shipped = shipped_all[rel]
             diff = compare_artefacts(shipped, _build_shipped(kw))
             print(f"{rel}: {'agrees with the rebuild' if not diff else 'DIFFERS: ' + '; '.join(diff)}")
             bad += diff

@@ -32,3 +32,13 @@ def test_summary_flags_exit_2(argv, msg, capsys, monkeypatch):
         _main()(argv)
     assert e.value.code == 2
     assert msg in capsys.readouterr().err
+
+
+def test_build_check_of_a_missing_root_exits_2(tmp_path, capsys):
+    from infoctl.scenarios.finger.build import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--check", str(tmp_path / "nowhere")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --check ") and "finger.xml" in err
