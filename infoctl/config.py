@@ -114,6 +114,15 @@ COMMON: dict[str, dict[str, Field]] = {
             required=False,
             default="nearest",
         ),
+        "decide_gp": Field(
+            "str",
+            "decide = likelihood: the GP that scores the touches: the scenario's (model) or, for a "
+            "sparse GP, the full GP on its training set and hyper-parameters (full: "
+            "infoctl.inference.database.decision_gp)",
+            choices=("model", "full"),
+            required=False,
+            default="model",
+        ),
         "history": Field(
             "str",
             "what each update conditions on: every touch so far, jointly (all: infoctl.OnlineBelief "

@@ -322,7 +322,7 @@ def run_info_mpc(
     stop = ""
     # stop = "decision": the likelihood decision on windows of one batch touch's length
     running = (
-        RunningDecision(scenario.gp, scenario.thetas, prior.mean, prior.cov)
+        RunningDecision(scenario.decision_gp, scenario.thetas, prior.mean, prior.cov)
         if bcfg["stop"] == "decision"
         else None
     )

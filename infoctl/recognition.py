@@ -264,7 +264,7 @@ def run_episode(
     )
     # the likelihood decision touch by touch: the stopping rule stop = "decision" and the decision
     running = (
-        RunningDecision(scenario.gp, scenario.thetas, belief.mean, belief.cov)
+        RunningDecision(scenario.decision_gp, scenario.thetas, belief.mean, belief.cov)
         if bcfg["decide"] == "likelihood"
         else None
     )
@@ -409,7 +409,9 @@ def _online_episode(scenario, ep, plant, rng, true_idx, n_max, extra_options, pr
     ep.interaction_time_s = run.interaction_time_s
     ep.stop_reason = run.stop_reason
     if scenario.config["belief"]["decide"] == "likelihood":  # as the batch loop decides
-        idx, _ = decide_by_likelihood(scenario.gp, [(run.xs, run.ys)], scenario.thetas, prior.mean, prior.cov)
+        idx, _ = decide_by_likelihood(
+            scenario.decision_gp, [(run.xs, run.ys)], scenario.thetas, prior.mean, prior.cov
+        )
     else:
         idx = scenario.nearest(run.final)
     ep.recognized = scenario.names[idx]

@@ -23,6 +23,13 @@ but a threshold on the normalised probabilities would. So the decision-based sto
 ``[belief] stop = "decision"`` (:class:`RunningDecision`), stops on the decision's stability over
 touches and a margin ``ell_best - ell_second`` in these inflated nats, with its threshold measured
 on the scenario's own episodes (docs/method.md, Experiment 2), never on ``exp(ell)`` as a probability.
+
+Which GP scores the touches (``[belief] decide_gp``, :func:`decision_gp`): the scenario's own GP
+(``model``, the default), or ``full``, the full GP on the same training set with the same
+hyper-parameters. With a sparse FITC GP (``[gp] sparse_inducing = M > 0``) the two differ: FITC is
+there for the planning's speed (the MI graph is O(M^2) per state instead of O(N^2)), while the
+decision is not in any optimisation loop (one O(N) prediction per sample and object), so it can
+afford the GP that FITC approximates. With a full GP the option changes nothing.
 """
 
 from __future__ import annotations
@@ -31,7 +38,19 @@ from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["object_log_likelihoods", "decide_by_likelihood", "RunningDecision", "settled"]
+from .gp import GaussianProcess
+
+__all__ = [
+    "object_log_likelihoods",
+    "decide_by_likelihood",
+    "RunningDecision",
+    "settled",
+    "decision_gp",
+    "DECISION_GPS",
+]
+
+#: ``[belief] decide_gp`` values (module docstring).
+DECISION_GPS = ("model", "full")
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -52,6 +71,18 @@ def object_log_likelihoods(gp, xs, ys, thetas) -> np.ndarray:
         s2 = v + noise
         out[i] = -0.5 * float(np.sum((ys - m) ** 2 / s2 + np.log(s2) + _LOG_2PI))
     return out
+
+
+def decision_gp(gp, which: str = "model"):
+    """The GP the likelihood decision scores the touches with (``[belief] decide_gp``): ``gp`` itself
+    for ``"model"`` or when ``gp`` is a full :class:`~infoctl.inference.gp.GaussianProcess`; for
+    ``"full"`` and a sparse GP, the full GP on its training set ``(X, Theta, Y)`` with its
+    hyper-parameters (one Cholesky factorisation per output, O(N^3))."""
+    if which not in DECISION_GPS:
+        raise ValueError(f"decide_gp: expected one of {', '.join(DECISION_GPS)}, got {which!r}")
+    if which == "model" or isinstance(gp, GaussianProcess):
+        return gp
+    return GaussianProcess(gp.X, gp.Theta, gp.Y, gp.lengthscales, gp.signal_std, gp.noise_std)
 
 
 def decide_by_likelihood(

@@ -28,6 +28,7 @@ from ..config import COMMON, ConfigError, Field, content_hash, read_toml
 from ..config import validate as validate_sections
 from ..function_cache import cache_root
 from ..inference.belief import GaussianBelief
+from ..inference.database import decision_gp
 from ..inference.gp import GaussianProcess
 from ..ocp import OCP
 from ..parameter_cache import prior_parameters
@@ -119,6 +120,7 @@ class Scenario:
     thetas: np.ndarray  # (L, dtheta)
     extras: dict[str, Any] = field(default_factory=dict)
     _problem: PlanningProblem | None = None
+    _decision_gp: Any = None
 
     @property
     def kind(self) -> str:
@@ -164,6 +166,14 @@ class Scenario:
         if self._problem is None:
             self._problem = self.spec.problem(self)
         return self._problem
+
+    @property
+    def decision_gp(self):
+        """The GP of the likelihood decision (``[belief] decide_gp``,
+        :func:`infoctl.inference.database.decision_gp`), built on first use."""
+        if self._decision_gp is None:
+            self._decision_gp = decision_gp(self.gp, self.config["belief"].get("decide_gp", "model"))
+        return self._decision_gp
 
     def dynamics_parameters(self, belief: GaussianBelief) -> np.ndarray:
         return self.spec.p_dyn(self, belief)

@@ -143,7 +143,7 @@ def decision_trace(e: dict, sc) -> list[tuple[int, float]]:
     """The likelihood decision and its margin (nats) after each touch of episode ``e``
     (:class:`~infoctl.inference.database.RunningDecision` from the scenario's prior)."""
     b = sc.prior()
-    run = RunningDecision(sc.gp, e["thetas"], b.mean, b.cov)
+    run = RunningDecision(sc.decision_gp, e["thetas"], b.mean, b.cov)
     out = []
     for xs, ys in zip(e["xs"], e["ys"], strict=True):
         run.add(xs, ys)
@@ -219,7 +219,7 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
         if sc is not None:
             b = sc.prior()
             _, e["ell"] = decide_by_likelihood(
-                sc.gp, zip(e["xs"], e["ys"], strict=True), e["thetas"], b.mean, b.cov
+                sc.decision_gp, zip(e["xs"], e["ys"], strict=True), e["thetas"], b.mean, b.cov
             )
             e["lik_correct"] = int(np.argmax(e["ell"])) == true
     for e in eps:
@@ -420,7 +420,7 @@ def summarise(d: Path, sc=None, stop_settings=(), budget_scopes=None) -> dict:
                 e["trace"] = decision_trace(e, sc)
         bel = sc.config["belief"]
         b = sc.prior()
-        prior_decision = RunningDecision(sc.gp, eps[0]["thetas"], b.mean, b.cov).decision
+        prior_decision = RunningDecision(sc.decision_gp, eps[0]["thetas"], b.mean, b.cov).decision
         budget = budget_table(
             eps, prior_decision, int(bel["stop_stable"]), float(bel["stop_margin"]), int(bel["n_max"])
         )
