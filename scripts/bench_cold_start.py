@@ -3,7 +3,10 @@ fatrop against IPOPT on the same plan, each a median, in one run.
 
     python scripts/bench_cold_start.py [models/arm.toml] [--runs 3] [--reps 5] [--no-fatrop] [--bytecode] [--split]
 
-The process runs are timed after one warm-up run (which fills the GP and Function caches);
+The process runs are timed after one warm-up run (which fills the GP and Function caches, and
+builds the native library of the large entry in the process where the environment leaves it
+to a background child, ``INFOCTL_NATIVE`` unset: the timed runs see the steady state, not a
+race with that child's compiler);
 the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
 inherit the environment (this project's sets ``PYTHONDONTWRITEBYTECODE=1``: infoctl's modules are
 compiled in every run, the installed packages' ``.pyc`` files are read; the script says when
@@ -34,6 +37,12 @@ def child_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+def warm_up_env(env: dict) -> dict:
+    """``env`` for the warm-up run: a native build the default mode would leave to a background
+    child is made in the process (``INFOCTL_NATIVE=1``), so that it is done before the timing."""
+    return env if env.get("INFOCTL_NATIVE") in ("0", "1") else dict(env, INFOCTL_NATIVE="1")
+
+
 def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
     """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -52,7 +61,7 @@ def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[lis
             "--force",
         ]
         # cwd: a directory without an infoctl package (``-m`` puts the cwd before PYTHONPATH)
-        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=tmp)  # warm-up: caches filled
+        subprocess.run(cmd, check=True, capture_output=True, env=warm_up_env(env), cwd=tmp)  # caches filled
         walls, cpus = [], []
         for _ in range(runs):
             t, c = time.perf_counter(), child_cpu()
@@ -115,7 +124,9 @@ def split_runs(scenario: str, runs: int, env: dict | None = None) -> list[tuple[
     rows: dict[str, list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-c", SPLIT, os.path.abspath(scenario)]
-        subprocess.run(cmd, check=True, capture_output=True, cwd=tmp, env=env)
+        subprocess.run(
+            cmd, check=True, capture_output=True, cwd=tmp, env=warm_up_env(env or dict(os.environ))
+        )
         for _ in range(runs):
             out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp, env=env).stdout
             prev_w = prev_c = 0.0
@@ -166,6 +177,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     print(f"load average before: {os.getloadavg()}")
     print(f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
+    print(f"INFOCTL_NATIVE={os.environ.get('INFOCTL_NATIVE', '')!r}")
     import infoctl
 
     stray = list(Path(infoctl.__file__).parent.rglob("__pycache__/*.pyc"))

@@ -7,6 +7,7 @@ Every draw comes from ``numpy.random.default_rng(seed)`` with an explicit seed. 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,10 @@ from support import small_text
 from infoctl import cli, recognition
 from infoctl.inference.gp import GaussianProcess
 from infoctl.scenarios import base as scenario
+
+# No native library built in the background by a detached child (function_cache.native_mode)
+# that would outlive the tests; the tests of that path start and wait for their own.
+os.environ.setdefault("INFOCTL_NATIVE", "0")
 
 
 def smooth_targets(Z: np.ndarray, dy: int, rng: np.random.Generator) -> np.ndarray:

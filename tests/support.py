@@ -42,14 +42,15 @@ def small_text(**extra: str) -> str:
 
 
 def subprocess_env(cache, home=None, **extra: str) -> dict:
-    """The environment of a CLI subprocess: its own cache and home, this interpreter's PATH, and
-    no .pyc files written into the source tree (they would turn later timings of processes
-    without them into timings with them)."""
+    """The environment of a CLI subprocess: its own cache and home, this interpreter's PATH, no
+    .pyc files written into the source tree (they would turn later timings of processes
+    without them into timings with them) and no native library built in the background."""
     return {
         "INFOCTL_CACHE": str(cache),
         "PATH": str(Path(sys.executable).parent),
         "HOME": str(cache if home is None else home),
         "PYTHONDONTWRITEBYTECODE": "1",
+        "INFOCTL_NATIVE": "0",  # no background native builds outliving the test
         **extra,
     }
 

@@ -21,7 +21,7 @@ def _dyn(x, u, pd):
     return ca.vertcat(x[0] + 0.1 * x[1], x[1] + 0.1 * (u[0] - pd[0] * x[0]))
 
 
-def _plan(gp):
+def plan_small_problem(gp):
     prob = infoctl.InfoEnergyProblem(
         gp, _dyn, x0=[-0.5, 0.2], horizon=6, u_min=[-2.0], u_max=[2.0], r=0.05, rho=2.0, n_dyn=1
     )
@@ -29,7 +29,7 @@ def _plan(gp):
     return ocp, infoctl.solve_ilqr(ocp, u_init=np.full((6, 1), 0.3))
 
 
-def _natives(tmp_path):
+def native_manifests(tmp_path):
     return sorted((tmp_path / "functions").glob("native-*.json"))
 
 
@@ -55,7 +55,7 @@ def problem_native(tmp_path, monkeypatch):
     return _native_cache(tmp_path, monkeypatch, 300_000)
 
 
-def _same_plan(a, b):
+def assert_same_plan(a, b):
     for name in ("x", "u", "K"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     assert a.cost == b.cost and a.iterations == b.iterations
@@ -63,8 +63,8 @@ def _same_plan(a, b):
 
 def test_a_native_entry_plans_as_the_deserialised_one_bit_for_bit(every_entry_native, monkeypatch):
     gp = small_gp(4)
-    _, cold = _plan(gp)  # builds, stores and compiles
-    natives = _natives(every_entry_native)
+    _, cold = plan_small_problem(gp)  # builds, stores and compiles
+    natives = native_manifests(every_entry_native)
     assert natives
     # the whole problem is one library (fjac, lhess, thess, J); the entries built inside its
     # make() stay CasADi's
@@ -74,13 +74,13 @@ def test_a_native_entry_plans_as_the_deserialised_one_bit_for_bit(every_entry_na
     calls = []
     deserialize = function_cache._deserialize
     monkeypatch.setattr(function_cache, "_deserialize", lambda p: calls.append(1) or deserialize(p))
-    ocp, warm = _plan(gp)
+    ocp, warm = plan_small_problem(gp)
     assert ocp.derivative_functions()[0].is_a("External")
-    _same_plan(warm, cold)
+    assert_same_plan(warm, cold)
     monkeypatch.setenv("INFOCTL_COMPILE", "0")  # CasADi's deserialised entries
-    vm_ocp, vm = _plan(gp)
+    vm_ocp, vm = plan_small_problem(gp)
     assert not vm_ocp.derivative_functions()[0].is_a("External")
-    _same_plan(vm, cold)
+    assert_same_plan(vm, cold)
     assert calls  # the reference did deserialise
     # and the Functions' values at another point
     X, U = np.linspace(-1, 1, 12).reshape(2, 6), np.linspace(0.5, -0.5, 6).reshape(1, 6)
@@ -93,8 +93,8 @@ def test_a_native_entry_plans_as_the_deserialised_one_bit_for_bit(every_entry_na
 @pytest.mark.parametrize("damage", ["library", "manifest", "linked library changed", "other key"])
 def test_a_damaged_or_stale_library_is_rebuilt(problem_native, damage):
     gp = small_gp(4)
-    _, cold = _plan(gp)
-    (man,) = _natives(problem_native)
+    _, cold = plan_small_problem(gp)
+    (man,) = native_manifests(problem_native)
     lib = man.with_suffix(".so")
     meta = json.loads(man.read_text())
     if damage == "library":
@@ -110,8 +110,8 @@ def test_a_damaged_or_stale_library_is_rebuilt(problem_native, damage):
     else:
         meta["key"] = "0" * 64
         man.write_text(json.dumps(meta))
-    ocp, again = _plan(gp)
-    _same_plan(again, cold)
+    ocp, again = plan_small_problem(gp)
+    assert_same_plan(again, cold)
     assert ocp.derivative_functions()[0].is_a("External")  # rebuilt and loaded
     fresh = json.loads(man.read_text())
     assert fresh["sha256"] == function_cache._file_sha(lib)
@@ -123,29 +123,38 @@ def test_no_compiler_or_a_failed_compile_keeps_the_deserialised_entry(problem_na
     monkeypatch.setattr(function_cache, "_notified", set())
     with monkeypatch.context() as m:
         m.setattr(function_cache, "compiler", lambda: None)
-        ocp, a = _plan(gp)
-        _plan(gp)
+        ocp, a = plan_small_problem(gp)
+        plan_small_problem(gp)
     assert not ocp.derivative_functions()[0].is_a("External")
-    assert _natives(problem_native) == []
+    assert native_manifests(problem_native) == []
     assert capsys.readouterr().err.count("no C compiler found") == 1
     monkeypatch.setattr(function_cache, "NATIVE_FLAGS", ("-fPIC", "-shared", "--no-such-flag"))
-    ocp, b = _plan(gp)
+    ocp, b = plan_small_problem(gp)
     assert not ocp.derivative_functions()[0].is_a("External")
     assert "compiling fjac_map failed" in capsys.readouterr().err
-    _same_plan(a, b)
+    assert_same_plan(a, b)
 
 
 def test_small_entries_are_not_compiled(tmp_path, monkeypatch):
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
     monkeypatch.setenv("INFOCTL_NATIVE", "1")
-    _plan(small_gp(4))
-    assert _natives(tmp_path) == []
+    plan_small_problem(small_gp(4))
+    assert native_manifests(tmp_path) == []
 
 
-def test_native_entries_are_opt_in(tmp_path, monkeypatch):
-    # every entry large enough, but INFOCTL_NATIVE not set: CasADi's deserialised entries only
+def test_by_default_no_library_is_built_in_the_process(tmp_path, monkeypatch):
+    # every entry large enough, INFOCTL_NATIVE not set: CasADi's deserialised entries serve, and
+    # the build is left to a child at exit (tests/test_native_background.py); INFOCTL_NATIVE=0:
+    # not even that
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
     monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
     monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", 0)
-    ocp, _ = _plan(small_gp(4))
-    assert _natives(tmp_path) == [] and not ocp.derivative_functions()[0].is_a("External")
+    monkeypatch.setattr(function_cache, "_pending", [])
+    ocp, _ = plan_small_problem(small_gp(4))
+    assert native_manifests(tmp_path) == [] and not ocp.derivative_functions()[0].is_a("External")
+    assert function_cache._pending  # the problem's entry and the rollout's
+    function_cache._pending.clear()  # (no child at pytest's exit)
+    monkeypatch.setenv("INFOCTL_NATIVE", "0")
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "other"))
+    plan_small_problem(small_gp(4))
+    assert function_cache._pending == []
