@@ -34,8 +34,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
-import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
@@ -200,6 +198,9 @@ def library(shapes) -> Path | None:
         return lib
     if key in _failed:
         return None
+    import subprocess  # only to compile (a process with every library cached never does)
+    import tempfile
+
     try:
         with tempfile.TemporaryDirectory() as tmp:
             src = Path(tmp, "blas.c")

@@ -45,7 +45,6 @@ import hashlib
 import json
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -365,10 +364,13 @@ CHILD = (
 )
 
 
-def start_native_builds() -> list[subprocess.Popen]:
+def start_native_builds() -> list:
     """Start the background builds this process scheduled (registered with ``atexit``; a test
     may call it and wait for the children it returns): one detached child per key whose library
-    is still missing and that no other process is building, with a one-line notice each."""
+    is still missing and that no other process is building, with a one-line notice each
+    (``subprocess.Popen`` each)."""
+    import subprocess  # deferred: a process with its libraries cached never starts one
+
     keys, _pending[:] = list(_pending), []
     children = []
     root = str(Path(__file__).resolve().parents[1])
@@ -579,6 +581,8 @@ def compiled(make, key: str) -> ca.Function:
 def _build_library(cc: str, stem: str, fns, flags, links=()) -> tuple[bytes | None, str]:
     """The shared library (its bytes) of CasADi's C code for ``fns``, compiled by ``cc`` with
     ``flags`` and linked against ``links``; ``(None, reason)`` when generating or compiling fails."""
+    import subprocess  # deferred: a process with its libraries cached never compiles
+
     try:
         with tempfile.TemporaryDirectory() as tmp:
             cg = ca.CodeGenerator(f"{stem}.c", {"with_header": False})

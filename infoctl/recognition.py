@@ -29,12 +29,11 @@ import numpy as np
 from .gain_bound import bounded_policy
 from .inference.belief import BeliefUpdateError, GaussianBelief, update
 from .inference.database import RunningDecision, decide_by_likelihood
-from .inference.online_belief import OnlineBelief
 from .ocp import Solution
 from .results import versions
 from .scenarios.base import Scenario
 from .solvers.ilqr import ILQROptions, solve_ilqr
-from .solvers.shooting import FatropOptions, IpoptOptions, solve_fatrop, solve_ipopt
+from .solvers.options import FatropOptions, IpoptOptions
 
 if TYPE_CHECKING:  # imported where info-mpc or the joint belief runs, not by a plan
     from .online import OnlineRun
@@ -152,6 +151,8 @@ def plan(
     u0 = scenario.u_init() if warm_start is None else warm_start.u
     if solver == "ilqr":
         return solve_ilqr(ocp, u0, warm_start=warm_start, **opts)
+    from .solvers.shooting import solve_fatrop, solve_ipopt  # an iLQR plan does not compile it
+
     x0 = None if warm_start is None else warm_start.x
     solve = solve_fatrop if solver == "fatrop" else solve_ipopt
     return solve(ocp, u_init=u0, x_init=x0, warm_start=warm_start, **opts)
@@ -259,6 +260,8 @@ def run_episode(
     max_gain = float(ctl_cfg.get("max_gain", 0.0) if max_gain is None else max_gain)
     warm = bool(scenario.config["solver"]["warm_start"])
     # history "all": one joint update from the prior on every touch so far (OnlineBelief)
+    from .inference.online_belief import OnlineBelief  # episodes only: not on a plan's path
+
     joint = (
         OnlineBelief(scenario.gp, belief.mean, belief.cov, bcfg["form"]) if bcfg["history"] == "all" else None
     )

@@ -35,7 +35,6 @@ rows of inputs that sit on a bound are zero), so both solvers' policies mean the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -44,7 +43,7 @@ import numpy as np
 from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import OCP, Derivatives, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
-from infoctl.solvers.options import options_from
+from infoctl.solvers.options import HESSIANS, FatropOptions, IpoptOptions
 
 __all__ = [
     "solve_ipopt",
@@ -85,42 +84,8 @@ IPOPT_STATUS: dict[str, str] = {
     "Internal_Error": "failed",
 }
 
-_HESSIANS = {"exact": "exact", "limited-memory": "limited-memory"}
-
 #: ``expand=None`` expands an MX model only up to this many parameters (see :func:`solve_ipopt`).
 EXPAND_MAX_PARAMS = 10_000
-
-
-@dataclass(frozen=True)
-class IpoptOptions:
-    """Every option of :func:`solve_ipopt` (its docstring says what each does).
-
-    ``dataclasses.asdict(IpoptOptions.from_options(given))`` is the provenance of a solve.
-    Invalid values raise ValueError on creation.
-    """
-
-    hessian: str = "exact"
-    expand: bool | None = None
-    max_iter: int = 1000
-    tol: float = 1e-8
-    verbose: bool = False
-    bound_relax_factor: float = 1e-10
-    ipopt_options: dict[str, Any] | None = None
-
-    def __post_init__(self) -> None:
-        if self.hessian not in _HESSIANS:
-            raise ValueError(f"hessian: expected one of {sorted(_HESSIANS)}, got {self.hessian!r}")
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
-        object.__setattr__(self, "bound_relax_factor", float(self.bound_relax_factor))
-
-    @classmethod
-    def from_options(cls, given: dict) -> IpoptOptions:
-        """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        return options_from(cls, given, "solve_ipopt")
 
 
 def map_status(return_status: str) -> str:
@@ -239,7 +204,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
                 "ipopt.sb": "yes",
                 "ipopt.max_iter": int(opts["max_iter"]),
                 "ipopt.tol": float(opts["tol"]),
-                "ipopt.hessian_approximation": _HESSIANS[opts["hessian"]],
+                "ipopt.hessian_approximation": HESSIANS[opts["hessian"]],
                 # IPOPT relaxes the bounds by bound_relax_factor * max(1, |bound|) (default 1e-8);
                 # a smaller relaxation keeps the returned inputs within 1e-8 of their bounds (they
                 # are clipped as well). It is not 0 because x_0 may sit on a state bound with the
@@ -766,29 +731,6 @@ FATROP_STATUS: dict[str, str] = {
     "SOLVER_RET_LIMITED": "max_iterations",
     "SOLVER_RET_INFEASIBLE": "infeasible",
 }
-
-
-@dataclass(frozen=True)
-class FatropOptions:
-    """Every option of :func:`solve_fatrop` (its docstring says what each does)."""
-
-    expand: bool | None = None
-    max_iter: int = 1000
-    tol: float = 1e-8
-    verbose: bool = False
-    fatrop_options: dict[str, Any] | None = None
-
-    def __post_init__(self) -> None:
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
-
-    @classmethod
-    def from_options(cls, given: dict) -> FatropOptions:
-        """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        return options_from(cls, given, "solve_fatrop")
 
 
 def solve_fatrop(
