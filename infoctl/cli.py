@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main"]
+__all__ = ["main", "run"]
 
 EXAMPLES = """examples:
   infoctl mi-map models/arm.toml --out results/mi-map
@@ -701,5 +701,28 @@ def main(argv=None) -> int:
         return 130
 
 
+def run() -> None:
+    """The ``infoctl`` program: :func:`main` on ``sys.argv``, then the process's exit. When only
+    the main thread is left, the exit handlers (``atexit``, e.g. the background builds of
+    :mod:`infoctl.function_cache`) run and the streams are flushed, and the process ends without
+    the interpreter's teardown, which frees every module and CasADi object one by one for
+    nothing (``docs/method.md``, cold start); otherwise it exits as usual."""
+    import atexit
+    import os
+    import threading
+
+    rc = main()
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)  # what the interpreter's exit calls
+    if threading.active_count() == 1 and run_exitfuncs is not None:
+        run_exitfuncs()
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            sys.exit(rc)  # (a closed pipe: reported as the interpreter would)
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

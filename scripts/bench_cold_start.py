@@ -15,8 +15,9 @@ times them a second time with ``.pyc`` files for every module (``PYTHONDONTWRITE
 unset, written by that warm-up run into a temporary ``PYTHONPYCACHEPREFIX``). The floor is a
 process that imports numpy and casadi only, plus the warm plan: no plan process can be faster.
 ``--split`` also prints where one process's time goes (wall and CPU per phase, in the order of
-``infoctl plan``: imports, scenario and GP, problem, parameters, the cached Functions, the
-first plan, the MI along it), median of ``--runs`` processes.
+``infoctl plan``: the interpreter's start-up, imports, scenario and GP, problem, parameters, the
+cached Functions, the first plan, the MI along it with the provenance and the JSON, the
+interpreter's exit), median of ``--runs`` processes.
 """
 
 from __future__ import annotations
@@ -43,13 +44,17 @@ def warm_up_env(env: dict) -> dict:
     return env if env.get("INFOCTL_NATIVE") in ("0", "1") else dict(env, INFOCTL_NATIVE="1")
 
 
+def bytecode_env(env: dict, tmp: str) -> dict:
+    """``env`` with ``.pyc`` files read and written, in ``tmp`` (``PYTHONPYCACHEPREFIX``)."""
+    env = dict(env, PYTHONPYCACHEPREFIX=os.path.join(tmp, "pycache"))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[list[float], list[float]]:
     """(wall times, CPU times) of the processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        env = dict(os.environ)
-        if bytecode:
-            env.pop("PYTHONDONTWRITEBYTECODE", None)
-            env["PYTHONPYCACHEPREFIX"] = os.path.join(tmp, "pycache")
+        env = bytecode_env(dict(os.environ), tmp) if bytecode else dict(os.environ)
         cmd = [
             sys.executable,
             "-m",
@@ -84,18 +89,21 @@ def floor_runs(runs: int) -> tuple[list[float], list[float]]:
     return walls, cpus
 
 
-#: One process's phases (run as ``python -c``; prints ``phase wall cpu`` lines).
+#: One process's phases (run as ``python -c SPLIT SCENARIO T_START``, ``T_START`` the parent's
+#: ``time.time()`` before it starts the process; prints ``phase wall cpu`` lines, both since
+#: the process started: the interpreter's start-up is the first phase).
 SPLIT = """
 import sys, time
-t0, c0 = time.perf_counter(), time.process_time()
-out = []
+out = [("python start-up", time.time() - float(sys.argv[2]), time.process_time())]
+t0 = time.time() - out[0][1]
 def mark(name):
-    out.append((name, time.perf_counter() - t0, time.process_time() - c0))
+    out.append((name, time.time() - t0, time.process_time()))
 import numpy, casadi
 mark("numpy + casadi")
 import infoctl.cli
 from infoctl.blas import limit_threads
 from infoctl.recognition import plan, provenance
+from infoctl.results import write_json
 from infoctl.scenarios.base import load
 from infoctl.solvers.ilqr_iteration import IterationCalls
 limit_threads()
@@ -111,29 +119,36 @@ IterationCalls(ocp)
 mark("cached Functions and the iteration's calls")
 sol = plan(sc, sc.prior(), 0, "ilqr")
 mark("first plan")
-prob.mutual_information(sol.x, ocp.p_value)
-provenance(sc, None, None)
-mark("MI along the plan, provenance")
+mi = prob.mutual_information(sol.x, ocp.p_value)
+res = {"u": sol.u, "x": sol.x, "K": sol.K, "mi": mi, "cost_history": sol.cost_history}
+write_json(res | provenance(sc, None, None), sys.argv[3])
+mark("MI along the plan, provenance, JSON")
 for name, w, c in out:
     print(f"{name}\t{w}\t{c}")
 """
 
 
 def split_runs(scenario: str, runs: int, env: dict | None = None) -> list[tuple[str, float, float]]:
-    """(phase, median wall, median CPU) of :data:`SPLIT` over ``runs`` processes (after a warm-up)."""
+    """(phase, median wall, median CPU) of :data:`SPLIT` over ``runs`` processes (after a warm-up),
+    the last phase the interpreter's exit (the process's end, wall and CPU, after the last mark)."""
     rows: dict[str, list[tuple[float, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-c", SPLIT, os.path.abspath(scenario)]
-        subprocess.run(
-            cmd, check=True, capture_output=True, cwd=tmp, env=warm_up_env(env or dict(os.environ))
-        )
+
+        def cmd(t_start: float) -> list[str]:
+            return [sys.executable, "-c", SPLIT, os.path.abspath(scenario), repr(t_start), f"{tmp}/p.json"]
+
+        warm = warm_up_env(env or dict(os.environ))
+        subprocess.run(cmd(time.time()), check=True, capture_output=True, cwd=tmp, env=warm)
         for _ in range(runs):
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=tmp, env=env).stdout
+            c0, t_start = child_cpu(), time.time()
+            out = subprocess.run(cmd(t_start), check=True, capture_output=True, text=True, cwd=tmp, env=env)
+            end, cpu = time.time() - t_start, child_cpu() - c0
             prev_w = prev_c = 0.0
-            for line in out.strip().splitlines():
+            for line in out.stdout.strip().splitlines():
                 name, w, c = line.split("\t")
                 rows.setdefault(name, []).append((float(w) - prev_w, float(c) - prev_c))
                 prev_w, prev_c = float(w), float(c)
+            rows.setdefault("exit", []).append((end - prev_w, cpu - prev_c))
     med = statistics.median
     return [(n, med(v[0] for v in r), med(v[1] for v in r)) for n, r in rows.items()]
 
@@ -210,9 +225,15 @@ def main(argv=None) -> int:
         f"{fw / med(ilqr['wall']):.2f} (wall), {fc / med(ilqr['cpu']):.2f} (CPU) x the warm plan"
     )
     if a.split:
-        print(f"one process's phases (median of {a.runs}; wall, CPU):")
-        for name, w, c in split_runs(a.scenario, a.runs):
-            print(f"  {name:<45} {w:.3f} s  {c:.3f} s")
+        with tempfile.TemporaryDirectory() as pyc:
+            for label, env in (("", None), (" with .pyc", bytecode_env(dict(os.environ), pyc))):
+                if label and not a.bytecode:
+                    continue
+                rows = split_runs(a.scenario, a.runs, env)
+                print(f"one process's phases{label} (median of {a.runs}; wall, CPU):")
+                for name, w, c in rows:
+                    print(f"  {name:<45} {w:.3f} s  {c:.3f} s")
+                print(f"  {'(sum)':<45} {sum(r[1] for r in rows):.3f} s  {sum(r[2] for r in rows):.3f} s")
     if not a.no_fatrop:
         ip, fa = res["ipopt"], res["fatrop"]
         print(
