@@ -20,10 +20,14 @@ class Teardown:
     def __del__(self):
         os.write(1, b"teardown ran\\n")
 kept = Teardown()
-if os.environ.get("THREAD") == "1":
-    threading.Thread(target=threading.Event().wait, args=(0.5,)).start()
+done = threading.Event()
+if os.environ.get("THREAD") == "1":  # running until the program has decided how to exit
+    threading.Thread(target=done.wait, args=(60,)).start()
 sys.argv = ["infoctl", *sys.argv[1:]]
-runpy.run_module("infoctl.cli", run_name="__main__")
+try:
+    runpy.run_module("infoctl.cli", run_name="__main__")
+finally:
+    done.set()
 """
 
 
