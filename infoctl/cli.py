@@ -10,11 +10,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
+if "numpy" not in sys.modules:
+    # The program's process (numpy is loaded below, first): it runs on one OpenBLAS thread
+    # (main's limit_threads), and asked for before OpenBLAS loads, that thread pool is never
+    # started (docs/method.md, cold start); more threads, where asked for, are still started.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 __all__ = ["main", "run"]
 
@@ -708,7 +715,6 @@ def run() -> None:
     the interpreter's teardown, which frees every module and CasADi object one by one for
     nothing (``docs/method.md``, cold start); otherwise it exits as usual."""
     import atexit
-    import os
     import threading
 
     rc = main()

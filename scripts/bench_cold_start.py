@@ -78,12 +78,15 @@ def process_walls(scenario: str, runs: int, bytecode: bool = False) -> tuple[lis
 
 def floor_runs(runs: int) -> tuple[list[float], list[float]]:
     """(wall, CPU) of ``python -c "import numpy, casadi"``: what any process of the plan pays
-    before infoctl's own code (the floor of the ratio, with the warm plan added)."""
+    before infoctl's own code (the floor of the ratio, with the warm plan added), with one
+    OpenBLAS thread asked for before numpy loads, as the program asks (``infoctl.cli``)."""
     walls, cpus = [], []
+    env = dict(os.environ)
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(runs):
             t, c = time.perf_counter(), child_cpu()
-            subprocess.run([sys.executable, "-c", "import numpy, casadi"], check=True, cwd=tmp)
+            subprocess.run([sys.executable, "-c", "import numpy, casadi"], check=True, cwd=tmp, env=env)
             walls.append(time.perf_counter() - t)
             cpus.append(child_cpu() - c)
     return walls, cpus
@@ -98,9 +101,8 @@ out = [("python start-up", time.time() - float(sys.argv[2]), time.process_time()
 t0 = time.time() - out[0][1]
 def mark(name):
     out.append((name, time.time() - t0, time.process_time()))
-import numpy, casadi
+import infoctl.cli, casadi  # as the program starts: cli first (numpy's OpenBLAS threads)
 mark("numpy + casadi")
-import infoctl.cli
 from infoctl.blas import limit_threads
 from infoctl.recognition import plan, provenance
 from infoctl.results import write_json
