@@ -1,7 +1,9 @@
-"""The ``infoctl`` program's exit (``cli.run``): exit handlers run, output is flushed, the exit
-status is main's, and the interpreter's teardown is skipped only when no other thread runs.
-Reference: what a plain ``sys.exit(main())`` process does with the same handlers and objects
-(the handler's line, the complete JSON, the status), observed from outside the process."""
+"""The ``infoctl`` program's process. Its start: one OpenBLAS thread asked for before numpy
+loads (a user's setting kept; more threads can still be set). Its exit (``cli.run``): exit
+handlers run, output is flushed, the exit status is main's, and the interpreter's teardown is
+skipped only when no other thread runs. Reference: what a plain ``sys.exit(main())`` process
+does with the same handlers and objects (the handler's line, the complete JSON, the status),
+and OpenBLAS's own thread count, observed from outside the process."""
 
 from __future__ import annotations
 
@@ -57,3 +59,31 @@ def test_bad_input_keeps_its_status_and_a_running_thread_keeps_the_usual_exit(en
     r = _program(["plan", missing], cache, tmp_path, THREAD="1")
     assert r.returncode == 2 and r.stderr.startswith("error: ")
     assert r.stdout == "exit handler ran\nteardown ran\n"  # the interpreter's own exit
+
+
+THREADS = """
+import os, sys
+import infoctl.cli  # as the program starts: before numpy
+from infoctl.blas import _openblas_threads
+get, put = _openblas_threads("numpy")
+print(os.environ.get("OPENBLAS_NUM_THREADS"), get(), len(os.listdir("/proc/self/task")))
+put(2)
+print(get())
+"""
+
+
+def test_the_program_starts_numpy_with_one_openblas_thread_and_keeps_a_users_setting(tmp_path):
+    env = subprocess_env(tmp_path, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-c", THREADS], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    # one thread, no pool started (the process runs one task), and two can still be asked for
+    assert r.stdout.split() == ["1", "1", "1", "2"]
+    r = subprocess.run(
+        [sys.executable, "-c", THREADS],
+        capture_output=True,
+        text=True,
+        env=env | {"OPENBLAS_NUM_THREADS": "2"},
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[:2] == ["2", "2"]
