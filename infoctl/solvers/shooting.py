@@ -691,6 +691,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
         fatrop_cb["last_cost"].clear()
         fatrop_cb["history"].clear()
+        fatrop_cb["failure"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -709,6 +710,9 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         w = callback.w if callback.w is not None else w0
         return_status, iterations, history = "error", max(len(callback.objs) - 1, 0), list(callback.objs)
     t_solve = time.perf_counter() - t0
+    failure = fatrop_cb.get("failure") or {}
+    if failure:  # the callbacks' exception, not CasADi's report of it
+        error = f"the cost's {failure['name']} evaluation raised {failure['error']}"
     info["return_status"] = return_status
     info["w"] = w
 
@@ -745,8 +749,13 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
             wf[ix], wf[iu] = xs, us
             if np.array_equal(memo["w"], wf):  # fatrop's last derivatives are at the solution
                 d_last = memo["d"]
-        with np.errstate(all="ignore"):
-            K, gain_info = _gains(ocp, xs, us, d_last)
+        try:
+            with np.errstate(all="ignore"):
+                K, gain_info = _gains(ocp, xs, us, d_last)
+        except Exception as e:  # noqa: BLE001 (the derivatives that failed inside the solve)
+            if not error:
+                raise
+            K, gain_info = np.zeros((T, nu, nx)), {"gain_reg": None, "gain_error": f"{type(e).__name__}: {e}"}
         timings["gains"] = time.perf_counter() - t0
         extra["K"] = K
         extra.update(gain_info)
@@ -843,12 +852,21 @@ class _Numeric(ca.Callback):
     solve on the arm. Arguments and results go through CasADi's buffers (no DM conversion)."""
 
     def __init__(
-        self, name: str, nw: int, npar: int, sp_out: ca.Sparsity, fn, jac=None, jac_sparsity=None
+        self,
+        name: str,
+        nw: int,
+        npar: int,
+        sp_out: ca.Sparsity,
+        fn,
+        jac=None,
+        jac_sparsity=None,
+        failure: dict | None = None,
     ) -> None:
         ca.Callback.__init__(self)
         self.nw, self.npar, self.sp_out, self.fn, self.jac = nw, npar, sp_out, fn, jac
         self.jac_sparsity = jac_sparsity
         self.problem: OCP | None = None
+        self.failure = failure if failure is not None else {}
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self) -> int:
@@ -867,9 +885,18 @@ class _Numeric(ca.Callback):
         return True
 
     def eval_buffer(self, arg, res) -> int:
-        w = np.frombuffer(arg[0], dtype=np.float64).copy()
-        out = np.frombuffer(res[0], dtype=np.float64)
-        out[:] = np.asarray(self.fn(w, self.problem), dtype=float).reshape(-1)
+        # An exception in the cost code is not a trial point to back off from: fatrop retried
+        # such an evaluation about 2,000 times (and CasADi printed each traceback). The first
+        # one is kept for the solve's status and every later evaluation fails at once.
+        if self.failure:
+            return 1
+        try:
+            w = np.frombuffer(arg[0], dtype=np.float64).copy()
+            out = np.frombuffer(res[0], dtype=np.float64)
+            out[:] = np.asarray(self.fn(w, self.problem), dtype=float).reshape(-1)
+        except Exception as e:  # noqa: BLE001 (reported as the solve's status)
+            self.failure.update(name=self.name(), error=f"{type(e).__name__}: {e}")
+            return 1
         return 0
 
     def has_jacobian(self) -> bool:
@@ -958,11 +985,25 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
         # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
         return H[hr // nz, hr % nz, hc % nz]  # the nonzeros of sp_h, in its (column-major) order
 
-    h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess)
-    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, h_cb, sp_h)
+    failure: dict = {}  # the first exception of any of the three (``_Numeric.eval_buffer``)
+    h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess, failure=failure)
+    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, h_cb, sp_h, failure=failure)
     j_cb = _Numeric(
-        "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
+        "cost",
+        nw,
+        npar,
+        ca.Sparsity.dense(1, 1),
+        cost,
+        lambda w: g_cb(w).T,
+        ca.Sparsity.dense(1, nw),
+        failure=failure,
     )
     # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
     # a second solver of the same problem, with other options, leaves the first one's alive)
-    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost, "history": history}
+    return j_cb, {
+        "keep": (h_cb, g_cb, j_cb),
+        "memo": memo,
+        "last_cost": last_cost,
+        "history": history,
+        "failure": failure,
+    }

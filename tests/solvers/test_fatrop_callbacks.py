@@ -77,3 +77,29 @@ def test_shared_derivatives_give_the_gains_at_the_plan_and_do_not_outlive_the_so
     fb = solve_fatrop(other, u_init=u0, expand=False)
     ref = solve_ipopt(other, u_init=u0, expand=False)
     assert fb.converged and abs(fb.cost - ref.cost) <= 1e-7 * abs(ref.cost)
+
+
+def test_an_exception_in_the_cost_code_ends_the_solve_as_a_status(monkeypatch):
+    """An exception in the stage derivatives is reported, not retried: fatrop used to retry the
+    failed evaluation about 2,000 times. The next solve of the same problem is unaffected."""
+    ocp = _problem()
+    u0 = np.zeros((8, 1))
+    ref = solve_fatrop(_problem(), u_init=u0, expand=False)
+    calls = {"n": 0}
+    derivatives = OCP.derivatives
+
+    def failing(self, xs, us):
+        calls["n"] += 1
+        if calls["n"] > 3:
+            raise FloatingPointError("stage 4 blew up")
+        return derivatives(self, xs, us)
+
+    monkeypatch.setattr(OCP, "derivatives", failing)
+    bad = solve_fatrop(ocp, u_init=u0, expand=False)
+    assert bad.status == "failed"
+    assert "FloatingPointError: stage 4 blew up" in bad.message
+    assert calls["n"] <= 5  # the failing call and the gains' attempt, no retries
+    assert bad.info["gain_error"].startswith("FloatingPointError")
+    monkeypatch.setattr(OCP, "derivatives", derivatives)
+    again = solve_fatrop(ocp, u_init=u0, expand=False)
+    assert again.converged and again.cost == ref.cost
