@@ -693,7 +693,13 @@ def main(argv=None) -> int:
             warnings.showwarning = _show_warning
             _check_args(a)
             return a.fn(a)
-    except (ConfigError, UsageError, ValueError, TypeError, OSError) as e:
+    except OSError as e:  # "path: reason", not Python's "[Errno 20] ...: 'path'"
+        print(
+            f"error: {e.filename}: {e.strerror}" if e.filename and e.strerror else f"error: {e}",
+            file=sys.stderr,
+        )
+        return 2
+    except (ConfigError, UsageError, ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

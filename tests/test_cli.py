@@ -165,11 +165,14 @@ def test_bad_command_lines(small, cache, tmp_path):
         (["plna", small], "invalid choice: 'plna'"),
         (["plan", small, "--solver", "nope"], "invalid choice: 'nope'"),
         (["plan", small, "--frobnicate"], "unrecognized arguments: --frobnicate"),
+        # an output under a file: the path and the reason, not Python's "[Errno 20] ..."
+        (["evaluate", small, "--trials", "1", "--out", tmp_path / "f" / "x"], f"{tmp_path / 'f'}"),
     ]
+    (tmp_path / "f").write_text("a file")
     for args, msg in cases:
         r = run(args, cache)
         assert r.returncode == 2, (args, r.stderr)
-        assert msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert msg in r.stderr and "Traceback" not in r.stderr and "Errno" not in r.stderr, r.stderr
 
 
 def test_existing_output_needs_force(small, cache, tmp_path):
