@@ -127,6 +127,9 @@ write_json(res | provenance(sc, None, None), sys.argv[3])
 mark("MI along the plan, provenance, JSON")
 for name, w, c in out:
     print(f"{name}\t{w}\t{c}")
+sys.stdout.flush()
+import os
+os._exit(0)  # as the program ends (infoctl.cli.run: no other thread, no exit handler here)
 """
 
 
