@@ -14,6 +14,7 @@ from support import RAWS, main, nan_plan
 
 from infoctl import recognition
 from infoctl.inference.belief import BeliefUpdateError
+from infoctl.inference.online_belief import OnlineBelief
 from infoctl.ocp import STATUSES
 from infoctl.scenarios.base import validate
 
@@ -35,7 +36,7 @@ def test_a_failed_later_plan_or_update_keeps_the_earlier_updates(env, monkeypatc
         raise BeliefUpdateError("joint covariance of theta and the observations is indefinite")
 
     monkeypatch.setattr(recognition, "update", update_fails)
-    monkeypatch.setattr(recognition.OnlineBelief, "observe_trajectory", update_fails)  # history "all"
+    monkeypatch.setattr(OnlineBelief, "observe_trajectory", update_fails)  # history "all"
     ep = recognition.run_episode(env[2], "D=1", "pd-high", None, None, 0, n_max=2)
     assert ep.updates == 0 and ep.stop_reason == (
         "belief update 0 failed: joint covariance of theta and the observations is indefinite"
