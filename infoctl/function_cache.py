@@ -356,12 +356,22 @@ def _schedule_native(key: str) -> None:
     _pending.append(key)
 
 
-#: The detached child: ``python -c CHILD <package root> <key>`` (the package root first on the
-#: path, so that the child imports the parent's infoctl whatever its working directory).
-CHILD = (
-    "import os, sys; os.nice(19); sys.path.insert(0, sys.argv[1]); "
-    "from infoctl.function_cache import build_native; build_native(sys.argv[2])"
-)
+#: The detached child: ``python -c CHILD <package root> <key> <failure marker>`` (the package
+#: root first on the path, so that the child imports the parent's infoctl whatever its working
+#: directory; anything that goes wrong before or inside :func:`build_native` writes the marker,
+#: so that a child that cannot work is not started again by every later process).
+CHILD = """
+import os, sys
+os.nice(19)
+sys.path.insert(0, sys.argv[1])
+try:
+    from infoctl.function_cache import build_native
+    build_native(sys.argv[2])
+except BaseException as e:
+    with open(sys.argv[3], "w") as fh:
+        fh.write(f"{type(e).__name__}: {e}")
+    raise
+"""
 
 
 def start_native_builds() -> list:
@@ -385,7 +395,7 @@ def start_native_builds() -> list:
         try:
             children.append(
                 subprocess.Popen(
-                    [sys.executable, "-c", CHILD, root, key],
+                    [sys.executable, "-c", CHILD, root, key, str(_native_side(key, ".failed"))],
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL,

@@ -20,9 +20,11 @@ from infoctl import function_cache
 # -O0: a quicker compile (no contraction either: the same rounding as -O2 here), in the child too
 FLAGS = ("-O0", "-ffp-contract=off", "-fPIC", "-shared")
 CHILD = function_cache.CHILD.replace(
-    "from infoctl.function_cache import build_native; ",
-    f"import infoctl.function_cache as fc; fc.NATIVE_FLAGS = {FLAGS!r}; from infoctl.function_cache import build_native; ",
+    "    from infoctl.function_cache import build_native\n",
+    f"    import infoctl.function_cache as fc\n    fc.NATIVE_FLAGS = {FLAGS!r}\n"
+    "    from infoctl.function_cache import build_native\n",
 )
+assert CHILD != function_cache.CHILD
 
 
 @pytest.fixture
@@ -174,3 +176,17 @@ def test_a_partial_or_corrupt_library_is_never_loaded(background, monkeypatch):
     ocp, fixed = plan_small_problem(gp)  # restored: loaded
     assert ocp.derivative_functions()[0].is_a("External")
     assert_same_plan(fixed, cold)
+
+
+def test_a_child_that_cannot_work_leaves_the_marker(background, monkeypatch):
+    cache, children = background
+    plan_small_problem(small_gp(4))
+    (key,) = function_cache._pending
+    monkeypatch.setattr(
+        function_cache, "CHILD", CHILD.replace("from infoctl.function_cache", "from no_such_module")
+    )
+    (child,) = _start(children)
+    assert child.wait(timeout=600) != 0
+    assert "ModuleNotFoundError" in function_cache._native_side(key, ".failed").read_text()
+    plan_small_problem(small_gp(4))
+    assert function_cache._pending == [] and native_manifests(cache) == []  # not scheduled again
