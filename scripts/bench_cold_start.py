@@ -5,8 +5,8 @@ fatrop against IPOPT on the same plan, each a median, in one run.
 
 The process runs are timed after one warm-up run (which fills the GP and Function caches, and
 builds the native library of the large entry in the process where the environment leaves it
-to a background child, ``INFOCTL_NATIVE`` unset: the timed runs see the steady state, not a
-race with that child's compiler);
+to a background child, ``INFOCTL_NATIVE=1``: the timed runs see the steady state, not a race
+with that child's compiler);
 the warm plans are the plan n = 0 repeated in this process after its first solve. The processes
 inherit the environment (this project's sets ``PYTHONDONTWRITEBYTECODE=1``: infoctl's modules are
 compiled in every run, the installed packages' ``.pyc`` files are read; the script says when
@@ -39,9 +39,9 @@ def child_cpu() -> float:
 
 
 def warm_up_env(env: dict) -> dict:
-    """``env`` for the warm-up run: a native build the default mode would leave to a background
-    child is made in the process (``INFOCTL_NATIVE=1``), so that it is done before the timing."""
-    return env if env.get("INFOCTL_NATIVE") in ("0", "1") else dict(env, INFOCTL_NATIVE="1")
+    """``env`` for the warm-up run: a native build ``INFOCTL_NATIVE=1`` would leave to a
+    background child is made in the process (``sync``), so that it is done before the timing."""
+    return dict(env, INFOCTL_NATIVE="sync") if env.get("INFOCTL_NATIVE") == "1" else env
 
 
 def bytecode_env(env: dict, tmp: str) -> dict:

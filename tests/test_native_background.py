@@ -29,10 +29,10 @@ assert CHILD != function_cache.CHILD
 
 @pytest.fixture
 def background(tmp_path, monkeypatch):
-    """A fresh cache, the default mode (no ``INFOCTL_NATIVE``), the test problem's derivative
+    """A fresh cache, the background mode (``INFOCTL_NATIVE=1``), the test problem's derivative
     entry (0.36 MB) counted as large; nothing scheduled is left for pytest's exit."""
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
-    monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
+    monkeypatch.setenv("INFOCTL_NATIVE", "1")
     monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", 300_000)
     monkeypatch.setattr(function_cache, "NATIVE_FLAGS", FLAGS)
     monkeypatch.setattr(function_cache, "CHILD", CHILD)
@@ -50,7 +50,7 @@ def _start(children):
 
 
 def test_the_modes(monkeypatch):
-    for value, mode in (("1", "sync"), ("0", "off"), (None, "background"), ("yes", "background")):
+    for value, mode in (("1", "background"), ("0", "off"), (None, "off"), ("sync", "sync")):
         if value is None:
             monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
         else:
@@ -59,6 +59,9 @@ def test_the_modes(monkeypatch):
         monkeypatch.setenv("INFOCTL_COMPILE", "0")
         assert function_cache.native_mode() == "off"
         monkeypatch.delenv("INFOCTL_COMPILE")
+    monkeypatch.setenv("INFOCTL_NATIVE", "yes")
+    with pytest.raises(ValueError, match="INFOCTL_NATIVE: expected one of 0, 1, sync, got 'yes'"):
+        function_cache.native_mode()
 
 
 def test_the_detached_child_builds_a_library_equal_to_the_deserialised_entry(background, capsys):

@@ -35,7 +35,7 @@ def native_manifests(tmp_path):
 
 def _native_cache(tmp_path, monkeypatch, min_bytes: int):
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
-    monkeypatch.setenv("INFOCTL_NATIVE", "1")
+    monkeypatch.setenv("INFOCTL_NATIVE", "sync")
     monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", min_bytes)
     # -O0: a quicker compile for the tests (no contraction either: the same rounding as -O2 here)
     monkeypatch.setattr(function_cache, "NATIVE_FLAGS", ("-O0", "-ffp-contract=off", "-fPIC", "-shared"))
@@ -137,24 +137,29 @@ def test_no_compiler_or_a_failed_compile_keeps_the_deserialised_entry(problem_na
 
 def test_small_entries_are_not_compiled(tmp_path, monkeypatch):
     monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
-    monkeypatch.setenv("INFOCTL_NATIVE", "1")
+    monkeypatch.setenv("INFOCTL_NATIVE", "sync")
     plan_small_problem(small_gp(4))
     assert native_manifests(tmp_path) == []
 
 
 def test_by_default_no_library_is_built_in_the_process(tmp_path, monkeypatch):
-    # every entry large enough, INFOCTL_NATIVE not set: CasADi's deserialised entries serve, and
-    # the build is left to a child at exit (tests/test_native_background.py); INFOCTL_NATIVE=0:
-    # not even that
-    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path))
-    monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
+    # every entry large enough, INFOCTL_NATIVE not set (or 0): CasADi's deserialised entries
+    # serve and nothing is left to a child at exit; INFOCTL_NATIVE=1: the build is left to a
+    # child at exit (tests/test_native_background.py)
     monkeypatch.setattr(function_cache, "NATIVE_MIN_BYTES", 0)
     monkeypatch.setattr(function_cache, "_pending", [])
-    ocp, _ = plan_small_problem(small_gp(4))
-    assert native_manifests(tmp_path) == [] and not ocp.derivative_functions()[0].is_a("External")
+    for i, value in enumerate((None, "0")):
+        monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / str(i)))
+        if value is None:
+            monkeypatch.delenv("INFOCTL_NATIVE", raising=False)
+        else:
+            monkeypatch.setenv("INFOCTL_NATIVE", value)
+        ocp, _ = plan_small_problem(small_gp(4))
+        assert native_manifests(tmp_path / str(i)) == [] and function_cache._pending == []
+        assert not ocp.derivative_functions()[0].is_a("External")
+    monkeypatch.setenv("INFOCTL_NATIVE", "1")
+    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "background"))
+    plan_small_problem(small_gp(4))
+    assert native_manifests(tmp_path / "background") == []
     assert function_cache._pending  # the problem's entry and the rollout's
     function_cache._pending.clear()  # (no child at pytest's exit)
-    monkeypatch.setenv("INFOCTL_NATIVE", "0")
-    monkeypatch.setenv("INFOCTL_CACHE", str(tmp_path / "other"))
-    plan_small_problem(small_gp(4))
-    assert function_cache._pending == []
