@@ -10,13 +10,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
+if "numpy" not in sys.modules:
+    # The program's process (numpy is loaded below, first): it runs on one OpenBLAS thread
+    # (main's limit_threads), and asked for before OpenBLAS loads, that thread pool is never
+    # started (docs/method.md, cold start); more threads, where asked for, are still started.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-__all__ = ["main"]
+import numpy as np  # noqa: E402
+
+__all__ = ["main", "run"]
 
 EXAMPLES = """examples:
   infoctl mi-map models/arm.toml --out results/mi-map
@@ -693,7 +700,13 @@ def main(argv=None) -> int:
             warnings.showwarning = _show_warning
             _check_args(a)
             return a.fn(a)
-    except (ConfigError, UsageError, ValueError, TypeError, OSError) as e:
+    except OSError as e:  # "path: reason", not Python's "[Errno 20] ...: 'path'"
+        print(
+            f"error: {e.filename}: {e.strerror}" if e.filename and e.strerror else f"error: {e}",
+            file=sys.stderr,
+        )
+        return 2
+    except (ConfigError, UsageError, ValueError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -701,5 +714,27 @@ def main(argv=None) -> int:
         return 130
 
 
+def run() -> None:
+    """The ``infoctl`` program: :func:`main` on ``sys.argv``, then the process's exit. When only
+    the main thread is left, the exit handlers (``atexit``, e.g. the background builds of
+    :mod:`infoctl.function_cache`) run and the streams are flushed, and the process ends without
+    the interpreter's teardown, which frees every module and CasADi object one by one for
+    nothing (``docs/method.md``, cold start); otherwise it exits as usual."""
+    import atexit
+    import threading
+
+    rc = main()
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)  # what the interpreter's exit calls
+    if threading.active_count() == 1 and run_exitfuncs is not None:
+        run_exitfuncs()
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            sys.exit(rc)  # (a closed pipe: reported as the interpreter would)
+        os._exit(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -35,7 +35,6 @@ rows of inputs that sit on a bound are zero), so both solvers' policies mean the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -44,7 +43,7 @@ import numpy as np
 from infoctl.numpy_call import NumpyCall
 from infoctl.ocp import OCP, Derivatives, Solution, map_used_p
 from infoctl.solvers.lqr import backward_pass
-from infoctl.solvers.options import options_from
+from infoctl.solvers.options import HESSIANS, FatropOptions, IpoptOptions
 
 __all__ = [
     "solve_ipopt",
@@ -85,42 +84,8 @@ IPOPT_STATUS: dict[str, str] = {
     "Internal_Error": "failed",
 }
 
-_HESSIANS = {"exact": "exact", "limited-memory": "limited-memory"}
-
 #: ``expand=None`` expands an MX model only up to this many parameters (see :func:`solve_ipopt`).
 EXPAND_MAX_PARAMS = 10_000
-
-
-@dataclass(frozen=True)
-class IpoptOptions:
-    """Every option of :func:`solve_ipopt` (its docstring says what each does).
-
-    ``dataclasses.asdict(IpoptOptions.from_options(given))`` is the provenance of a solve.
-    Invalid values raise ValueError on creation.
-    """
-
-    hessian: str = "exact"
-    expand: bool | None = None
-    max_iter: int = 1000
-    tol: float = 1e-8
-    verbose: bool = False
-    bound_relax_factor: float = 1e-10
-    ipopt_options: dict[str, Any] | None = None
-
-    def __post_init__(self) -> None:
-        if self.hessian not in _HESSIANS:
-            raise ValueError(f"hessian: expected one of {sorted(_HESSIANS)}, got {self.hessian!r}")
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
-        object.__setattr__(self, "bound_relax_factor", float(self.bound_relax_factor))
-
-    @classmethod
-    def from_options(cls, given: dict) -> IpoptOptions:
-        """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        return options_from(cls, given, "solve_ipopt")
 
 
 def map_status(return_status: str) -> str:
@@ -239,7 +204,7 @@ def _build(ocp: OCP, key: tuple, opts: dict[str, Any]) -> dict[str, Any]:
                 "ipopt.sb": "yes",
                 "ipopt.max_iter": int(opts["max_iter"]),
                 "ipopt.tol": float(opts["tol"]),
-                "ipopt.hessian_approximation": _HESSIANS[opts["hessian"]],
+                "ipopt.hessian_approximation": HESSIANS[opts["hessian"]],
                 # IPOPT relaxes the bounds by bound_relax_factor * max(1, |bound|) (default 1e-8);
                 # a smaller relaxation keeps the returned inputs within 1e-8 of their bounds (they
                 # are clipped as well). It is not 0 because x_0 may sit on a state bound with the
@@ -691,6 +656,7 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         memo.update(w=w0.copy(), p=ocp.p_value, xs=xs0, d=keep["d"])
         fatrop_cb["last_cost"].clear()
         fatrop_cb["history"].clear()
+        fatrop_cb["failure"].clear()
     t0 = time.perf_counter()
     error = ""
     try:
@@ -709,6 +675,9 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
         w = callback.w if callback.w is not None else w0
         return_status, iterations, history = "error", max(len(callback.objs) - 1, 0), list(callback.objs)
     t_solve = time.perf_counter() - t0
+    failure = fatrop_cb.get("failure") or {}
+    if failure:  # the callbacks' exception, not CasADi's report of it
+        error = f"the cost's {failure['name']} evaluation raised {failure['error']}"
     info["return_status"] = return_status
     info["w"] = w
 
@@ -745,8 +714,13 @@ def _solve(ocp: OCP, u_init, x_init, warm_start: Solution | None, opts: dict[str
             wf[ix], wf[iu] = xs, us
             if np.array_equal(memo["w"], wf):  # fatrop's last derivatives are at the solution
                 d_last = memo["d"]
-        with np.errstate(all="ignore"):
-            K, gain_info = _gains(ocp, xs, us, d_last)
+        try:
+            with np.errstate(all="ignore"):
+                K, gain_info = _gains(ocp, xs, us, d_last)
+        except Exception as e:  # noqa: BLE001 (the derivatives that failed inside the solve)
+            if not error:
+                raise
+            K, gain_info = np.zeros((T, nu, nx)), {"gain_reg": None, "gain_error": f"{type(e).__name__}: {e}"}
         timings["gains"] = time.perf_counter() - t0
         extra["K"] = K
         extra.update(gain_info)
@@ -766,29 +740,6 @@ FATROP_STATUS: dict[str, str] = {
     "SOLVER_RET_LIMITED": "max_iterations",
     "SOLVER_RET_INFEASIBLE": "infeasible",
 }
-
-
-@dataclass(frozen=True)
-class FatropOptions:
-    """Every option of :func:`solve_fatrop` (its docstring says what each does)."""
-
-    expand: bool | None = None
-    max_iter: int = 1000
-    tol: float = 1e-8
-    verbose: bool = False
-    fatrop_options: dict[str, Any] | None = None
-
-    def __post_init__(self) -> None:
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
-
-    @classmethod
-    def from_options(cls, given: dict) -> FatropOptions:
-        """The options of a ``**options`` dict; TypeError naming an unknown key."""
-        return options_from(cls, given, "solve_fatrop")
 
 
 def solve_fatrop(
@@ -843,12 +794,21 @@ class _Numeric(ca.Callback):
     solve on the arm. Arguments and results go through CasADi's buffers (no DM conversion)."""
 
     def __init__(
-        self, name: str, nw: int, npar: int, sp_out: ca.Sparsity, fn, jac=None, jac_sparsity=None
+        self,
+        name: str,
+        nw: int,
+        npar: int,
+        sp_out: ca.Sparsity,
+        fn,
+        jac=None,
+        jac_sparsity=None,
+        failure: dict | None = None,
     ) -> None:
         ca.Callback.__init__(self)
         self.nw, self.npar, self.sp_out, self.fn, self.jac = nw, npar, sp_out, fn, jac
         self.jac_sparsity = jac_sparsity
         self.problem: OCP | None = None
+        self.failure = failure if failure is not None else {}
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self) -> int:
@@ -867,9 +827,18 @@ class _Numeric(ca.Callback):
         return True
 
     def eval_buffer(self, arg, res) -> int:
-        w = np.frombuffer(arg[0], dtype=np.float64).copy()
-        out = np.frombuffer(res[0], dtype=np.float64)
-        out[:] = np.asarray(self.fn(w, self.problem), dtype=float).reshape(-1)
+        # An exception in the cost code is not a trial point to back off from: fatrop retried
+        # such an evaluation about 2,000 times (and CasADi printed each traceback). The first
+        # one is kept for the solve's status and every later evaluation fails at once.
+        if self.failure:
+            return 1
+        try:
+            w = np.frombuffer(arg[0], dtype=np.float64).copy()
+            out = np.frombuffer(res[0], dtype=np.float64)
+            out[:] = np.asarray(self.fn(w, self.problem), dtype=float).reshape(-1)
+        except Exception as e:  # noqa: BLE001 (reported as the solve's status)
+            self.failure.update(name=self.name(), error=f"{type(e).__name__}: {e}")
+            return 1
         return 0
 
     def has_jacobian(self) -> bool:
@@ -958,11 +927,25 @@ def _cost_callbacks(ocp: OCP) -> tuple[ca.Callback, dict]:
         # entry (i, j) of w sits in stage i // nz, at (i % nz, j % nz)
         return H[hr // nz, hr % nz, hc % nz]  # the nonzeros of sp_h, in its (column-major) order
 
-    h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess)
-    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, h_cb, sp_h)
+    failure: dict = {}  # the first exception of any of the three (``_Numeric.eval_buffer``)
+    h_cb = _Numeric("cost_hess", nw, npar, sp_h, hess, failure=failure)
+    g_cb = _Numeric("cost_grad", nw, npar, ca.Sparsity.dense(nw, 1), grad, h_cb, sp_h, failure=failure)
     j_cb = _Numeric(
-        "cost", nw, npar, ca.Sparsity.dense(1, 1), cost, lambda w: g_cb(w).T, ca.Sparsity.dense(1, nw)
+        "cost",
+        nw,
+        npar,
+        ca.Sparsity.dense(1, 1),
+        cost,
+        lambda w: g_cb(w).T,
+        ca.Sparsity.dense(1, nw),
+        failure=failure,
     )
     # CasADi holds weak refs: the solver's entry keeps them (one set per built solver, so that
     # a second solver of the same problem, with other options, leaves the first one's alive)
-    return j_cb, {"keep": (h_cb, g_cb, j_cb), "memo": memo, "last_cost": last_cost, "history": history}
+    return j_cb, {
+        "keep": (h_cb, g_cb, j_cb),
+        "memo": memo,
+        "last_cost": last_cost,
+        "history": history,
+        "failure": failure,
+    }
