@@ -12,7 +12,7 @@ from .version import __version__
 if TYPE_CHECKING:  # the names of _HOMES, for type checkers (imported on first use at run time)
     from .gain_bound import bounded_policy
     from .inference.belief import GaussianBelief, update
-    from .inference.database import RunningDecision, decide_by_likelihood
+    from .inference.database import RunningDecision, decide_by_likelihood, decision_gp
     from .inference.gp import GaussianProcess, HyperparameterBoundWarning
     from .inference.information import (
         InformationModel,
@@ -37,6 +37,7 @@ __all__ = [
     "update",
     "decide_by_likelihood",
     "RunningDecision",
+    "decision_gp",
     "bounded_policy",
     "OnlineBelief",
     "OCP",
@@ -63,6 +64,7 @@ _HOMES = {
     "update": "inference.belief",
     "RunningDecision": "inference.database",
     "decide_by_likelihood": "inference.database",
+    "decision_gp": "inference.database",
     "GaussianProcess": "inference.gp",
     "HyperparameterBoundWarning": "inference.gp",
     "InformationModel": "inference.information",
