@@ -104,3 +104,25 @@ def nan_plan(*args, **kwargs) -> Solution:
 def error_case_id(v):
     """pytest ids of an error table (name, fn, exc, message): the name alone."""
     return v if isinstance(v, str) and " " in v else ""
+
+
+def full_gp_loglik(gp, xs, ys, th) -> float:
+    """``sum_t sum_a log N(y_ta; m_a, v_a + sigma_a^2)`` under the full GP on ``gp``'s data and
+    hyper-parameters, written out in numpy (the reference of the likelihood decision's tests)."""
+    from scipy.stats import norm
+
+    Z = np.hstack([gp.X, gp.Theta])
+    zs = np.hstack([xs, np.tile(th, (xs.shape[0], 1))])
+    total = 0.0
+    for a in range(gp.dy):
+        ell, sf, sn = gp.lengthscales[a], gp.signal_std[a], gp.noise_std[a]
+
+        def k(A, B, ell=ell, sf=sf):
+            return sf**2 * np.exp(-0.5 * (((A[:, None, :] - B[None, :, :]) / ell) ** 2).sum(-1))
+
+        Kn = k(Z, Z) + sn**2 * np.eye(len(Z))
+        ks = k(zs, Z)
+        m = ks @ np.linalg.solve(Kn, gp.Y[:, a])
+        v = sf**2 - np.einsum("ij,ji->i", ks, np.linalg.solve(Kn, ks.T))
+        total += norm.logpdf(ys[:, a], m, np.sqrt(v + sn**2)).sum()
+    return float(total)

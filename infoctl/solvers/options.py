@@ -27,6 +27,16 @@ def options_from(cls, given: dict, solver: str, aliases: dict[str, str] | None =
     return cls(**kw)
 
 
+def _interior_point_common(o) -> None:
+    """Check and convert the options both interior-point solvers take (``max_iter``, ``tol``,
+    ``verbose``) on the frozen dataclass ``o``."""
+    if int(o.max_iter) < 1:
+        raise ValueError(f"max_iter: expected an integer >= 1, got {o.max_iter!r}")
+    object.__setattr__(o, "max_iter", int(o.max_iter))
+    object.__setattr__(o, "tol", float(o.tol))
+    object.__setattr__(o, "verbose", bool(o.verbose))
+
+
 @dataclass(frozen=True)
 class IpoptOptions:
     """Every option of :func:`solve_ipopt` (its docstring says what each does).
@@ -46,11 +56,7 @@ class IpoptOptions:
     def __post_init__(self) -> None:
         if self.hessian not in HESSIANS:
             raise ValueError(f"hessian: expected one of {sorted(HESSIANS)}, got {self.hessian!r}")
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
+        _interior_point_common(self)
         object.__setattr__(self, "bound_relax_factor", float(self.bound_relax_factor))
 
     @classmethod
@@ -70,11 +76,7 @@ class FatropOptions:
     fatrop_options: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter: expected an integer >= 1, got {self.max_iter!r}")
-        object.__setattr__(self, "max_iter", int(self.max_iter))
-        object.__setattr__(self, "tol", float(self.tol))
-        object.__setattr__(self, "verbose", bool(self.verbose))
+        _interior_point_common(self)
 
     @classmethod
     def from_options(cls, given: dict) -> FatropOptions:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import norm
+from support import full_gp_loglik
 
 from infoctl.config import ConfigError
 from infoctl.inference.database import decide_by_likelihood, object_log_likelihoods
@@ -21,31 +21,13 @@ from infoctl.scenarios import base as scenario
 ARM = Path(__file__).resolve().parents[2] / "models" / "arm.toml"
 
 
-def _reference_loglik(gp, xs, ys, th) -> float:
-    total = 0.0
-    Z = np.hstack([gp.X, gp.Theta])
-    zs = np.hstack([xs, np.tile(th, (xs.shape[0], 1))])
-    for a in range(gp.dy):
-        ell, sf, sn = gp.lengthscales[a], gp.signal_std[a], gp.noise_std[a]
-
-        def k(A, B, ell=ell, sf=sf):
-            return sf**2 * np.exp(-0.5 * (((A[:, None, :] - B[None, :, :]) / ell) ** 2).sum(-1))
-
-        Kn = k(Z, Z) + sn**2 * np.eye(len(Z))
-        ks = k(zs, Z)
-        m = ks @ np.linalg.solve(Kn, gp.Y[:, a])
-        v = sf**2 - np.einsum("ij,ji->i", ks, np.linalg.solve(Kn, ks.T))
-        total += norm.logpdf(ys[:, a], m, np.sqrt(v + sn**2)).sum()
-    return float(total)
-
-
 def test_log_likelihoods_match_the_written_out_gp(gp):
     rng = np.random.default_rng(3)
     xs = rng.uniform(-1.0, 1.0, (6, gp.dx))
     ys = rng.normal(0.0, 1.0, (6, gp.dy))
     thetas = np.unique(gp.Theta, axis=0)
     ell = object_log_likelihoods(gp, xs, ys, thetas)
-    ref = [_reference_loglik(gp, xs, ys, th) for th in thetas]
+    ref = [full_gp_loglik(gp, xs, ys, th) for th in thetas]
     np.testing.assert_allclose(ell, ref, rtol=1e-8)
     with pytest.raises(ValueError, match="thetas"):
         object_log_likelihoods(gp, xs, ys, thetas[:, :1])

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import norm
+from support import full_gp_loglik
 
 from infoctl.config import ConfigError
 from infoctl.inference.database import decision_gp, object_log_likelihoods
@@ -21,25 +21,6 @@ from infoctl.inference.sparse_gp import SparseGaussianProcess, select_inducing
 from infoctl.scenarios import base as scenario
 
 ARM = Path(__file__).resolve().parents[2] / "models" / "arm.toml"
-
-
-def _full_gp_loglik(gp, xs, ys, th) -> float:
-    """sum_t sum_a log N(y_ta; m_a, v_a + sigma_a^2) under the full GP on gp's data and hyper-parameters."""
-    Z = np.hstack([gp.X, gp.Theta])
-    zs = np.hstack([xs, np.tile(th, (xs.shape[0], 1))])
-    total = 0.0
-    for a in range(gp.dy):
-        ell, sf, sn = gp.lengthscales[a], gp.signal_std[a], gp.noise_std[a]
-
-        def k(A, B, ell=ell, sf=sf):
-            return sf**2 * np.exp(-0.5 * (((A[:, None, :] - B[None, :, :]) / ell) ** 2).sum(-1))
-
-        Kn = k(Z, Z) + sn**2 * np.eye(len(Z))
-        ks = k(zs, Z)
-        m = ks @ np.linalg.solve(Kn, gp.Y[:, a])
-        v = sf**2 - np.einsum("ij,ji->i", ks, np.linalg.solve(Kn, ks.T))
-        total += norm.logpdf(ys[:, a], m, np.sqrt(v + sn**2)).sum()
-    return float(total)
 
 
 def _sparse(gp: GaussianProcess, M: int) -> SparseGaussianProcess:
@@ -55,7 +36,7 @@ def test_full_decision_gp_of_fitc_scores_as_the_written_out_full_gp(gp):
     thetas = np.unique(gp.Theta, axis=0)
     full = decision_gp(sgp, "full")
     assert isinstance(full, GaussianProcess)
-    ref = [_full_gp_loglik(sgp, xs, ys, th) for th in thetas]
+    ref = [full_gp_loglik(sgp, xs, ys, th) for th in thetas]
     np.testing.assert_allclose(object_log_likelihoods(full, xs, ys, thetas), ref, rtol=1e-8)
     # FITC with 6 of the 28 training inputs scores the same samples otherwise: the option matters
     fitc = object_log_likelihoods(sgp, xs, ys, thetas)
@@ -100,7 +81,7 @@ def test_scenario_decides_with_the_full_gp(tmp_path, monkeypatch):
     prior = sc.prior()
     d = sc.thetas - prior.mean
     ell = -0.5 * np.sum(d * np.linalg.solve(prior.cov, d.T).T, 1)
-    ell = ell + [sum(_full_gp_loglik(sc.gp, r.xs, r.ys, th) for r in ep.records) for th in sc.thetas]
+    ell = ell + [sum(full_gp_loglik(sc.gp, r.xs, r.ys, th) for r in ep.records) for th in sc.thetas]
     assert ep.recognized == sc.names[int(np.argmax(ell))]
     p.write_text(p.read_text().replace('decide_gp = "full"', 'decide_gp = "exact"'))
     with pytest.raises(ConfigError, match=r"belief\.decide_gp"):
