@@ -52,6 +52,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -442,7 +443,7 @@ def build_native(key: str) -> str:
             value = _deserialize(entry[0])
         except (RuntimeError, ValueError, UnicodeDecodeError):
             return "no entry"
-        why = _install_native(key, value, entry[1])
+        _, why = _install_native(key, value, entry[1])
         if why is None:
             return "built"
         try:
@@ -454,19 +455,20 @@ def build_native(key: str) -> str:
         lock.close()
 
 
-def _install_native(key: str, value, links) -> str | None:
+def _install_native(key: str, value, links) -> tuple[Any, str | None]:
     """Compile ``value`` into the native library of ``key``, install it (library, then the
-    manifest that marks it finished) and load it once; None when done, else why not."""
+    manifest that marks it finished) and load it once: ``(its Functions, None)`` when done,
+    else ``(None, why not)``."""
     if not _compilable(value):
-        return "too large"
+        return None, "too large"
     cc = compiler()
     if cc is None:
-        return "no C compiler found (gcc/cc/$CC)"
+        return None, "no C compiler found (gcc/cc/$CC)"
     fns = [value] if isinstance(value, ca.Function) else list(value)
     lib, man = _native_paths(key)
     data, why = _build_library(cc, "native", fns, NATIVE_FLAGS, links)
     if data is None:
-        return why
+        return None, why
     meta = {
         "magic": _NATIVE_MAGIC,
         "key": key,
@@ -477,11 +479,11 @@ def _install_native(key: str, value, links) -> str | None:
     }
     try:
         write_atomic(lib, data)
-        _externals(lib, meta)  # it loads (dlopen, symbols) before the manifest says it is there
+        loaded = _externals(lib, meta)  # it loads (dlopen, symbols) before the manifest says it is there
         write_atomic(man, json.dumps(meta).encode())
     except (OSError, RuntimeError) as e:
-        return (str(e).strip().splitlines() or ["?"])[-1]
-    return None
+        return None, (str(e).strip().splitlines() or ["?"])[-1]
+    return loaded, None
 
 
 def _compile_native(key: str, value, links):
@@ -495,12 +497,11 @@ def _compile_native(key: str, value, links):
         )
         return None
     # linked by absolute path: the library records where the product libraries are
-    why = _install_native(key, value, links)
+    loaded, why = _install_native(key, value, links)  # (loaded once: not hashed and loaded again)
     if why is not None:
         name = (value if isinstance(value, ca.Function) else value[0]).name()
         _notice(f"native-{name}", f"compiling {name} failed ({why}); it is deserialised")
-        return None
-    return _load_native(key)
+    return loaded
 
 
 def serialised_encode(raw: bytes) -> str:
